@@ -1,0 +1,34 @@
+"""`cmu-occlu`: the dataset generator's front door. Each subcommand lives in its own module under cli/ and is
+registered here; modules are imported lazily so `cmu-occlu --help` stays fast."""
+from __future__ import annotations
+
+import importlib
+
+import click
+
+# subcommand name -> "module:function" (a click.Command)
+COMMANDS = {
+    # filled in as the commands land, e.g. "generate": "cli.occlu_generate:generate",
+}
+
+
+class LazyGroup(click.Group):
+    def list_commands(self, ctx):
+        return sorted(COMMANDS)
+
+    def get_command(self, ctx, name):
+        target = COMMANDS.get(name)
+        if target is None:
+            return None
+        module, attr = target.split(":")
+        return getattr(importlib.import_module(module), attr)
+
+
+@click.group(cls=LazyGroup)
+@click.version_option(package_name="cmu-occlu")
+def main():
+    """Ray-traced marker occlusion for optical motion-capture training data."""
+
+
+if __name__ == "__main__":
+    main()
