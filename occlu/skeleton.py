@@ -91,6 +91,7 @@ class Motion:
     local_translations: np.ndarray | None = None  # (T, J, 3) per-frame offsets for joints with position channels
     name: str = ""
     source: str = ""
+    meta: dict = field(default_factory=dict)  # reader facts, e.g. {"scale": 0.0564, "bvh_channels": {...}}
 
     def __post_init__(self) -> None:
         self.rotations = np.asarray(self.rotations, dtype=np.float64)
