@@ -1,0 +1,278 @@
+"""Numba visibility backend: a BVH built once on the rest mesh, refit every frame, any-hit Möller–Trumbore.
+
+Layout (all flat arrays so the kernels stay in nopython mode):
+
+* nodes in depth-first pre-order, so a node's left child is ``i + 1`` and its right child ``right[i] > i``;
+  a leaf has ``count[i] > 0`` triangles ``faces[start[i] : start[i] + count[i]]`` (faces are re-ordered);
+* ``vptr``/``vidx`` (CSR): the distinct vertices each leaf touches, so a refit reads every vertex of a leaf
+  once (a vertex shared by the leaf's triangles is read once, not up to six times);
+* bounds per frame ``(N, 6)`` float32 ``[lo xyz, hi xyz]``; refit walks the nodes from last to first (children
+  before parents).
+
+:func:`trace_frames` runs in parallel over frames (``prange``): each frame refits its own copy of the bounds
+and then traces every marker->camera segment of that frame. The segment starts ``start_offset`` metres from
+the marker towards the camera (so the marker's own skin patch does not block it) and ends at the camera.
+The frustum/range/pixel-size test runs first, so only rays to cameras that could see the marker are traced.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba as nb
+import numpy as np
+
+STACK = 64
+
+
+@dataclass
+class BVH:
+    faces: np.ndarray  # (F, 3) int32, re-ordered so each leaf's triangles are contiguous
+    order: np.ndarray  # (F,) int64, faces[k] = original_faces[order[k]]
+    right: np.ndarray  # (N,) int32 right child (left child is i + 1); -1 for leaves
+    start: np.ndarray  # (N,) int32 first triangle of a leaf
+    count: np.ndarray  # (N,) int32 triangles in a leaf (0 for inner nodes)
+    vptr: np.ndarray  # (N + 1,) int32 CSR into vidx (empty for inner nodes)
+    vidx: np.ndarray  # (K,) int32 distinct vertex indices per leaf
+    leaf_size: int
+
+    @property
+    def num_nodes(self) -> int:
+        return self.right.shape[0]
+
+    def bounds(self, vertices: np.ndarray) -> np.ndarray:
+        """Bounds (N, 6) float32 for one frame of vertices (V, 3)."""
+        out = np.empty((self.num_nodes, 6), np.float32)
+        _refit(np.ascontiguousarray(vertices, np.float32), self.right, self.count, self.vptr, self.vidx, out)
+        return out
+
+
+def build_bvh(vertices: np.ndarray, faces: np.ndarray, leaf_size: int = 4) -> BVH:
+    """Median-split BVH (longest axis of the centroid box) over the triangles of one (rest) mesh."""
+    vertices = np.asarray(vertices, np.float64)
+    faces = np.asarray(faces, np.int64)
+    nf = faces.shape[0]
+    if nf == 0:
+        z = np.zeros(0, np.int32)
+        return BVH(np.zeros((0, 3), np.int32), np.zeros(0, np.int64), z, z, z, np.zeros(1, np.int32), z, leaf_size)
+    cent = vertices[faces].mean(axis=1)
+    order = np.arange(nf)
+    right, start, count = [], [], []
+    # explicit stack of (node index, lo, hi) ranges into `order`; pre-order numbering
+    stack = [(0, nf, -1)]  # (lo, hi, parent-slot to patch with this node's index as right child)
+    while stack:
+        lo, hi, patch = stack.pop()
+        i = len(right)
+        if patch >= 0:
+            right[patch] = i
+        n = hi - lo
+        if n <= leaf_size:
+            right.append(-1)
+            start.append(lo)
+            count.append(n)
+            continue
+        c = cent[order[lo:hi]]
+        axis = int(np.argmax(c.max(axis=0) - c.min(axis=0)))
+        mid = n // 2
+        part = np.argpartition(c[:, axis], mid)
+        order[lo:hi] = order[lo:hi][part]
+        right.append(0)  # patched when the right child is created
+        start.append(lo)
+        count.append(0)
+        # push right first so the left child is numbered i + 1
+        stack.append((lo + mid, hi, i))
+        stack.append((lo, lo + mid, -1))
+    right = np.asarray(right, np.int32)
+    start = np.asarray(start, np.int32)
+    count = np.asarray(count, np.int32)
+    sf = faces[order].astype(np.int32)
+    vptr = np.zeros(len(right) + 1, np.int32)
+    chunks = []
+    for i in range(len(right)):
+        if count[i] > 0:
+            u = np.unique(sf[start[i]:start[i] + count[i]].ravel())
+            chunks.append(u)
+            vptr[i + 1] = u.size
+    vptr = np.cumsum(vptr).astype(np.int32)
+    vidx = np.concatenate(chunks).astype(np.int32)
+    return BVH(sf, order, right, start, count, vptr, vidx, leaf_size)
+
+
+@nb.njit(cache=True, fastmath=True, nogil=True)
+def _refit(verts, right, count, vptr, vidx, out):
+    n = right.shape[0]
+    for i in range(n - 1, -1, -1):
+        if count[i] > 0:
+            lx = ly = lz = np.float32(np.inf)
+            hx = hy = hz = np.float32(-np.inf)
+            for k in range(vptr[i], vptr[i + 1]):
+                v = vidx[k]
+                x = verts[v, 0]
+                y = verts[v, 1]
+                z = verts[v, 2]
+                lx = min(lx, x)
+                ly = min(ly, y)
+                lz = min(lz, z)
+                hx = max(hx, x)
+                hy = max(hy, y)
+                hz = max(hz, z)
+            out[i, 0] = lx
+            out[i, 1] = ly
+            out[i, 2] = lz
+            out[i, 3] = hx
+            out[i, 4] = hy
+            out[i, 5] = hz
+        else:
+            a = i + 1
+            b = right[i]
+            for d in range(3):
+                out[i, d] = min(out[a, d], out[b, d])
+                out[i, d + 3] = max(out[a, d + 3], out[b, d + 3])
+
+
+@nb.njit(cache=True, fastmath=False, nogil=True, inline="always")
+def _segment_hits_triangle(ox, oy, oz, dx, dy, dz, tmax, verts, f0, f1, f2):
+    # Möller–Trumbore; a hit anywhere on the closed triangle with 0 < t < tmax counts
+    ax = verts[f0, 0]
+    ay = verts[f0, 1]
+    az = verts[f0, 2]
+    e1x = verts[f1, 0] - ax
+    e1y = verts[f1, 1] - ay
+    e1z = verts[f1, 2] - az
+    e2x = verts[f2, 0] - ax
+    e2y = verts[f2, 1] - ay
+    e2z = verts[f2, 2] - az
+    px = dy * e2z - dz * e2y
+    py = dz * e2x - dx * e2z
+    pz = dx * e2y - dy * e2x
+    det = e1x * px + e1y * py + e1z * pz
+    if abs(det) < 1e-14:
+        return False
+    inv = 1.0 / det
+    sx = ox - ax
+    sy = oy - ay
+    sz = oz - az
+    u = (sx * px + sy * py + sz * pz) * inv
+    if u < 0.0 or u > 1.0:
+        return False
+    qx = sy * e1z - sz * e1y
+    qy = sz * e1x - sx * e1z
+    qz = sx * e1y - sy * e1x
+    v = (dx * qx + dy * qy + dz * qz) * inv
+    if v < 0.0 or u + v > 1.0:
+        return False
+    t = (e2x * qx + e2y * qy + e2z * qz) * inv
+    return t > 0.0 and t < tmax
+
+
+@nb.njit(cache=True, fastmath=False, nogil=True)
+def _occluded(ox, oy, oz, dx, dy, dz, tmax, bounds, right, start, count, faces, verts):
+    if right.shape[0] == 0:
+        return False
+    ix = 1.0 / dx if dx != 0.0 else 1e30
+    iy = 1.0 / dy if dy != 0.0 else 1e30
+    iz = 1.0 / dz if dz != 0.0 else 1e30
+    stack = np.empty(STACK, np.int32)
+    sp = 0
+    stack[0] = 0
+    sp = 1
+    while sp > 0:
+        sp -= 1
+        i = stack[sp]
+        # slab test against the node box
+        t0 = (bounds[i, 0] - ox) * ix
+        t1 = (bounds[i, 3] - ox) * ix
+        tn = min(t0, t1)
+        tf = max(t0, t1)
+        t0 = (bounds[i, 1] - oy) * iy
+        t1 = (bounds[i, 4] - oy) * iy
+        tn = max(tn, min(t0, t1))
+        tf = min(tf, max(t0, t1))
+        t0 = (bounds[i, 2] - oz) * iz
+        t1 = (bounds[i, 5] - oz) * iz
+        tn = max(tn, min(t0, t1))
+        tf = min(tf, max(t0, t1))
+        if tf < max(tn, 0.0) or tn > tmax:
+            continue
+        c = count[i]
+        if c > 0:
+            s = start[i]
+            for k in range(s, s + c):
+                if _segment_hits_triangle(ox, oy, oz, dx, dy, dz, tmax, verts, faces[k, 0], faces[k, 1], faces[k, 2]):
+                    return True
+        else:
+            stack[sp] = right[i]
+            stack[sp + 1] = i + 1
+            sp += 2
+    return False
+
+
+@nb.njit(cache=True, nogil=True, inline="always")
+def _in_view(mx, my, mz, c, R, t, intr, size, rng, diam):
+    xc = R[c, 0, 0] * mx + R[c, 0, 1] * my + R[c, 0, 2] * mz + t[c, 0]
+    yc = R[c, 1, 0] * mx + R[c, 1, 1] * my + R[c, 1, 2] * mz + t[c, 1]
+    zc = R[c, 2, 0] * mx + R[c, 2, 1] * my + R[c, 2, 2] * mz + t[c, 2]
+    if not (zc >= rng[c, 0] and zc <= rng[c, 1]) or zc <= 0.0:
+        return False
+    u = intr[c, 0] * xc / zc + intr[c, 2]
+    v = intr[c, 1] * yc / zc + intr[c, 3]
+    if not (u >= 0.0 and u < size[c, 0] and v >= 0.0 and v < size[c, 1]):
+        return False
+    return intr[c, 0] * diam / zc >= rng[c, 2]
+
+
+@nb.njit(parallel=True, cache=True, nogil=True)
+def trace_frames(markers, verts, faces, right, start, count, vptr, vidx,
+                 s_bounds, s_faces, s_verts, s_right, s_start, s_count,
+                 R, t, pos, intr, size, rng, diam, start_offset, out):
+    """markers (T, M, 3) f32, verts (T, V, 3) f32 -> out (T, M, C) uint8 (1 = this camera sees it)."""
+    nt = markers.shape[0]
+    nm = markers.shape[1]
+    nc = R.shape[0]
+    nn = right.shape[0]
+    for f in nb.prange(nt):
+        vf = verts[f]
+        bounds = np.empty((nn, 6), np.float32)
+        _refit(vf, right, count, vptr, vidx, bounds)
+        for m in range(nm):
+            mx = np.float64(markers[f, m, 0])
+            my = np.float64(markers[f, m, 1])
+            mz = np.float64(markers[f, m, 2])
+            for c in range(nc):
+                out[f, m, c] = 0
+                if not (np.isfinite(mx) and np.isfinite(my) and np.isfinite(mz)):
+                    continue
+                if not _in_view(mx, my, mz, c, R, t, intr, size, rng, diam):
+                    continue
+                dx = pos[c, 0] - mx
+                dy = pos[c, 1] - my
+                dz = pos[c, 2] - mz
+                dist = np.sqrt(dx * dx + dy * dy + dz * dz)
+                if dist <= start_offset:
+                    continue
+                dx /= dist
+                dy /= dist
+                dz /= dist
+                ox = mx + start_offset * dx
+                oy = my + start_offset * dy
+                oz = mz + start_offset * dz
+                tmax = dist - start_offset
+                if _occluded(ox, oy, oz, dx, dy, dz, tmax, bounds, right, start, count, faces, vf):
+                    continue
+                if _occluded(ox, oy, oz, dx, dy, dz, tmax, s_bounds, s_right, s_start, s_count, s_faces, s_verts):
+                    continue
+                out[f, m, c] = 1
+
+
+@nb.njit(parallel=True, cache=True, nogil=True)
+def refit_frames(verts, right, count, vptr, vidx, out):
+    """Refit only (for benchmarks): verts (T, V, 3) -> out (T, N, 6)."""
+    for f in nb.prange(verts.shape[0]):
+        _refit(verts[f], right, count, vptr, vidx, out[f])
+
+
+@nb.njit(parallel=True, cache=True, nogil=True)
+def segment_hits(origins, dirs, tmax, bounds, right, start, count, faces, verts, out):
+    """Any-hit for explicit rays against one frame (used by tests): out (R,) uint8."""
+    for r in nb.prange(origins.shape[0]):
+        out[r] = _occluded(origins[r, 0], origins[r, 1], origins[r, 2], dirs[r, 0], dirs[r, 1], dirs[r, 2], tmax[r],
+                           bounds, right, start, count, faces, verts)
