@@ -1,0 +1,71 @@
+"""Pure functions on whole takes: resampling, windowing, rotating about the up axis."""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from occlu.skeleton import Motion
+
+
+def resample(motion: Motion, fps: float) -> Motion:
+    """Resample to ``fps``: integer ratios take every n-th frame; other ratios slerp rotations and interpolate
+    translations linearly. The first frame is kept; the last sample is at or before the original end."""
+    if not fps > 0:
+        raise ValueError("fps must be positive")
+    if abs(fps - motion.fps) < 1e-9:
+        return motion
+    ratio = motion.fps / fps
+    if abs(ratio - round(ratio)) < 1e-6 and round(ratio) >= 1:
+        out = motion.slice(0, motion.num_frames, int(round(ratio)))
+        return replace(out, fps=float(fps))
+    t_src = np.arange(motion.num_frames) / motion.fps
+    t_new = np.arange(0.0, t_src[-1] + 1e-9, 1.0 / fps)
+    i0 = np.clip(np.floor(t_new * motion.fps).astype(int), 0, motion.num_frames - 1)
+    i1 = np.minimum(i0 + 1, motion.num_frames - 1)
+    w = np.clip(t_new * motion.fps - i0, 0.0, 1.0)
+    tn, j = len(t_new), motion.skeleton.num_joints
+    q0 = Rotation.from_matrix(motion.rotations[i0].reshape(-1, 3, 3)).as_quat().reshape(tn, j, 4)
+    q1 = Rotation.from_matrix(motion.rotations[i1].reshape(-1, 3, 3)).as_quat().reshape(tn, j, 4)
+    q1 = np.where((np.sum(q0 * q1, axis=-1) < 0)[..., None], -q1, q1)  # shortest arc
+    q = _slerp(q0, q1, w[:, None])
+    rot = Rotation.from_quat(q.reshape(-1, 4)).as_matrix().reshape(tn, j, 3, 3)
+    lerp = lambda a: a[i0] * (1 - w).reshape(-1, *([1] * (a.ndim - 1))) + a[i1] * w.reshape(-1, *([1] * (a.ndim - 1)))
+    lt = None if motion.local_translations is None else lerp(motion.local_translations)
+    return replace(motion, rotations=rot, root_translation=lerp(motion.root_translation), fps=float(fps),
+                   local_translations=lt)
+
+
+def _slerp(q0: np.ndarray, q1: np.ndarray, w: np.ndarray) -> np.ndarray:
+    dot = np.clip(np.sum(q0 * q1, axis=-1), -1.0, 1.0)
+    theta = np.arccos(dot)
+    s = np.sin(theta)
+    small = s < 1e-8
+    a = np.where(small, 1 - w, np.sin((1 - w) * theta) / np.where(small, 1, s))
+    b = np.where(small, w, np.sin(w * theta) / np.where(small, 1, s))
+    q = a[..., None] * q0 + b[..., None] * q1
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
+def windows(num_frames: int, length: int | None, stride: int | None = None) -> list[tuple[int, int]]:
+    """(start, stop) frame windows; ``length`` None = the whole take. A short tail (< half a window) is dropped
+    unless it is the only window."""
+    if length is None or length >= num_frames:
+        return [(0, num_frames)]
+    stride = stride or length
+    out = [(s, s + length) for s in range(0, num_frames - length + 1, stride)]
+    tail = out[-1][1]
+    if num_frames - tail >= length // 2:
+        out.append((num_frames - length, num_frames))
+    return out
+
+
+def rotate_about_up(motion: Motion, angle_rad: float) -> Motion:
+    """Rotate a whole take about the world Z axis through the origin."""
+    c, s = np.cos(angle_rad), np.sin(angle_rad)
+    rz = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+    rest = motion.skeleton.rest_rotations_or_identity()[0]
+    rot = motion.rotations.copy()
+    rot[:, 0] = (rest.T @ rz @ rest) @ rot[:, 0]  # G_root = rest @ R_root, so world Rz G_root needs this local
+    return replace(motion, rotations=rot, root_translation=motion.root_translation @ rz.T)
