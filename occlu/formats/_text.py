@@ -1,0 +1,51 @@
+"""Small text helpers shared by the motion readers (gzip transparency, atomic writes)."""
+from __future__ import annotations
+
+import gzip
+import os
+import tempfile
+from contextlib import contextmanager
+from pathlib import Path
+
+from occlu.errors import InputError
+
+
+def read_text(path: str | os.PathLike) -> str:
+    """The whole file as text; ``*.gz`` files are decompressed transparently."""
+    path = Path(path)
+    try:
+        if path.suffix.lower() == ".gz":
+            with gzip.open(path, "rt", encoding="utf-8", errors="replace") as fh:
+                return fh.read()
+        return path.read_text(encoding="utf-8", errors="replace")
+    except FileNotFoundError:
+        raise InputError(path, None, "file not found") from None
+    except IsADirectoryError:
+        raise InputError(path, None, "is a directory, expected a file") from None
+    except (OSError, EOFError) as err:  # bad gzip stream, permissions
+        raise InputError(path, None, f"cannot read: {err}") from None
+
+
+@contextmanager
+def atomic_write(path: str | os.PathLike, mode: str = "w"):
+    """Write to a temporary file beside ``path`` and rename it into place only when the block succeeds.
+
+    ``*.gz`` targets are gzip-compressed. Nothing is left behind on failure.
+    """
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent or ".")
+    os.close(fd)
+    try:
+        if path.suffix.lower() == ".gz":
+            fh = gzip.open(tmp, mode + "t" if "b" not in mode else mode, encoding=None if "b" in mode else "utf-8")
+        else:
+            fh = open(tmp, mode, encoding=None if "b" in mode else "utf-8", newline="\n" if "b" not in mode else None)
+        with fh:
+            yield fh
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
