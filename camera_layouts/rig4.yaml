@@ -1,0 +1,40 @@
+# 4 cameras on a 4 m ring at 2.2/2.9 m, looking at (0, 0, 1); 6 x 6 m volume
+# (written by occlu.rig_sampling.write_presets)
+version: 1
+units: m
+up_axis: Z
+visibility: {min_cameras: 2, marker_diameter: 0.014}
+cameras:
+- name: cam01
+  position: [2.8284, 2.8284, 2.2]
+  look_at: [0.0, 0.0, 1.0]
+  up: [0, 0, 1]
+  resolution: [2048, 1536]
+  fov_deg: {horizontal: 70.0}
+  range: {near: 0.3, far: 12.0}
+  min_marker_px: 2.0
+- name: cam02
+  position: [-2.8284, 2.8284, 2.9]
+  look_at: [0.0, 0.0, 1.0]
+  up: [0, 0, 1]
+  resolution: [2048, 1536]
+  fov_deg: {horizontal: 70.0}
+  range: {near: 0.3, far: 12.0}
+  min_marker_px: 2.0
+- name: cam03
+  position: [-2.8284, -2.8284, 2.2]
+  look_at: [0.0, 0.0, 1.0]
+  up: [0, 0, 1]
+  resolution: [2048, 1536]
+  fov_deg: {horizontal: 70.0}
+  range: {near: 0.3, far: 12.0}
+  min_marker_px: 2.0
+- name: cam04
+  position: [2.8284, -2.8284, 2.9]
+  look_at: [0.0, 0.0, 1.0]
+  up: [0, 0, 1]
+  resolution: [2048, 1536]
+  fov_deg: {horizontal: 70.0}
+  range: {near: 0.3, far: 12.0}
+  min_marker_px: 2.0
+obstacles: []
