@@ -148,3 +148,32 @@ def test_openmocap_export(tmp_path):
     assert not np.isnan(z["M1"]).any()
     np.testing.assert_array_equal(z["M1"][~rec.visible], 0.0)
     np.testing.assert_array_equal(z["M1"][rec.visible], rec.observed[rec.visible].astype(np.float32))
+
+
+def test_c3d_export(tmp_path):
+    ezc3d = pytest.importorskip("ezc3d")
+    rec = _record("walk", 40, 5)
+    p = H.write_dataset(tmp_path / "d.h5", _header(), [rec])
+    with H.open_dataset(p) as ds:
+        (f,) = H.export_c3d(ds, tmp_path / "c3d")
+    assert sorted(x.name for x in (tmp_path / "c3d").iterdir()) == ["walk.c3d"]  # no temp file left
+    c = ezc3d.c3d(str(f))
+    pt = c["parameters"]["POINT"]
+    assert pt["LABELS"]["value"] == [f"m{i}" for i in range(M)]
+    assert pt["UNITS"]["value"] == ["mm"] and pt["Y_SCREEN"]["value"] == ["+Z"]
+    assert c["header"]["points"]["frame_rate"] == 120.0
+    xyz = c["data"]["points"][:3].transpose(2, 1, 0)
+    res = c["data"]["meta_points"]["residuals"][0].T
+    np.testing.assert_array_equal(np.isnan(xyz).any(-1), ~rec.visible)
+    np.testing.assert_array_equal(res < 0, ~rec.visible)
+    np.testing.assert_allclose(xyz[rec.visible] / 1000.0, rec.observed[rec.visible], atol=1e-6)
+
+
+def test_c3d_write_rejects_bad_input(tmp_path):
+    pytest.importorskip("ezc3d")
+    from occlu.formats.c3d_write import write_c3d
+    with pytest.raises(InputError, match="POINT:LABELS"):
+        write_c3d(tmp_path / "a.c3d", np.zeros((3, 2, 3)), ["A", "A"], 100.0)
+    with pytest.raises(InputError, match="POINT:RATE"):
+        write_c3d(tmp_path / "a.c3d", np.zeros((3, 2, 3)), ["A", "B"], 0.0)
+    assert not list(tmp_path.iterdir())

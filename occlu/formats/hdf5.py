@@ -559,3 +559,21 @@ def export_openmocap(dataset: Dataset, out_dir: str | os.PathLike, names: Sequen
         safe = _SAFE_ID.sub("_", seq.name).strip("._") or f"sequence{seq.index:05d}"
         out.append(write_openmocap_npz(Path(out_dir) / f"{safe}.npz", seq))
     return out
+
+
+def export_c3d(dataset: Dataset, out_dir: str | os.PathLike, names: Sequence[str] | None = None, *,
+               which: str = "observed") -> list[Path]:
+    """One ``<sequence>.c3d`` per sequence: ``which="observed"`` (gaps as missing samples, shifts kept: a synthetic
+    capture) or ``"markers"`` (the clean ground truth)."""
+    from occlu.formats.c3d_write import write_c3d
+
+    if which not in ("observed", "markers"):
+        raise ValueError("which must be 'observed' or 'markers'")
+    out = []
+    for key in (names if names is not None else dataset.sequence_names):
+        seq = dataset.sequence(key)
+        pts = seq.read_field(which)
+        vis = seq.read_field("visible") if which == "observed" else None
+        safe = _SAFE_ID.sub("_", seq.name).strip("._") or f"sequence{seq.index:05d}"
+        out.append(write_c3d(Path(out_dir) / f"{safe}.c3d", pts, dataset.marker_names, seq.fps, visible=vis))
+    return out
