@@ -9,6 +9,7 @@ import click
 # subcommand name -> "module:function" (a click.Command)
 COMMANDS = {
     # filled in as the commands land, e.g. "generate": "cli.occlu_generate:generate",
+    "stats": "cli.occlu_stats:stats",
 }
 
 
