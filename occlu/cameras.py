@@ -327,7 +327,7 @@ def _parse_camera(path, i: int, data: Any) -> Camera:
         try:
             R = look_at_rotation(pos, target, up)
         except ValueError as e:
-            key = "look_at" if "look direction" in str(e) else "up"
+            key = "look_at" if "zero-length" in str(e) else "up"
             raise f.err(key, str(e)) from None
     else:
         raise f.err("look_at", "missing field (give look_at or rotation)")

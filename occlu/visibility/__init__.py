@@ -39,7 +39,7 @@ class Visibility:
     """Visibility for one rig and one body mesh topology (the BVH is built once, on ``rest_vertices``)."""
 
     def __init__(self, rig: Rig, rest_vertices: np.ndarray, faces: np.ndarray, backend: str = "numba",
-                 leaf_size: int = 4, start_offset: float = DEFAULT_START_OFFSET):
+                 leaf_size: int = 8, start_offset: float = DEFAULT_START_OFFSET):
         if backend not in BACKENDS:
             raise ValueError(f"unknown visibility backend {backend!r} (choose from {', '.join(BACKENDS)})")
         if backend == "embree":
@@ -106,7 +106,7 @@ class Visibility:
 
 def visibility(rig: Rig, markers: np.ndarray, vertices: np.ndarray, faces: np.ndarray, backend: str = "numba",
                per_camera: bool = False, rest_vertices: np.ndarray | None = None,
-               start_offset: float = DEFAULT_START_OFFSET, leaf_size: int = 4, merge_px: float | None = None,
+               start_offset: float = DEFAULT_START_OFFSET, leaf_size: int = 8, merge_px: float | None = None,
                progress=None):
     """Camera count per marker per frame ``(T, M)`` uint8 (and per-camera flags ``(T, M, C)`` if asked).
 
