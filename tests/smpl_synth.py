@@ -90,9 +90,10 @@ def write_npz(path: Path, model: dict) -> Path:
     return Path(path)
 
 
-def write_chumpy_pkl(path: Path, model: dict) -> Path:
+def write_chumpy_pkl(path: Path, model: dict, expression_key: str | None = None) -> Path:
     """Write the model as the SMPL release does: Python pickle, protocol 2, shapedirs/weights as chumpy ``Ch`` objects
-    (from a fake ``chumpy`` module registered only while pickling) and J_regressor as a scipy.sparse csc matrix."""
+    (from a fake ``chumpy`` module registered only while pickling) and J_regressor as a scipy.sparse csc matrix.
+    ``expression_key``: store that key as a chumpy expression (operands ``a``, ``b``, no plain ``x``) instead."""
     ch_mod = types.ModuleType("chumpy.ch")
     pkg = types.ModuleType("chumpy")
 
@@ -114,6 +115,11 @@ def write_chumpy_pkl(path: Path, model: dict) -> Path:
         d["weights"] = Ch(model["weights"])
         d["J_regressor"] = sp.csc_matrix(model["J_regressor"])
         d["bs_style"] = "lbs"
+        if expression_key is not None:
+            expr = Ch(None)
+            del expr.x
+            expr.a, expr.b = Ch(model[expression_key]), 0.0
+            d[expression_key] = expr
         with open(path, "wb") as fh:
             pickle.dump(d, fh, protocol=2)
     finally:

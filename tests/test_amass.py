@@ -92,11 +92,10 @@ def test_generic_layout_without_model(tmp_path, smpl_model):
         g = motion.global_transforms()
         np.testing.assert_allclose(g[:, 0, :3, 3], trans + GENERIC_REST_JOINTS["pelvis"], atol=1e-12)
         # world rotations do not depend on offsets: compare with the textbook chain (same SMPL kintree)
-        sub = {k: v for k, v in smpl_model.items()}
         ref_poses = poses[:, :66] if n_joints == 22 else poses
         if n_joints == 22:
             ref_poses = np.concatenate([ref_poses, np.zeros((5, 6))], axis=1)
-        _, _, want_r = smpl_reference(sub, np.zeros(10), ref_poses, trans)
+        _, _, want_r = smpl_reference(smpl_model, np.zeros(10), ref_poses, trans)
         np.testing.assert_allclose(g[..., :3, :3], want_r[:, :n_joints] @ C.T, atol=1e-9)
 
 

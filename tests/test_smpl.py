@@ -84,6 +84,13 @@ def test_pkl_without_chumpy_matches_npz(tmp_path, model):
     np.testing.assert_array_equal(a.skin_indices, b.skin_indices)
 
 
+def test_pkl_chumpy_expression_is_a_clear_error(tmp_path, model):
+    pkl = write_chumpy_pkl(tmp_path / "expr.pkl", model, expression_key="posedirs")
+    with pytest.raises(InputError, match="chumpy") as ei:
+        load_smpl_body(pkl)
+    assert ei.value.field == "posedirs" and "expr.pkl" in str(ei.value)
+
+
 def test_posedirs_reexpressed_for_our_frame(npz_path, model):
     body = load_smpl_body(npz_path)
     rng = np.random.default_rng(5)

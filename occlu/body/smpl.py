@@ -79,6 +79,8 @@ def joint_names_for(num_joints: int) -> list[str]:
 class _ChumpyStub:
     """Stands in for any pickled chumpy object; keeps the pickled state, yields the array it wraps."""
 
+    _state: dict = {}
+
     def __init__(self, *args, **kwargs):
         self._state = {}
 
@@ -98,6 +100,9 @@ class _ChumpyStub:
 
 class _SparseStub:
     """Stands in for a pickled scipy.sparse matrix (any scipy version); densified on demand."""
+
+    _state: dict = {}
+    _kind = "csc"
 
     def __init__(self, *args, **kwargs):
         self._state = {}
@@ -119,8 +124,6 @@ class _SparseStub:
         else:
             raise ValueError("unsupported sparse matrix layout in pickle")
         return np.asarray(m.toarray())
-
-    _kind = "csc"
 
 
 class _ModelUnpickler(pickle.Unpickler):
@@ -306,8 +309,8 @@ def load_smpl_body(model_path: str | os.PathLike, betas=None, gender: str = "neu
     kind = {24: "smpl", 52: "smplh", 55: "smplx"}.get(n_j, "smpl-like")
     return Body(name=f"{kind}-{gender}", skeleton=skeleton, rest_vertices=v.astype(np.float32),
                 faces=model["f"].astype(np.int32), skin_indices=idx, skin_weights=w,
-                shape={"betas": b.tolist(), "gender": gender, "model": kind, "lift_z": float(lift[2])}, source=f"smpl:{path}",
-                posedirs=posedirs)
+                shape={"betas": b.tolist(), "gender": gender, "model": kind, "lift_z": float(lift[2])},
+                source=f"smpl:{path}", posedirs=posedirs)
 
 
 # -------------------------------------------------------------------------------------------- pose blend shapes
