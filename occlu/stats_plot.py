@@ -71,6 +71,8 @@ def plot_stats(stats: dict, out_path: str | os.PathLike, title: str | None = Non
     o = stats["occluded_ratio"]
     redges = np.asarray(o["bin_edges"]) * 100.0
     ax.stairs(np.asarray(o["probabilities"]) * 100.0, redges, fill=True, color="#59a14f", alpha=0.7)
+    nz = np.nonzero(np.asarray(o["counts"]))[0]
+    ax.set_xlim(0, max(25.0, float(redges[nz[-1] + 1]) * 1.25) if len(nz) else 100.0)
     ax.set_xlabel("occluded markers in the frame (%)")
     ax.set_ylabel("frames (%)")
     ax.set_title(f"Per-frame occluded ratio ({100 * o['fraction_without_occlusion']:.0f} % of frames complete)")
