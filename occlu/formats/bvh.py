@@ -26,6 +26,7 @@ from __future__ import annotations
 import io
 import os
 import re
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -126,6 +127,9 @@ def _parse_hierarchy(lines: list[str], path: str) -> list[_Joint]:
             joints.append(_Joint(name, parent, np.zeros(3)))
             me = len(joints) - 1
         while True:
+            if tk.peek() is None:
+                raise InputError(path, f"line {tk.last_line}",
+                                 f"unbalanced braces: the HIERARCHY ends before the block of {name!r} is closed")
             tok, n = tk.next("'}'")
             key = tok.upper()
             if key == "}":
@@ -452,8 +456,10 @@ def write_bvh(path: str | os.PathLike, motion: Motion, channel_order: str = "ZXY
                 cols.append(motion.local_translations[:, j] @ a.T * inv)
         c += rot_names
         chans[j] = c
-        cols.append(Rotation.from_matrix(rot_f[:, j].reshape(-1, 3, 3)).as_euler(order, degrees=True)
-                    if t else np.zeros((0, 3)))
+        with warnings.catch_warnings():  # at gimbal lock any split of the angles gives the same matrix
+            warnings.filterwarnings("ignore", message="Gimbal lock detected")
+            cols.append(Rotation.from_matrix(rot_f[:, j].reshape(-1, 3, 3)).as_euler(order, degrees=True)
+                        if t else np.zeros((0, 3)))
     values = np.concatenate(cols, axis=1) if cols else np.zeros((t, 0))
     ends = {j: v @ a.T * inv for j, v in sk.end_sites.items()}
 
