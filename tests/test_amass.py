@@ -189,3 +189,21 @@ def test_pose_body_from_skinning_agrees(tmp_path, smpl_model):
     if not np.allclose(verts, lbs_reference(body, motion), atol=2e-5):
         np.testing.assert_allclose(verts, lbs_reference(plain, motion), atol=2e-5)
         pytest.skip("occlu.body.skinning.pose_body does not apply Body.posedirs (pose blend shapes) yet")
+
+
+def test_pose_smpl_body_applies_blend_shapes(tmp_path, smpl_model):
+    """pose_smpl_body (pose blend shapes + the numba LBS) equals the textbook SMPL formula."""
+    pytest.importorskip("occlu.body.skinning")
+    from occlu.body.smpl import pose_smpl_body
+
+    rng = np.random.default_rng(7)
+    poses = random_poses(rng, 5, 24)
+    trans = rng.normal(size=(5, 3))
+    betas = rng.normal(size=10)
+    model_path = write_npz(tmp_path / "model.npz", smpl_model)
+    motion = load_amass(write_amass(tmp_path / "t.npz", poses, trans, betas), model=model_path)
+    body = load_smpl_body(model_path, betas=betas)
+    verts, g = pose_smpl_body(body, motion)
+    want_v, want_j, _ = smpl_reference(smpl_model, betas, poses, trans)
+    np.testing.assert_allclose(verts, want_v, atol=2e-5)
+    np.testing.assert_allclose(g[..., :3, 3], want_j, atol=1e-9)

@@ -44,7 +44,7 @@ from occlu.body.model import Body
 from occlu.errors import InputError
 from occlu.skeleton import Skeleton
 
-__all__ = ["load_smpl_body", "load_smpl_model", "pose_offsets", "pose_feature", "joint_names_for",
+__all__ = ["load_smpl_body", "load_smpl_model", "pose_offsets", "pose_smpl_body", "pose_feature", "joint_names_for",
            "SMPL_JOINT_NAMES", "SMPLH_JOINT_NAMES", "SMPLX_JOINT_NAMES", "Y_UP_TO_Z_UP", "MAX_INFLUENCES"]
 
 #: SMPL model space (Y-up, facing +Z) -> ours (Z-up, facing -Y): +90 degrees about X.
@@ -330,3 +330,25 @@ def pose_offsets(body: Body, local_rotations: np.ndarray) -> np.ndarray | None:
     feat = pose_feature(np.asarray(local_rotations, dtype=np.float32))
     off = feat @ body.posedirs.T
     return off.reshape(feat.shape[0], body.num_vertices, 3).astype(np.float32)
+
+
+def pose_smpl_body(body: Body, motion) -> tuple[np.ndarray, np.ndarray]:
+    """Pose a body *with* its pose blend shapes: ``(vertices (T,V,3) float32, global transforms (T,J,4,4))``.
+
+    Adds :func:`pose_offsets` to the rest vertices frame by frame, then runs the package's numba linear blend
+    skinning (:mod:`occlu.body.skinning`). Bodies without ``posedirs`` go straight to ``skinning.pose_body``.
+    """
+    from occlu.body import skinning  # lazy: numba compile only when posing
+
+    if body.posedirs is None:
+        return skinning.pose_body(body, motion)
+    if list(motion.skeleton.names) != list(body.skeleton.names):
+        raise ValueError(f"motion {motion.name!r} is not on the skeleton of body {body.name!r}")
+    g = motion.global_transforms()
+    mats = skinning.skinning_matrices(g, body.skeleton.rest_global())
+    offsets = pose_offsets(body, motion.rotations)
+    out = np.empty((motion.num_frames, body.num_vertices, 3), dtype=np.float32)
+    for t in range(motion.num_frames):
+        skinning.lbs(body.rest_vertices + offsets[t], body.skin_indices, body.skin_weights, mats[t:t + 1],
+                     out=out[t:t + 1])
+    return out, g
