@@ -1,0 +1,129 @@
+"""`mocap-solve`: train, evaluate (and later run) the OpenMoCap solver. Thin front end over ``solver``.
+
+The group routes a first argument that is not a subcommand name to the default command ``solve`` once it is
+registered (``mocap-solve in.c3d out.bvh`` == ``mocap-solve solve in.c3d out.bvh``). Subcommands import torch
+lazily so ``mocap-solve --help`` stays fast.
+"""
+from __future__ import annotations
+
+import importlib
+import json
+import os
+import sys
+
+import click
+
+from cli.common import quiet_option, user_errors
+
+# subcommand name -> "module:attribute" of a click.Command; a later issue adds "solve"
+COMMANDS = {
+    "train": "cli.solve_cli:train_cmd",
+    "eval": "cli.solve_cli:eval_cmd",
+}
+DEFAULT_COMMAND = "solve"
+
+
+class DefaultGroup(click.Group):
+    """A lazy group; an unknown first argument (not an option) goes to ``DEFAULT_COMMAND`` when it exists."""
+
+    def list_commands(self, ctx):
+        return sorted(COMMANDS)
+
+    def get_command(self, ctx, name):
+        target = COMMANDS.get(name)
+        if target is None:
+            return None
+        module, attr = target.split(":")
+        return getattr(importlib.import_module(module), attr)
+
+    def resolve_command(self, ctx, args):
+        if args and not args[0].startswith("-") and args[0] not in COMMANDS and DEFAULT_COMMAND in COMMANDS:
+            args = [DEFAULT_COMMAND, *args]
+        return super().resolve_command(ctx, args)
+
+
+@click.group(cls=DefaultGroup)
+@click.version_option(package_name="cmu-occlu")
+def main():
+    """The OpenMoCap solver: gappy marker data in, skeleton motion out."""
+
+
+@click.command("train")
+@click.argument("data", type=click.Path(dir_okay=False))
+@click.option("--out", "-o", required=True, type=click.Path(dir_okay=False), help="Checkpoint to write (.pt).")
+@click.option("--val", type=click.Path(dir_okay=False), help="Validation HDF5 (default: hold out whole sequences).")
+@click.option("--val-fraction", default=0.1, show_default=True, help="Share of frames held out (by sequence).")
+@click.option("--epochs", default=20, show_default=True)
+@click.option("--batch-size", default=256, show_default=True)
+@click.option("--lr", default=1e-3, show_default=True, help="Peak learning rate (AdamW, warmup + cosine).")
+@click.option("--weight-decay", default=0.01, show_default=True)
+@click.option("--seed", default=0, show_default=True)
+@click.option("--workers", default=1, show_default=True, help="DataLoader worker processes reading the HDF5.")
+@click.option("--device", default=None, help="cpu, cuda, cuda:1 ... (default: CUDA when available).")
+@click.option("--resume", is_flag=True, help="Continue from the checkpoint at --out.")
+@click.option("--d-model", default=64, show_default=True)
+@click.option("--heads", default=2, show_default=True)
+@click.option("--pos-layers", default=4, show_default=True)
+@click.option("--rot-layers", default=2, show_default=True)
+@click.option("--no-chain", is_flag=True, help="Ablation: no marker-joint chain.")
+@click.option("--no-decouple", is_flag=True, help="Ablation: one network, alignment from raw reference markers.")
+@click.option("--no-augment", is_flag=True, help="No rotation/occlusion/shift augmentation.")
+@click.option("--max-steps", type=int, default=None, help="Stop after this many optimiser steps.")
+@quiet_option
+@user_errors
+def train_cmd(data, out, val, val_fraction, epochs, batch_size, lr, weight_decay, seed, workers, device, resume,
+              d_model, heads, pos_layers, rot_layers, no_chain, no_decouple, no_augment, max_steps, quiet):
+    """Train the solver on DATA (HDF5, design.md §8) and write a checkpoint."""
+    from solver.model import SolverConfig
+    from solver.train import TrainConfig, train
+
+    _exists(data)
+    if val:
+        _exists(val)
+    mcfg = SolverConfig(d_model=d_model, heads=heads, pos_layers=pos_layers, rot_layers=rot_layers,
+                        chain=not no_chain, decouple=not no_decouple)
+    cfg = TrainConfig(data=data, out=out, val=val, val_fraction=val_fraction, epochs=epochs, batch_size=batch_size,
+                      lr=lr, weight_decay=weight_decay, seed=seed, workers=workers, device=device, resume=resume,
+                      augment=not no_augment, max_steps=max_steps, model=mcfg)
+    res = train(cfg, progress=not quiet)
+    v = res["validation"]
+    tail = f", val JPE {v['jpe_cm']:.3f} cm, JOE {v['joe_deg']:.2f} deg" if v else ""
+    click.echo(f"wrote {out}: {res['epochs']} epochs, {res['steps']} steps, {res['seconds']:.0f} s on "
+               f"{res['device']}{tail}")
+
+
+@click.command("eval")
+@click.argument("data", type=click.Path(dir_okay=False))
+@click.option("--model", "-m", "model_path", required=True, type=click.Path(dir_okay=False), help="Checkpoint (.pt).")
+@click.option("--json", "json_path", type=click.Path(dir_okay=False), help="Also write the metrics as JSON here.")
+@click.option("--batch-size", default=2048, show_default=True)
+@click.option("--device", default=None, help="cpu, cuda ... (default: CUDA when available).")
+@quiet_option
+@user_errors
+def eval_cmd(data, model_path, json_path, batch_size, device, quiet):
+    """Evaluate a checkpoint on DATA: JPE, JOE, occluded/shifted marker errors, by occlusion severity."""
+    from solver.checkpoint import load_checkpoint
+    from solver.evaluate import check_compatible, evaluate, format_table
+    from solver.infer import pick_device
+
+    _exists(data)
+    dev = pick_device(device)
+    model, ck = load_checkpoint(model_path, dev)
+    check_compatible(ck, data)
+    result = evaluate(model, data, batch_size=batch_size, device=dev, progress=not quiet)
+    result["model"] = os.path.abspath(model_path)
+    click.echo(format_table(result))
+    if json_path:
+        tmp = json_path + ".tmp"
+        with open(tmp, "w") as fh:
+            json.dump(result, fh, indent=2)
+        os.replace(tmp, json_path)
+
+
+def _exists(path):
+    if not os.path.exists(path):
+        raise FileNotFoundError(2, "No such file or directory", path)
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

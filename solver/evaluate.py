@@ -1,0 +1,130 @@
+"""Evaluation on an HDF5 file: JPE (cm), JOE (degrees), occluded- and shifted-marker errors, overall and by
+occlusion severity (paper Fig. 7: the sequences where more than half of the frames have more than 5/10/15/20 % of
+their markers occluded in the input).
+
+Errors are means over frames of per-frame means (JPE: over joints; JOE: geodesic angle over joints; marker errors:
+over that frame's occluded / shifted / clean visible markers, frames without any such marker not counted).
+"""
+from __future__ import annotations
+
+import math
+
+import h5py
+import numpy as np
+from tqdm import tqdm
+
+from occlu.errors import InputError
+
+from .data import read_frames, read_info
+from .infer import solve
+from .model import OpenMoCapSolver
+from .rotations import geodesic_angle
+
+SEVERITY_THRESHOLDS = (5, 10, 15, 20)  # percent of markers occluded in a frame
+METRICS = ("jpe_cm", "joe_deg", "occluded_marker_error_cm", "shifted_marker_error_cm", "visible_marker_error_cm")
+
+
+def _frame_metrics(pred_j, pred_r, pred_m, fr) -> dict[str, np.ndarray]:
+    """Per-frame values (NaN where a frame has no marker of that kind)."""
+    jpe = 100.0 * np.linalg.norm(pred_j - fr["joints"], axis=-1).mean(-1)
+    joe = np.degrees(geodesic_angle(pred_r, fr["joint_rotations"])).mean(-1)
+    em = 100.0 * np.linalg.norm(pred_m - fr["markers"], axis=-1)
+    vis, sh = fr["visible"], fr["shifted"] & fr["visible"]
+
+    def masked(mask):
+        n = mask.sum(-1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(n > 0, (em * mask).sum(-1) / n, np.nan)
+
+    return {"jpe_cm": jpe, "joe_deg": joe, "occluded_marker_error_cm": masked(~vis),
+            "shifted_marker_error_cm": masked(sh), "visible_marker_error_cm": masked(vis & ~sh),
+            "occluded_fraction": (~vis).mean(-1)}
+
+
+def _summary(per_frame: dict[str, np.ndarray]) -> dict:
+    out = {"frames": int(len(per_frame["jpe_cm"]))}
+    for k in METRICS:
+        v = per_frame[k]
+        v = v[np.isfinite(v)]
+        out[k] = float(v.mean()) if len(v) else None
+    return out
+
+
+def evaluate(model: OpenMoCapSolver, path, batch_size: int = 2048, device=None, progress: bool = True,
+             sequences: list[int] | None = None) -> dict:
+    """Run ``model`` over the sequences of ``path`` (all by default) and return the metrics dict (JSON-ready):
+    ``frames``, ``sequences``, the METRICS, ``by_severity`` {"over_5pct": {... "sequences": n}, ...} and
+    ``per_sequence``."""
+    info = read_info(path)
+    ids = list(range(info.n_sequences)) if sequences is None else list(sequences)
+    per_seq: list[dict] = []
+    frames_all: dict[str, list] = {}
+    with h5py.File(str(path), "r") as f:
+        for i in tqdm(ids, disable=not progress, desc="eval", unit="seq"):
+            a, b = info.ranges([i])[0]
+            if b <= a:
+                continue
+            fr = read_frames(f, a, b)
+            pj, pr, pm = solve(model, fr["observed"], fr["visible"], batch_size=batch_size, device=device)
+            m = _frame_metrics(pj, pr, pm, fr)
+            for k, v in m.items():
+                frames_all.setdefault(k, []).append(v)
+            s = _summary(m)
+            s["name"] = str(info.sequences["name"][i])
+            s["occluded_fraction"] = float(m["occluded_fraction"].mean())
+            s["severity"] = {f"over_{t}pct": bool((m["occluded_fraction"] > t / 100.0).mean() > 0.5)
+                             for t in SEVERITY_THRESHOLDS}
+            s["_frames"] = m
+            per_seq.append(s)
+    if not per_seq:
+        return {"frames": 0, "sequences": 0, **{k: None for k in METRICS}, "by_severity": {}, "per_sequence": []}
+    allm = {k: np.concatenate(v) for k, v in frames_all.items()}
+    result = {"file": str(path), "sequences": len(per_seq), **_summary(allm),
+              "occluded_fraction": float(allm["occluded_fraction"].mean())}
+    by = {}
+    for t in SEVERITY_THRESHOLDS:
+        key = f"over_{t}pct"
+        chosen = [s for s in per_seq if s["severity"][key]]
+        if chosen:
+            mm = {k: np.concatenate([s["_frames"][k] for s in chosen]) for k in METRICS}
+            by[key] = {"sequences": len(chosen), **_summary(mm)}
+        else:
+            by[key] = {"sequences": 0, "frames": 0, **{k: None for k in METRICS}}
+    result["by_severity"] = by
+    result["per_sequence"] = [{k: v for k, v in s.items() if k != "_frames"} for s in per_seq]
+    return result
+
+
+def format_table(result: dict) -> str:
+    """A plain-text table: one row overall and one per severity bin."""
+    cols = [("frames", "frames", "{:d}"), ("seqs", "sequences", "{:d}"), ("JPE cm", "jpe_cm", "{:.3f}"),
+            ("JOE deg", "joe_deg", "{:.2f}"), ("occl. cm", "occluded_marker_error_cm", "{:.3f}"),
+            ("shift cm", "shifted_marker_error_cm", "{:.3f}"), ("vis. cm", "visible_marker_error_cm", "{:.3f}")]
+    rows = [("all", result)] + [(f">{k.split('_')[1][:-3]}% occl.", v) for k, v in result.get("by_severity", {}).items()]
+    head = ["subset"] + [c[0] for c in cols]
+    lines = []
+    body = []
+    for name, r in rows:
+        cells = [name]
+        for _, key, fmt in cols:
+            v = r.get(key)
+            cells.append("-" if v is None or (isinstance(v, float) and math.isnan(v)) else fmt.format(v))
+        body.append(cells)
+    widths = [max(len(x[i]) for x in [head] + body) for i in range(len(head))]
+    lines.append("  ".join(h.rjust(w) for h, w in zip(head, widths)))
+    lines.append("  ".join("-" * w for w in widths))
+    for cells in body:
+        lines.append("  ".join(c.rjust(w) for c, w in zip(cells, widths)))
+    return "\n".join(lines)
+
+
+def check_compatible(model_ck: dict, path) -> None:
+    """Raise InputError when the file's marker/joint names differ from the checkpoint's."""
+    info = read_info(path)
+    if list(model_ck["marker_names"]) != info.marker_names:
+        raise InputError(path, "marker_names", "differ from the model's marker set")
+    if list(model_ck["joint_names"]) != info.joint_names:
+        raise InputError(path, "joint_names", "differ from the model's skeleton")
+
+
+__all__ = ["evaluate", "format_table", "check_compatible", "SEVERITY_THRESHOLDS"]
