@@ -80,17 +80,30 @@ for _region, _names in {
     for _n in _names:
         _REGION_TABLE[_n] = _region
 
-# Fallback for names outside the known sets (other labs' conventions), tried in order on the upper-cased name.
-_REGION_PATTERNS: tuple[tuple[str, re.Pattern], ...] = tuple(
+# Fallback for names outside the known sets (other labs' conventions): first whole words found anywhere in the
+# upper-cased name, then short codes at the start of the name without its side prefix.
+_REGION_WORDS: tuple[tuple[str, re.Pattern], ...] = tuple(
     (region, re.compile(pattern))
     for region, pattern in (
-        ("head", r"HEAD|HD$|TEMPLE|GLAB"),
-        ("hands", r"HAND|FIN|WR|MCP|MC\d|THUMB|INDEX|PINK"),
-        ("feet", r"TOE|HEE|HEL|ANK|FOOT|MT\d|MET|CAL|CUN|MAL|FT\d|ANKLE|POSTERIORFOOT|ANTERIORFOOT"),
-        ("arms", r"ELB|UPA|ARM|FRM|FRA|HUM|RADIUS|ULNA|UA\d"),
-        ("legs", r"KNE|KNEE|THI|TIB|SHN|SHANK|FEM|TH\d|SH\d|SK\d|KAX|KD\d|THIGH|TIBIA"),
-        ("waist", r"ASI|PSI|SAC|HIP|WT$|PELV|ILIAC|TROCH|WAND"),
-        ("torso", r"C7|T10|T8|CLAV|STRN|STERN|SHO|SHL|BAK|BAC|BACK|SPINE|CHEST|XIPH|IJ$|PX$|SCAP|ACR"),
+        ("hands", r"HAND|FINGER|THUMB|WRIST|KNUCKLE"),
+        ("feet", r"FOOT|HEEL|ANKLE|TOE|CALC|MALL|METATARS"),
+        ("legs", r"KNEE|THIGH|TIBIA|TIB|FEMUR|FEM|SHANK|FIBUL"),
+        ("arms", r"ELBOW|FOREARM|UPPERARM|HUMER|RADIUS|ULNA"),
+        ("waist", r"PELV|ASIS|PSIS|SACR|ILIAC|TROCH|HIP"),
+        ("torso", r"SHOULDER|STERN|CLAVIC|SPINE|CHEST|SCAPUL|ACROM"),
+        ("head", r"HEAD|TEMPLE|GLAB"),
+    )
+)
+_REGION_CODES: tuple[tuple[str, re.Pattern], ...] = tuple(
+    (region, re.compile(pattern))
+    for region, pattern in (
+        ("head", r"(F|B)?HD$"),
+        ("hands", r"(FIN|WR|MCP|MC\d|HAN)"),
+        ("feet", r"(TOE|HEE|HEL|ANK|MT\d|MET|CAL|CUN|MAL|FT\d)"),
+        ("arms", r"(ELB|UPA|FRM|FRA|HUM|UA\d)"),
+        ("legs", r"(KNE|THI|TIB|SHN|SHA|TH\d|SH\d|SK\d|KAX|KD\d)"),
+        ("waist", r"(ASI|PSI|SAC|VSAC|HIP|[FBM]WT$|PEL)"),
+        ("torso", r"(C7|T10|T8|CLAV|STRN|STER|XIPH|SHO|SHL|BAK|BAC|IJ$|PX$)"),
     )
 )
 
@@ -131,9 +144,12 @@ def body_region(name: str) -> str:
         return _REGION_TABLE[key]
     # strip a side prefix ('L', 'R', 'LEFT', 'RIGHT') for the pattern search
     bare = re.sub(r"^(LEFT|RIGHT|L|R)(?=[A-Z0-9])", "", key)
-    for candidate in (key, bare):
-        for region, pattern in _REGION_PATTERNS:
-            if pattern.search(candidate):
+    for region, pattern in _REGION_WORDS:
+        if pattern.search(key):
+            return region
+    for candidate in (bare, key):
+        for region, pattern in _REGION_CODES:
+            if pattern.match(candidate):
                 return region
     return OTHER_REGION
 
