@@ -237,25 +237,45 @@ def test_openmocap_npz(tmp_path):
         load_capture(tmp_path / "nom1.npz")
 
 
-def test_hdf5_sequences(tmp_path):
-    names = ["LFHD", "RFHD", "LTOE"]
-    F = 30
-    vis = np.ones((F, 3), bool)
-    vis[3:5, 0] = False
+def _write_tiny_h5(path, names, vis, seqs):
+    """Sequences in our dataset schema, with the dataset writer when present, else plain h5py."""
+    F, M = vis.shape
     obs = np.where(vis[..., None], 1.0, np.nan).astype("f4") * np.ones(3, "f4")
+    try:
+        from occlu.formats.hdf5 import DatasetHeader, SequenceRecord, write_dataset
+    except ImportError:
+        with h5py.File(path, "w") as f:
+            f["observed"], f["visible"] = obs, vis
+            f.attrs["marker_names"] = names
+            g = f.create_group("sequences")
+            g["start"] = np.array([s for s, _, _, _ in seqs], "i8")
+            g["length"] = np.array([n for _, n, _, _ in seqs], "i8")
+            g["name"] = np.array([nm for _, _, nm, _ in seqs], dtype=h5py.string_dtype())
+            g["fps"] = np.array([fps for _, _, _, fps in seqs])
+        return
+    header = DatasetHeader(marker_names=names, joint_names=["Hips"], joint_parents=[-1])
+    recs = [SequenceRecord(name=nm, markers=np.nan_to_num(obs[s:s + n]), observed=obs[s:s + n],
+                           visible=vis[s:s + n], camera_count=vis[s:s + n].astype("u1") * 2,
+                           shifted=np.zeros((n, M), bool), joints=np.zeros((n, 1, 3)),
+                           joint_rotations=np.tile(np.eye(3), (n, 1, 1, 1)), fps=fps)
+            for s, n, nm, fps in seqs]
+    write_dataset(path, header, recs)
+
+
+@pytest.mark.parametrize("with_reader", [True, False])
+def test_hdf5_sequences(tmp_path, monkeypatch, with_reader):
+    if not with_reader:   # the schema fallback used when occlu.formats.hdf5 is not importable
+        import sys
+        monkeypatch.setitem(sys.modules, "occlu.formats.hdf5", None)
+    names = ["LFHD", "RFHD", "LTOE"]
+    vis = np.ones((30, 3), bool)
+    vis[3:5, 0] = False
     path = tmp_path / "d.h5"
-    with h5py.File(path, "w") as f:
-        f["observed"] = obs
-        f["visible"] = vis
-        f.attrs["marker_names"] = names
-        g = f.create_group("sequences")
-        g["start"] = np.array([0, 10], "i8")
-        g["length"] = np.array([10, 20], "i8")
-        g["name"] = np.array(["a", "b"], dtype=h5py.string_dtype())
-        g["fps"] = np.array([120.0, 60.0])
+    _write_tiny_h5(path, names, vis, [(0, 10, "a", 120.0), (10, 20, "b", 60.0)])
     caps = load_captures(path)
     assert [c.name for c in caps] == ["a", "b"] and [c.n_frames for c in caps] == [10, 20]
-    assert caps[1].fps == 60.0 and not caps[0].visible[3:5, 0].any()
+    assert caps[1].fps == 60.0 and not caps[0].visible[3:5, 0].any() and np.isnan(caps[0].positions[3:5, 0]).all()
+    assert caps[0].visible.sum() == 28
     assert load_capture(path, sequence="b").n_frames == 20
     with pytest.raises(InputError, match="2 sequences"):
         load_capture(path)

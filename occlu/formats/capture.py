@@ -234,18 +234,29 @@ def read_openmocap_npz(path: str | os.PathLike, fps: float | None = None, up_axi
 
 
 def _load_hdf5(path: Path) -> list[Capture]:
-    """Our HDF5 dataset (design.md section 8): one Capture per sequence from ``observed`` / ``visible``.
+    """Our HDF5 dataset (design.md section 8): one Capture per sequence, from ``observed`` / ``visible``.
 
-    Uses the colleague's reader ``occlu.formats.hdf5.read_captures`` when it exists; otherwise reads the schema
-    directly with h5py.
+    Uses the dataset reader :func:`occlu.formats.hdf5.open_dataset` (imported lazily) when it is there, otherwise
+    reads the schema's few datasets directly with h5py.
     """
     try:
-        from occlu.formats import hdf5 as _hdf5  # written by a colleague; optional here
+        from occlu.formats.hdf5 import open_dataset
     except ImportError:
-        _hdf5 = None
-    if _hdf5 is not None and hasattr(_hdf5, "read_captures"):
-        return list(_hdf5.read_captures(path))
-    return _read_hdf5_schema(path)
+        return _read_hdf5_schema(path)
+    from occlu.marker_names import normalise_labels
+
+    caps = []
+    with open_dataset(path) as ds:
+        names = list(ds.marker_names)
+        canonical = normalise_labels(names)
+        for seq in ds:
+            vis = np.asarray(seq.read_field("visible"), dtype=bool)
+            pos = np.asarray(seq.read_field("observed"), dtype=np.float64)
+            pos[~vis] = np.nan
+            caps.append(Capture(marker_names=canonical, positions=pos, visible=vis, fps=float(seq.fps),
+                                source=str(path), labels=names, units="m", up_axis=ds.up_axis or "Z",
+                                name=seq.name))
+    return caps
 
 
 def _read_hdf5_schema(path: Path) -> list[Capture]:
