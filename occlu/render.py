@@ -93,3 +93,105 @@ def render_bodies(bodies: list, path=None, view: str = "front", spacing: float =
     if path is not None:
         fig.savefig(path, dpi=dpi)
     return fig
+
+
+# ------------------------------------------------------------------------------------- cameras and markers
+
+def frustum_corners(camera, depth: float) -> np.ndarray:
+    """World positions (4, 3) of the image corners at ``depth`` metres along the camera's z axis."""
+    w, h = camera.width, camera.height
+    px = np.array([[0, 0], [w, 0], [w, h], [0, h]], dtype=np.float64)
+    xc = np.stack([(px[:, 0] - camera.cx) / camera.fx, (px[:, 1] - camera.cy) / camera.fy, np.ones(4)], axis=1)
+    return (xc * depth) @ camera.R + camera.position  # R^T x_cam + C
+
+
+def draw_rig(ax, rig, view: str = "top", frustum_depth: float = 1.0, color="tab:blue", labels: bool = True,
+             obstacle_color=(0.55, 0.55, 0.6)):
+    """Cameras of ``rig`` as points with their frusta (lines to the image corners at ``frustum_depth``) and the
+    rig's obstacles as flat-shaded meshes, in an orthographic ``view``."""
+    for ob in rig.obstacles:
+        draw_body(ax, ob.vertices, ob.faces, view=view, color=obstacle_color)
+    for cam in rig.cameras:
+        c2, _ = project(cam.position, view)
+        corners, _ = project(frustum_corners(cam, frustum_depth), view)
+        for k in range(4):
+            ax.plot([c2[0], corners[k, 0]], [c2[1], corners[k, 1]], color=color, lw=0.6, alpha=0.7)
+        loop = np.vstack([corners, corners[:1]])
+        ax.plot(loop[:, 0], loop[:, 1], color=color, lw=0.6, alpha=0.7)
+        ax.plot(*c2, "s", color=color, ms=4)
+        if labels:
+            ax.annotate(cam.name, c2, fontsize=6, xytext=(3, 3), textcoords="offset points", color=color)
+
+
+def camera_count_colors(counts: np.ndarray, min_cameras: int = 2, max_count: int | None = None) -> np.ndarray:
+    """RGBA per marker: red = seen by no camera, orange = too few to triangulate, green shades = reconstructable
+    (darker with more cameras)."""
+    counts = np.asarray(counts)
+    top = max(int(max_count if max_count is not None else counts.max(initial=min_cameras)), min_cameras + 1)
+    out = np.empty(counts.shape + (4,))
+    out[:] = (0.85, 0.1, 0.1, 1.0)
+    few = (counts > 0) & (counts < min_cameras)
+    out[few] = (1.0, 0.6, 0.0, 1.0)
+    ok = counts >= min_cameras
+    s = (counts[ok] - min_cameras) / max(top - min_cameras, 1)
+    out[ok] = np.stack([0.55 - 0.45 * s, 0.85 - 0.35 * s, 0.45 - 0.35 * s, np.ones_like(s)], axis=-1)
+    return out
+
+
+def draw_markers(ax, markers: np.ndarray, counts: np.ndarray, view: str = "front", min_cameras: int = 2,
+                 size: float = 16, numbers: bool = False, max_count: int | None = None):
+    """Markers (M, 3) coloured by camera count (see :func:`camera_count_colors`), drawn above everything."""
+    xy, _ = project(markers, view)
+    ok = np.all(np.isfinite(xy), axis=1)
+    cols = camera_count_colors(counts, min_cameras, max_count)
+    ax.scatter(xy[ok, 0], xy[ok, 1], c=cols[ok], s=size, edgecolors="k", linewidths=0.4, zorder=5)
+    if numbers:
+        for p, n in zip(xy[ok], np.asarray(counts)[ok]):
+            ax.annotate(str(int(n)), p, fontsize=5, ha="center", va="center", zorder=6)
+
+
+def render_visibility_frame(vertices: np.ndarray, faces: np.ndarray, rig, markers: np.ndarray, counts: np.ndarray,
+                            path=None, title: str = "", dpi: int = 120):
+    """One frame: the rig seen from above (body, frusta, markers) beside a front and a back view of the body with
+    its markers coloured by camera count. Saves a PNG when ``path`` is given; returns the Figure."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
+
+    fig, axes = plt.subplots(1, 3, figsize=(13, 5), gridspec_kw=dict(width_ratios=[1.3, 1, 1]))
+    ax = axes[0]
+    draw_rig(ax, rig, "top", frustum_depth=1.2)
+    draw_body(ax, vertices, faces, "top")
+    draw_markers(ax, markers, counts, "top", rig.min_cameras, size=8, max_count=rig.num_cameras)
+    pos = np.stack([c.position for c in rig.cameras])
+    r = np.abs(pos[:, :2]).max() + 0.6
+    ax.set_xlim(-r, r)
+    ax.set_ylim(-r, r)
+    ax.set_title("rig from above", fontsize=9)
+    for ax, view, light in zip(axes[1:], ("front", "back"), ((0.35, -1.0, 0.6), (-0.35, 1.0, 0.6))):
+        draw_body(ax, vertices, faces, view, light=light)
+        _, depth = project(markers, view)
+        _, vdepth = project(vertices, view)
+        near = depth >= np.median(vdepth)  # the markers on the viewer's side of the body
+        draw_markers(ax, markers[near], np.asarray(counts)[near], view, rig.min_cameras, size=22, numbers=True,
+                     max_count=rig.num_cameras)
+        xy, _ = project(vertices, view)
+        lo, hi = xy.min(0) - 0.15, xy.max(0) + 0.15
+        ax.set_xlim(lo[0], hi[0])
+        ax.set_ylim(lo[1], hi[1])
+        ax.set_title(f"{view}: near-side markers (number = cameras seeing it)", fontsize=9)
+    for ax in axes:
+        ax.set_aspect("equal")
+        ax.axis("off")
+    handles = [Line2D([], [], marker="o", ls="", mfc=c, mec="k", label=t) for c, t in (
+        ((0.85, 0.1, 0.1), "no camera"), ((1.0, 0.6, 0.0), f"< {rig.min_cameras} cameras (lost)"),
+        ((0.55, 0.85, 0.45), f"{rig.min_cameras} cameras"), ((0.1, 0.5, 0.1), f"{rig.num_cameras} cameras"))]
+    fig.legend(handles=handles, loc="lower center", ncol=4, fontsize=8, frameon=False)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout(rect=(0, 0.05, 1, 1))
+    if path is not None:
+        fig.savefig(path, dpi=dpi)
+    return fig
