@@ -27,9 +27,8 @@ REFERENCES = {
     "squat": ("c3d/nimblephysics/squat.c3d", "c3d/PROVENANCE.md",
               "production-53 full-body squats (nimblephysics data/c3d/squat.c3d), Vicon, 120 Hz"),
     "rolling": ("c3d/mocaprecovery/03_rolling.c3d", "c3d/PROVENANCE.md",
-                "Qualisys 68-marker capture of rolling on the floor (numediart, Univ. of Mons), 175 Hz"),
-    "pyomeca-upper": ("c3d/pyomeca/markers_analogs.c3d", "c3d/PROVENANCE.md",
-                      "Vicon Nexus upper-body/shoulder set with a hand-held box, 100 Hz"),
+                "Qualisys 68-marker capture of rolling on the floor (numediart, Univ. of Mons), 175 Hz; lab-specific "
+                "labels, so most markers fall in region 'other' (use it for gap durations)"),
 }
 
 
