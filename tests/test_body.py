@@ -220,3 +220,17 @@ def test_render_bodies_png(tmp_path):
     assert path.stat().st_size > 1000
     ax = fig.axes[0]
     assert len(ax.collections) == 2 and ax.get_ylim()[0] < 0.0 < ax.get_ylim()[1]
+
+
+@pytest.mark.skipif(not __import__("os").environ.get("OCCLU_ANNY_TESTS"),
+                    reason="live anny test: set OCCLU_ANNY_TESTS=1 (needs anny; first build ~1 min, ~2 GB RAM)")
+def test_live_anny_body_reproduces_bank_body():
+    pytest.importorskip("anny")
+    from occlu.body.anny_live import live_body
+
+    info = bank.body_info()[0]
+    live = live_body(info["phenotype"], name="live")
+    ref = bank.load_body(0)
+    assert live.skeleton.names == ref.skeleton.names
+    np.testing.assert_allclose(live.rest_vertices, ref.rest_vertices, atol=1e-6)
+    np.testing.assert_allclose(live.skeleton.rest_global(), ref.skeleton.rest_global(), atol=1e-9)
