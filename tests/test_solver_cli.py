@@ -1,0 +1,75 @@
+import json
+
+import pytest
+import torch
+from click.testing import CliRunner
+
+import solver_synth
+from cli import solve_cli
+from solver.checkpoint import read_checkpoint
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def test_train_eval_resume_end_to_end(tmp_path):
+    data = tmp_path / "train.h5"
+    solver_synth.write_h5(data, n_seq=6, frames=60, seed=0, all_ref_occluded_every=7)
+    out = tmp_path / "model.pt"
+    r = CliRunner()
+    common = ["--d-model", "32", "--pos-layers", "2", "--rot-layers", "1", "--batch-size", "64", "--workers", "0",
+              "--quiet"]
+    res = r.invoke(solve_cli.main, ["train", str(data), "--out", str(out), "--epochs", "2", *common])
+    assert res.exit_code == 0, res.output
+    ck = read_checkpoint(out)
+    assert ck["epoch"] == 1 and ck["training"]["data"]["train_frames"] < 360  # whole sequences held out
+    assert ck["training"]["validation"]["jpe_cm"] > 0
+    res = r.invoke(solve_cli.main, ["train", str(data), "--out", str(out), "--epochs", "3", "--resume", *common])
+    assert res.exit_code == 0, res.output
+    ck2 = read_checkpoint(out)
+    assert ck2["epoch"] == 2 and len(ck2["training"]["history"]) == 3 and ck2["step"] > ck["step"]
+
+    js = tmp_path / "metrics.json"
+    res = r.invoke(solve_cli.main, ["eval", str(data), "--model", str(out), "--json", str(js), "--quiet"])
+    assert res.exit_code == 0, res.output
+    assert "JPE cm" in res.output
+    m = json.loads(js.read_text())
+    for key in ("frames", "jpe_cm", "joe_deg", "occluded_marker_error_cm", "shifted_marker_error_cm", "by_severity"):
+        assert key in m
+    assert m["frames"] == 360 and set(m["by_severity"]) == {"over_5pct", "over_10pct", "over_15pct", "over_20pct"}
+    assert m["by_severity"]["over_5pct"]["sequences"] <= m["sequences"]
+
+
+def test_user_errors_exit_2(tmp_path):
+    r = CliRunner()
+    res = r.invoke(solve_cli.main, ["eval", str(tmp_path / "none.h5"), "--model", str(tmp_path / "m.pt")])
+    assert res.exit_code == 2 and "error:" in res.output
+    bad = tmp_path / "bad.pt"
+    bad.write_text("not a model")
+    data = tmp_path / "d.h5"
+    solver_synth.write_h5(data, n_seq=2, frames=10)
+    res = r.invoke(solve_cli.main, ["eval", str(data), "--model", str(bad)])
+    assert res.exit_code == 2 and "checkpoint" in res.output
+
+
+def test_unknown_first_argument_routes_to_default_command(monkeypatch):
+    import click
+
+    seen = {}
+
+    @click.command("solve")
+    @click.argument("src")
+    @click.argument("dst")
+    def fake(src, dst):
+        seen["args"] = (src, dst)
+
+    monkeypatch.setattr(solve_cli, "fake_solve", fake, raising=False)
+    monkeypatch.setitem(solve_cli.COMMANDS, "solve", "cli.solve_cli:fake_solve")
+    res = CliRunner().invoke(solve_cli.main, ["in.c3d", "out.bvh"])
+    assert res.exit_code == 0, res.output
+    assert seen["args"] == ("in.c3d", "out.bvh")
