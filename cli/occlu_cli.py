@@ -8,7 +8,8 @@ import click
 
 # subcommand name -> "module:function" (a click.Command)
 COMMANDS = {
-    # filled in as the commands land, e.g. "generate": "cli.occlu_generate:generate",
+    "generate": "cli.occlu_generate:generate",
+    "info": "cli.occlu_generate:info",
     "stats": "cli.occlu_stats:stats",
 }
 

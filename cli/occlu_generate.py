@@ -1,0 +1,118 @@
+"""`cmu-occlu generate` and `cmu-occlu info`."""
+from __future__ import annotations
+
+import json
+
+import click
+
+from cli.common import quiet_option, user_errors
+
+
+def _parse_kv(values: tuple[str, ...]) -> dict:
+    out = {}
+    for item in values:
+        key, sep, val = item.partition("=")
+        if not sep:
+            from occlu.errors import InputError
+            raise InputError(None, "--corruption", f"expected KEY=VALUE, got {item!r}")
+        try:
+            out[key.strip()] = json.loads(val)
+        except json.JSONDecodeError:
+            out[key.strip()] = val
+    return out
+
+
+@click.command()
+@click.option("--layout", "layouts", multiple=True, default=("rig8",), show_default=True,
+              help="Camera rig YAML or preset name (repeatable: sequences draw one each, or see --layout-mode).")
+@click.option("--motions", multiple=True, help="Motion files, folders or globs (BVH, ASF/AMC, AMASS npz; .gz ok). "
+              "Default: the built-in motion library.")
+@click.option("--out", "out", required=True, type=click.Path(dir_okay=False), help="Output HDF5 file.")
+@click.option("--markers", "marker_layout", default="production56", show_default=True,
+              help="Marker layout: production56, production53, plugin-gait39, cmu41 or a YAML file.")
+@click.option("--body", "bodies", multiple=True, help="Bank body name or index to draw from (repeatable; "
+              "default: every body in the bank).")
+@click.option("--body-category", "body_categories", multiple=True,
+              help="Only bank bodies of this category (adult, child, elderly, heavy, athletic).")
+@click.option("--placement-jitter", type=float, default=None,
+              help="Per-subject marker placement jitter in metres (default: the layout's; 0 = none).")
+@click.option("--fps", type=float, default=None, help="Resample every motion to this rate (e.g. 60).")
+@click.option("--window", type=int, default=None, help="Frames per sequence (default: whole takes).")
+@click.option("--stride", type=int, default=None, help="Frames between window starts (default: --window).")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--backend", type=click.Choice(["numba", "embree"]), default="numba", show_default=True)
+@click.option("--occlusion", type=click.Choice(["raytrace", "random", "both"]), default="both", show_default=True,
+              help="raytrace: cameras only; random: Holden-style only (the paper's CMU); both: CMU-Occlu.")
+@click.option("--layout-mode", type=click.Choice(["random", "all"]), default="random", show_default=True,
+              help="random: each sequence draws one layout; all: every sequence with every layout.")
+@click.option("--random-heading/--no-random-heading", default=True, show_default=True)
+@click.option("--centre/--no-centre", default=True, show_default=True,
+              help="Move each sequence's mean root position to the volume centre.")
+@click.option("--min-cameras", type=int, default=None, help="Override the rigs' visibility.min_cameras.")
+@click.option("--merge-px", type=float, default=None, help="Merge markers closer than this in an image.")
+@click.option("--corruption", "corruption", multiple=True, metavar="KEY=VALUE",
+              help="Corruption settings, e.g. occlusion_sigma=0.1 shift_max=0.3 gap_rate=0.05 jitter_sigma=0.001.")
+@click.option("--retarget-map", default=None, help="Skeleton family name or YAML joint map for unusual skeletons.")
+@click.option("--on-error", type=click.Choice(["skip", "stop"]), default="skip", show_default=True)
+@click.option("--workers", type=int, default=1, show_default=True, help="Worker processes.")
+@click.option("--resume", is_flag=True, help="Keep sequences finished by an interrupted run with the same settings.")
+@click.option("--force", is_flag=True, help="Replace --out if it exists.")
+@click.option("--json", "json_out", type=click.Path(dir_okay=False), default=None, help="Write the summary as JSON.")
+@quiet_option
+@user_errors
+def generate(layouts, motions, out, marker_layout, bodies, body_categories, placement_jitter, fps, window, stride,
+             seed, backend, occlusion, layout_mode, random_heading, centre, min_cameras, merge_px, corruption,
+             retarget_map, on_error, workers, resume, force, json_out, quiet):
+    """Generate a ray-traced occlusion dataset (HDF5) from motion files."""
+    from occlu.generate import GenerateConfig, generate as run
+
+    config = GenerateConfig(layouts=list(layouts), motions=list(motions), marker_layout=marker_layout,
+                            bodies=list(bodies), body_categories=list(body_categories),
+                            placement_jitter=placement_jitter, fps=fps, window=window, stride=stride, seed=seed,
+                            backend=backend, occlusion=occlusion, layout_mode=layout_mode,
+                            random_heading=random_heading, centre=centre, min_cameras=min_cameras,
+                            merge_px=merge_px, corruption=_parse_kv(corruption), retarget_map=retarget_map,
+                            on_error=on_error)
+    summary = run(config, out, resume=resume, force=force, workers=workers, quiet=quiet)
+    for e in summary["errors"]:
+        click.echo(f"skipped: {e['error']}", err=True)
+    click.echo(format_summary(out, summary))
+    if json_out:
+        with open(json_out, "w") as fh:
+            json.dump(summary, fh, indent=2)
+
+
+def format_summary(out, s: dict) -> str:
+    rows = [("output", str(out)), ("sequences", s["sequences"]), ("frames", s["frames"]),
+            ("layouts", ", ".join(s["layouts"])), ("markers", s["markers"]),
+            ("occluded marker-frames", f"{s['occluded_pct']:.2f} %"),
+            ("shifted marker-frames", f"{s['shifted_pct']:.2f} %"),
+            ("mean cameras per marker", f"{s['mean_cameras_per_marker']:.2f}"),
+            ("longest gap", f"{s['longest_gap_frames']} frames"),
+            ("most occluded", ", ".join(f"{n} {p:.1f}%" for n, p in s["most_occluded"]))]
+    if "frames_per_second" in s:
+        rows.append(("speed", f"{s['frames_generated']} frames in {s['seconds']:.1f} s "
+                              f"({s['frames_per_second']:.0f} frames/s)"))
+        if s.get("resumed_sequences"):
+            rows.append(("kept from an earlier run", f"{s['resumed_sequences']} sequences"))
+    width = max(len(k) for k, _ in rows)
+    return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
+
+
+@click.command()
+@click.argument("path", type=click.Path(dir_okay=False))
+@user_errors
+def info(path):
+    """Print what an HDF5 dataset holds."""
+    from occlu.formats.hdf5 import open_dataset
+    from occlu.generate import dataset_summary
+
+    ds = open_dataset(path)
+    s = dataset_summary(path)
+    click.echo(format_summary(path, s))
+    seqs = ds.file["sequences"]
+    click.echo(f"\n{'sequence':<32} {'frames':>7} {'fps':>6}  layout    source")
+    for name, length, fps, layout, source in zip(seqs["name"][:], seqs["length"][:], seqs["fps"][:],
+                                                 seqs["layout"][:], seqs["source"][:]):
+        dec = lambda v: v.decode() if isinstance(v, bytes) else str(v)
+        click.echo(f"{dec(name):<32} {int(length):>7} {float(fps):>6.1f}  {dec(layout):<9} {dec(source)}")
