@@ -91,6 +91,15 @@ def test_alignment_when_every_reference_marker_occluded():
     assert torch.isfinite(out["align"]).all() and torch.isfinite(out["rotations"]).all()
     eye = torch.eye(3).expand_as(out["align"])
     assert torch.allclose(out["align"].transpose(1, 2) @ out["align"], eye, atol=1e-4)
+    # it is exactly the Procrustes fit of the *predicted* reference markers onto the reference shape
+    ref = model.ref_idx
+    r, t = procrustes(out["markers_n"][:, ref], model.ref_shape.expand(len(obs), -1, -1))
+    assert torch.allclose(out["align"], r, atol=1e-5)
+    moved = out["markers_n"][:, ref] @ r.transpose(1, 2) + t[:, None]
+    fit = (moved - model.ref_shape).norm(dim=-1).mean()
+    rand = torch.from_numpy(Rotation.random(len(obs), random_state=0).as_matrix()).float()
+    worse = (out["markers_n"][:, ref] @ rand.transpose(1, 2) + t[:, None] - model.ref_shape).norm(dim=-1).mean()
+    assert fit <= worse
 
 
 def test_tiny_overfit_loss_falls():
