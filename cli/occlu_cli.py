@@ -11,6 +11,8 @@ COMMANDS = {
     "generate": "cli.occlu_generate:generate",
     "info": "cli.occlu_generate:info",
     "stats": "cli.occlu_stats:stats",
+    "export": "cli.occlu_export:export",
+    "render": "cli.occlu_render:render",
 }
 
 
