@@ -227,15 +227,20 @@ def load_source(source: str, fps: float | None):
 
 
 def run_sequence(res: _Resources, motion, seq_id: str, start: int, stop: int, layout_name: str,
-                 progress=None):
-    """Generate one sequence → occlu.formats.hdf5.SequenceRecord."""
-    from occlu.body.skinning import skin, vertex_normals
+                 progress=None, timings: dict | None = None):
+    """Generate one sequence → occlu.formats.hdf5.SequenceRecord.
+
+    ``timings``: when a dict is given, the seconds spent in each stage (retarget, skin, markers, visibility,
+    corruption) are added to it (keys created as needed).
+    """
+    from occlu.body.skinning import skin
     from occlu.corruption import corrupt
     from occlu.formats.hdf5 import SequenceRecord
     from occlu.markers import bind_layout, jitter_layout, place_markers
     from occlu.motion_ops import rotate_about_up
     from occlu.retarget import retarget
 
+    tick = _Stopwatch(timings)
     c = res.config
     seed = sequence_seed(c.seed, seq_id)
     rng = np.random.default_rng(seed)
@@ -247,13 +252,16 @@ def run_sequence(res: _Resources, motion, seq_id: str, start: int, stop: int, la
         target = rotate_about_up(target, yaw)
     if c.centre:
         target.root_translation[:, :2] -= target.root_translation[:, :2].mean(axis=0)
+    globals_ = target.global_transforms()
+    tick("retarget")
     placed = bind_layout(res.layout, body)
     if c.placement_jitter != 0:
         placed = jitter_layout(placed, body, rng, sigma=c.placement_jitter)
+    tick("markers")
     rig = res.rigs[layout_name]
     vis = res.visibility(body, layout_name) if c.occlusion != "random" else None
+    tick("visibility")
 
-    globals_ = target.global_transforms()
     rest_rot = body.skeleton.rest_global()[:, :3, :3]
     t, m = target.num_frames, placed.num_markers
     markers = np.empty((t, m, 3), np.float32)
@@ -261,10 +269,12 @@ def run_sequence(res: _Resources, motion, seq_id: str, start: int, stop: int, la
     for lo in range(0, t, CHUNK):
         hi = min(t, lo + CHUNK)
         verts = skin(body, globals_[lo:hi])
-        normals = vertex_normals(verts, body.faces)
-        markers[lo:hi] = place_markers(placed, verts, body.faces, normals=normals)
+        tick("skin")
+        markers[lo:hi] = place_markers(placed, verts, body.faces)  # normals at the markers' triangles only
+        tick("markers")
         if vis is not None:
             counts[lo:hi] = vis(markers[lo:hi], verts, merge_px=c.merge_px)
+            tick("visibility")
         if progress is not None:
             progress.update(hi - lo)
     if vis is not None:
@@ -287,23 +297,45 @@ def run_sequence(res: _Resources, motion, seq_id: str, start: int, stop: int, la
                          source=motion.source or seq_id, layout=layout_name, body=body_rec, seed=seed)
     stats = SequenceStats(seq_id, t, float(1 - visible.mean()), float(1 - seen.mean()),
                           float(counts.mean()), float(shifted.mean()))
+    tick("corruption")
     return rec, stats
 
 
-def run_job(res: _Resources, job: Job, parts_dir: Path, progress=None) -> list[SequenceStats]:
-    """Every not-yet-finished sequence of a job, each saved as a part. Returns their statistics."""
+class _Stopwatch:
+    """``tick(stage)`` adds the seconds since the previous tick to ``timings[stage]`` (no-op without a dict)."""
+
+    def __init__(self, timings: dict | None):
+        self.timings = timings
+        self.t = time.perf_counter()
+
+    def __call__(self, stage: str) -> None:
+        if self.timings is None:
+            return
+        now = time.perf_counter()
+        self.timings[stage] = self.timings.get(stage, 0.0) + (now - self.t)
+        self.t = now
+
+
+def run_job(res: _Resources, job: Job, parts_dir: Path, progress=None,
+            timings: dict | None = None) -> list[SequenceStats]:
+    """Every not-yet-finished sequence of a job, each saved as a part. Returns their statistics.
+    ``timings`` (optional dict) collects seconds per stage: read, the stages of :func:`run_sequence`, write."""
     from occlu.formats.hdf5 import part_exists, write_part
 
     todo = [s for s in job.sequences if not part_exists(parts_dir, s[0])]
     if not todo:
         return []
+    tick = _Stopwatch(timings)
     motion = load_source(job.source, res.config.fps)
     if not motion.source:
         motion.source = job.source
+    tick("read")
     out = []
     for seq_id, a, b, lay in todo:
-        rec, st = run_sequence(res, motion, seq_id, a, min(b, motion.num_frames), lay, progress)
+        rec, st = run_sequence(res, motion, seq_id, a, min(b, motion.num_frames), lay, progress, timings)
+        tick.t = time.perf_counter()
         write_part(parts_dir, seq_id, rec)
+        tick("write")
         out.append(st)
     return out
 

@@ -677,6 +677,11 @@ def place_markers(placed: PlacedMarkers, vertices: np.ndarray, faces: np.ndarray
         v = v[None]
     if v.ndim != 3 or v.shape[2] != 3:
         raise ValueError(f"vertices must be (V,3) or (T,V,3), got {np.shape(vertices)}")
+    if normals is None and v.shape[0] > 0:  # fast path: float32 numba kernel, normals at the markers' corners only
+        from occlu.markers_kernel import place_markers_fast
+
+        out = place_markers_fast(placed.triangles, placed.barycentric, placed.offsets, v, faces)
+        return out[0] if single else out
     v = v.astype(np.float64, copy=False)
     faces = np.asarray(faces, dtype=np.int64)
     corner = faces[placed.triangles]

@@ -121,3 +121,30 @@ def test_two_workers_give_the_same_bytes_as_one(tmp_path):
     generate(GenerateConfig(**cfg), tmp_path / "w2.h5", workers=2, quiet=True)
     digest = [hashlib.sha256(Path(tmp_path / f).read_bytes()).hexdigest() for f in ("w1.h5", "w2.h5")]
     assert digest[0] == digest[1]
+
+
+def test_fast_place_markers_matches_the_float64_reference_to_a_micrometre():
+    from occlu.body.bank import load_body
+    from occlu.body.skinning import skin, vertex_normals
+    from occlu.builtin_motions import builtin_motion
+    from occlu.markers import _interp_normals, bind_layout, jitter_layout, load_layout, place_markers
+    from occlu.retarget import retarget
+
+    body = load_body(5)
+    target, _ = retarget(builtin_motion("twist").slice(0, 60), body.skeleton)
+    target.root_translation[:, :2] -= target.root_translation[:, :2].mean(axis=0)
+    verts = skin(body, target.global_transforms())
+    for layout in ("production56", "plugin-gait39"):
+        placed = jitter_layout(bind_layout(load_layout(layout), body), body, np.random.default_rng(1))
+        fast = place_markers(placed, verts, body.faces)
+        # the float64 formula: barycentric base + offset along the interpolated area-weighted vertex normal
+        v = verts.astype(np.float64)
+        corner = np.asarray(body.faces, np.int64)[placed.triangles]
+        base = np.einsum("tmkc,mk->tmc", v[:, corner], placed.barycentric)
+        ref = base + _interp_normals(placed, v, body.faces) * placed.offsets[None, :, None]
+        assert fast.dtype == np.float32 and fast.shape == ref.shape
+        assert np.abs(fast - ref).max() < 1e-6
+        # the same as with whole-mesh vertex normals given explicitly, and for a single mesh
+        full = place_markers(placed, verts, body.faces, normals=vertex_normals(verts, body.faces))
+        assert np.abs(fast - full).max() < 1e-6
+        np.testing.assert_allclose(place_markers(placed, verts[7], body.faces), fast[7], atol=1e-6)
