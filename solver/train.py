@@ -17,7 +17,7 @@ from tqdm import tqdm
 from occlu.errors import InputError
 
 from .checkpoint import make_checkpoint, model_from_checkpoint, read_checkpoint, save_checkpoint
-from .data import Augment, DatasetInfo, FrameStream, read_info, sample_frames, split_sequences
+from .data import Augment, FrameStream, read_info, sample_frames, split_sequences
 from .infer import pick_device
 from .model import OpenMoCapSolver, SolverConfig, reference_indices, solver_loss
 from .rotations import geodesic_angle, procrustes
