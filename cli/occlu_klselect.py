@@ -1,0 +1,103 @@
+"""`cmu-occlu kl-select` (camera layouts closest to a real capture's occlusion) and `cmu-occlu sample-rigs`
+(randomised candidate rig YAMLs)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from cli.common import quiet_option, user_errors
+
+
+@click.command("kl-select")
+@click.option("--reference", default="sfu", show_default=True,
+              help="Shipped reference (sfu, squat, rolling) or a stats JSON written by `cmu-occlu stats`.")
+@click.option("--candidates", multiple=True,
+              help="Rig YAML files, folders of them (e.g. from sample-rigs), globs or preset names (repeatable; "
+                   "several paths after one flag are fine). Default: the packaged presets.")
+@click.argument("more_candidates", nargs=-1)
+@click.option("--motions", multiple=True, help="Motion files, folders or globs (default: the built-in motions).")
+@click.option("--max-motions", type=int, default=None, help="Use at most this many motions (drawn with --seed).")
+@click.option("--fps", type=float, default=None, help="Simulation frame rate (default: the reference's, e.g. "
+              "120 for sfu; gap durations below one frame cannot be simulated).")
+@click.option("--window", type=int, default=480, show_default=True, help="Frames per motion window.")
+@click.option("--windows-per-motion", type=int, default=1, show_default=True)
+@click.option("--bodies", type=int, default=2, show_default=True, help="Bank bodies in the sample.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--random-part", type=float, default=0.0, show_default=True,
+              help="Holden occlusion sigma added on top of the ray tracing (0 = ray-traced only).")
+@click.option("--baseline-sigma", type=float, default=0.1, show_default=True,
+              help="Holden occlusion sigma of the random baseline row.")
+@click.option("--rank-by", type=click.Choice(["total", "marker", "region", "gap", "ratio", "all"]),
+              default="total", show_default=True, help="total = KL per-marker + KL gap durations.")
+@click.option("--top", type=int, default=4, show_default=True, help="Select the best k rigs.")
+@click.option("--worst", type=int, default=0, show_default=True, help="Also list the k most divergent rigs.")
+@click.option("--eps", type=float, default=1e-3, show_default=True, help="Smoothing added to every bin.")
+@click.option("--markers", "marker_layout", default="production56", show_default=True)
+@click.option("--backend", type=click.Choice(["numba", "embree"]), default="numba", show_default=True)
+@click.option("--out", "out", type=click.Path(dir_okay=False, path_type=Path), default=Path("selection.json"),
+              show_default=True, help="Selection JSON.")
+@click.option("--plot", "plot", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Selection figure (PNG): per-marker occlusion, gap durations, ranking.")
+@quiet_option
+@user_errors
+def kl_select(reference, candidates, more_candidates, motions, max_motions, fps, window, windows_per_motion, bodies,
+              seed, random_part, baseline_sigma, rank_by, top, worst, eps, marker_layout, backend, out, plot, quiet):
+    """Simulate each candidate camera rig on a motion sample (ray-traced occlusion) and rank the rigs by
+    KL(reference || candidate) of the per-marker occlusion distribution and the gap-duration histogram."""
+    from occlu.kl_select import SelectConfig, run_selection, selection_table, write_json_atomic
+
+    from occlu.errors import InputError
+    if not out.parent.is_dir():
+        raise InputError(out, "--out", f"folder {out.parent} does not exist")
+    cfg = SelectConfig(reference=reference, candidates=list(candidates) + list(more_candidates),
+                       motions=list(motions), fps=fps, window=window, windows_per_motion=windows_per_motion,
+                       max_motions=max_motions, bodies=bodies, seed=seed, random_part=random_part,
+                       baseline_sigma=baseline_sigma, eps=eps, rank_by=rank_by, top=top, worst=worst,
+                       marker_layout=marker_layout, backend=backend)
+    result = run_selection(cfg, progress=not quiet)
+    write_json_atomic(result, out)
+    if plot:
+        from occlu.kl_select import plot_selection
+        plot_selection(result, plot)
+    click.echo(selection_table(result))
+    click.echo(f"{result['sample']['frames']} frames x {len(result['candidates']) + 1} simulations in "
+               f"{result['seconds']:.1f} s; selected: " + ", ".join(r["layout"] for r in result["selected"]))
+    for dest in (out, plot):
+        if dest:
+            click.echo(f"wrote {dest}")
+
+
+@click.command("sample-rigs")
+@click.argument("out_dir", type=click.Path(file_okay=False, path_type=Path))
+@click.option("-n", "--count", "n", type=int, default=20, show_default=True, help="Number of rigs.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--prefix", default="candidate", show_default=True)
+@click.option("--cameras", nargs=2, type=int, default=(6, 16), show_default=True, help="Camera count range.")
+@click.option("--radius", nargs=2, type=float, default=(3.0, 5.0), show_default=True, help="Ring radius (m).")
+@click.option("--height", nargs=2, type=float, default=(1.8, 3.2), show_default=True, help="Camera height (m).")
+@click.option("--target-height", nargs=2, type=float, default=(0.6, 1.4), show_default=True,
+              help="Look-at height (m), sets the tilt.")
+@click.option("--hfov", nargs=2, type=float, default=(50.0, 80.0), show_default=True,
+              help="Horizontal field of view (degrees).")
+def sample_rigs(out_dir, n, seed, prefix, cameras, radius, height, target_height, hfov):
+    """Write N randomised candidate camera rigs (YAML) into OUT_DIR, for kl-select --candidates OUT_DIR."""
+    import numpy as np
+
+    from occlu.errors import InputError
+    from occlu.rig_sampling import RigRanges, write_candidate_rigs
+
+    @user_errors
+    def run():
+        if n < 1:
+            raise InputError(None, "--count", "must be at least 1")
+        ranges = RigRanges(count=tuple(cameras), radius=tuple(radius), height=tuple(height),
+                           target_height=tuple(target_height), hfov_deg=tuple(hfov))
+        try:
+            ranges.validate()
+        except ValueError as err:
+            raise InputError(None, "ranges", str(err)) from None
+        return write_candidate_rigs(out_dir, n, np.random.default_rng(seed), ranges, prefix=prefix)
+
+    paths = run()
+    click.echo(f"wrote {len(paths)} rigs to {out_dir} ({paths[0].name} .. {paths[-1].name})")

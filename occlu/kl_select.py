@@ -1,0 +1,593 @@
+"""Camera-layout selection by KL divergence against a real capture's occlusion statistics (docs/kl_select.md).
+
+Every candidate rig is simulated on the same *motion sample* (the same windows of the same motions, posed on the
+same bodies with the same headings and marker placements: the per-sequence seed depends on the sequence id only,
+see :func:`occlu.generate.run_sequence`), with ray-traced occlusion only (optionally plus a small fixed Holden random
+part). The simulated takes' statistics (:func:`occlu.stats.compute_stats`, restricted to the markers the reference
+has) are compared with the reference statistics:
+
+* ``kl_marker`` -- KL(reference || candidate) of the per-marker occlusion *distribution*: each marker's occlusion
+  probability, normalised over the shared markers to sum to 1 (the shape of *which* markers get lost, independent of
+  how many are lost). The overall rate is reported separately (``missing_frac``, ``rate_diff``);
+* ``kl_region`` -- the same over body regions (mean occlusion probability of the shared markers of each region);
+* ``kl_gap`` -- KL of the interior gap-duration histogram (seconds, log bins of the reference);
+* ``kl_ratio`` -- KL of the per-frame occluded-ratio histogram (this one also sees the overall rate);
+* each also as Jensen--Shannon distance (``js_*``, base 2, in [0, 1]).
+
+Every distribution is smoothed before comparison: ``p' = (p + eps) / (1 + K eps)`` with ``p`` summing to 1 (a
+uniform ``p`` when a histogram is empty) and ``K`` bins, so no KL is infinite. Candidates are ranked by
+``kl_total = kl_marker + kl_gap`` (or another ``rank_by``); the best ``top`` and the worst ``worst`` are selected.
+A Holden-style random-occlusion row (no cameras) is computed on the same sample as a baseline, and the union of the
+selected rigs' takes (the "mix", what ``generate`` with those layouts produces) is scored too.
+"""
+from __future__ import annotations
+
+import glob
+import os
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.distance import jensenshannon
+from scipy.special import rel_entr
+
+from occlu.errors import InputError
+
+SELECTION_KIND = "cmu-occlu kl-select"
+SELECTION_VERSION = 1
+RANK_BY = {
+    "total": ("kl_marker", "kl_gap"),
+    "marker": ("kl_marker",),
+    "region": ("kl_region",),
+    "gap": ("kl_gap",),
+    "ratio": ("kl_ratio",),
+    "all": ("kl_marker", "kl_gap", "kl_ratio"),
+}
+BASELINE_NAME = "holden-random"
+MIX_NAME = "selected-mix"
+
+
+# ----------------------------------------------------------------------------------------------- divergences
+def smooth_distribution(p, eps: float = 1e-3) -> np.ndarray:
+    """Normalise ``p`` (non-negative) to sum 1 -- uniform if it sums to 0 -- and mix in ``eps`` per bin."""
+    p = np.asarray(p, dtype=np.float64).ravel()
+    if p.size == 0:
+        raise ValueError("empty distribution")
+    if np.any(p < 0) or not np.all(np.isfinite(p)):
+        raise ValueError("distribution values must be finite and >= 0")
+    s = p.sum()
+    p = p / s if s > 0 else np.full(p.size, 1.0 / p.size)
+    return (p + eps) / (1.0 + eps * p.size)
+
+
+def kl_divergence(p, q, eps: float = 1e-3) -> float:
+    """KL(p || q) in nats of the smoothed, normalised distributions (finite for eps > 0)."""
+    P, Q = smooth_distribution(p, eps), smooth_distribution(q, eps)
+    if P.shape != Q.shape:
+        raise ValueError(f"distributions differ in length: {P.size} vs {Q.size}")
+    return float(max(0.0, rel_entr(P, Q).sum()))
+
+
+def js_distance(p, q, eps: float = 1e-3) -> float:
+    """Jensen--Shannon distance (base 2, in [0, 1]) of the smoothed distributions."""
+    P, Q = smooth_distribution(p, eps), smooth_distribution(q, eps)
+    return float(jensenshannon(P, Q, base=2))
+
+
+# ----------------------------------------------------------------------------------------------- comparing stats
+def _region_vector(stats: dict, names: list[str]) -> tuple[list[str], np.ndarray]:
+    from occlu.marker_names import OTHER_REGION, REGIONS
+
+    idx = {n: i for i, n in enumerate(stats["markers"]["names"])}
+    prob = np.asarray(stats["markers"]["occlusion_probability"], dtype=np.float64)
+    regs = stats["markers"]["regions"]
+    out_r, out_v = [], []
+    for reg in REGIONS + (OTHER_REGION,):
+        sel = [idx[n] for n in names if regs[idx[n]] == reg]
+        if sel:
+            out_r.append(reg)
+            out_v.append(float(prob[sel].mean()))
+    return out_r, np.asarray(out_v)
+
+
+def compare_stats(reference: dict, candidate: dict, eps: float = 1e-3) -> dict:
+    """Divergences of ``candidate`` from ``reference`` (both :func:`occlu.stats.compute_stats` dicts).
+
+    Markers are matched by (normalised) name; only shared markers count. Gap histograms must share bin edges.
+    """
+    ref_names = list(reference["markers"]["names"])
+    cand_idx = {n: i for i, n in enumerate(candidate["markers"]["names"])}
+    shared = [n for n in ref_names if n in cand_idx]
+    if not shared:
+        raise InputError(None, "markers", "the candidate shares no marker name with the reference")
+    ref_idx = {n: i for i, n in enumerate(ref_names)}
+    p_ref = np.asarray(reference["markers"]["occlusion_probability"], np.float64)[[ref_idx[n] for n in shared]]
+    p_cand = np.asarray(candidate["markers"]["occlusion_probability"], np.float64)[[cand_idx[n] for n in shared]]
+    s_ref = np.asarray(reference["markers"]["samples"], np.float64)[[ref_idx[n] for n in shared]]
+    s_cand = np.asarray(candidate["markers"]["samples"], np.float64)[[cand_idx[n] for n in shared]]
+    rate_ref = float((p_ref * s_ref).sum() / max(s_ref.sum(), 1.0))
+    rate_cand = float((p_cand * s_cand).sum() / max(s_cand.sum(), 1.0))
+
+    regions, r_ref = _region_vector(reference, shared)
+    _, r_cand = _region_vector(candidate, shared)
+
+    e_ref = np.asarray(reference["gap_duration"]["bin_edges"])
+    e_cand = np.asarray(candidate["gap_duration"]["bin_edges"])
+    if e_ref.shape != e_cand.shape or not np.allclose(e_ref, e_cand):
+        raise InputError(None, "gap_duration.bin_edges", "reference and candidate use different gap bins")
+    g_ref = np.asarray(reference["gap_duration"]["interior"]["counts"], np.float64)
+    g_cand = np.asarray(candidate["gap_duration"]["interior"]["counts"], np.float64)
+    o_ref = np.asarray(reference["occluded_ratio"]["counts"], np.float64)
+    o_cand = np.asarray(candidate["occluded_ratio"]["counts"], np.float64)
+    if o_ref.shape != o_cand.shape:
+        raise InputError(None, "occluded_ratio.bin_edges", "reference and candidate use different ratio bins")
+
+    out = {
+        "kl_marker": kl_divergence(p_ref, p_cand, eps), "js_marker": js_distance(p_ref, p_cand, eps),
+        "kl_region": kl_divergence(r_ref, r_cand, eps), "js_region": js_distance(r_ref, r_cand, eps),
+        "kl_gap": kl_divergence(g_ref, g_cand, eps), "js_gap": js_distance(g_ref, g_cand, eps),
+        "kl_ratio": kl_divergence(o_ref, o_cand, eps), "js_ratio": js_distance(o_ref, o_cand, eps),
+        "missing_frac": rate_cand, "reference_missing_frac": rate_ref, "rate_diff": rate_cand - rate_ref,
+        "n_interior_gaps": int(g_cand.sum()),
+        "median_interior_gap_s": float(candidate["totals"]["interior_gap_s"]["median"]),
+        "shared_markers": len(shared),
+        # what the plots need
+        "marker_names": shared,
+        "occlusion_probability": p_cand.tolist(),
+        "regions": regions,
+        "region_probability": r_cand.tolist(),
+        "gap_probabilities": (g_cand / g_cand.sum()).tolist() if g_cand.sum() else [0.0] * len(g_cand),
+        "ratio_probabilities": (o_cand / o_cand.sum()).tolist() if o_cand.sum() else [0.0] * len(o_cand),
+    }
+    out["kl_total"] = out["kl_marker"] + out["kl_gap"]
+    return out
+
+
+def score(row: dict, rank_by: str = "total") -> float:
+    if rank_by not in RANK_BY:
+        raise InputError(None, "--rank-by", f"must be one of {', '.join(RANK_BY)}, got {rank_by!r}")
+    return float(sum(row[k] for k in RANK_BY[rank_by]))
+
+
+def rank_candidates(rows: list[dict], rank_by: str = "total", top: int = 4, worst: int = 0):
+    """Sort rows by score (ties by name). Returns (ranked, best ``top``, worst ``worst`` -- most divergent first);
+    a rig is never both selected and worst."""
+    ranked = sorted(rows, key=lambda r: (score(r, rank_by), r["name"]))
+    best = ranked[:max(0, top)]
+    rest = ranked[len(best):]
+    bad = list(reversed(rest))[:max(0, worst)]
+    return ranked, best, bad
+
+
+def restrict_captures(captures, names) -> list:
+    """The captures with only the markers named in ``names`` (by normalised name), in the captures' order."""
+    from occlu.formats.capture import Capture
+
+    keep = set(names)
+    out = []
+    for c in captures:
+        cols = [i for i, n in enumerate(c.marker_names) if n in keep]
+        if not cols:
+            raise InputError(c.source, "markers", "no marker shared with the reference")
+        out.append(Capture(marker_names=[c.marker_names[i] for i in cols], positions=c.positions[:, cols],
+                           visible=c.visible[:, cols], fps=c.fps, source=c.source,
+                           labels=[c.labels[i] for i in cols], units=c.units, up_axis=c.up_axis, name=c.name))
+    return out
+
+
+def stats_like(reference: dict, captures) -> dict:
+    """Statistics of ``captures`` on the reference's markers and bins (so :func:`compare_stats` applies)."""
+    from occlu.stats import compute_stats
+
+    caps = restrict_captures(captures, reference["markers"]["names"])
+    return compute_stats(caps, gap_edges_s=reference["gap_duration"]["bin_edges"],
+                         ratio_edges=reference["occluded_ratio"]["bin_edges"])
+
+
+# ----------------------------------------------------------------------------------------------- simulation
+@dataclass
+class SelectConfig:
+    reference: str = "sfu"  # shipped name or stats JSON path
+    candidates: list[str] = field(default_factory=list)  # rig files, folders, globs, preset names; empty = presets
+    motions: list[str] = field(default_factory=list)  # motion files/folders/globs; empty = built-in motions
+    fps: float | None = None  # motions are resampled to this rate; None = the reference's frame rate
+    window: int = 480  # frames per motion window
+    windows_per_motion: int = 1
+    max_motions: int | None = None  # use at most this many motions (drawn with the seed)
+    bodies: int = 2  # bank bodies the sequences draw from (drawn with the seed)
+    seed: int = 0
+    random_part: float = 0.0  # Holden occlusion_sigma added on top of the ray tracing (0 = ray-traced only)
+    baseline_sigma: float = 0.1  # Holden occlusion_sigma of the random baseline row
+    eps: float = 1e-3
+    rank_by: str = "total"
+    top: int = 4
+    worst: int = 0
+    marker_layout: str = "production56"
+    backend: str = "numba"
+    min_cameras: int | None = None
+
+    def validate(self) -> None:
+        if self.rank_by not in RANK_BY:
+            raise InputError(None, "--rank-by", f"must be one of {', '.join(RANK_BY)}, got {self.rank_by!r}")
+        if self.fps is not None and not self.fps > 0:
+            raise InputError(None, "--fps", "must be positive")
+        if self.window < 2:
+            raise InputError(None, "--window", "must be at least 2 frames")
+        if self.windows_per_motion < 1:
+            raise InputError(None, "--windows-per-motion", "must be at least 1")
+        if self.bodies < 1:
+            raise InputError(None, "--bodies", "must be at least 1")
+        if self.top < 1 or self.worst < 0:
+            raise InputError(None, "--top", "--top must be >= 1 and --worst >= 0")
+        if not 0 <= self.random_part <= 0.5 or not 0 < self.baseline_sigma <= 0.5:
+            raise InputError(None, "--random-part", "Holden sigmas must lie in [0, 0.5] (baseline > 0)")
+        if not self.eps > 0:
+            raise InputError(None, "--eps", "must be positive")
+
+
+def expand_candidates(specs: list[str]) -> list[tuple[str, Path]]:
+    """(unique name, rig path) for every candidate: files, folders (their *.yaml / *.yml), globs, preset names."""
+    from occlu.cameras import list_layouts, resolve_layout
+
+    if not specs:
+        specs = list_layouts()
+    paths: list[Path] = []
+    for spec in specs:
+        p = Path(spec)
+        if p.is_dir():
+            hits = sorted(list(p.glob("*.yaml")) + list(p.glob("*.yml")))
+        elif any(ch in spec for ch in "*?["):
+            hits = sorted(Path(h) for h in glob.glob(spec) if h.endswith((".yaml", ".yml")))
+        else:
+            hits = [resolve_layout(spec)]
+        if not hits:
+            raise InputError(spec, "--candidates", "no rig YAML found")
+        for h in hits:
+            h = Path(h).resolve()
+            if h not in paths:
+                paths.append(h)
+    out, used = [], set()
+    for h in paths:
+        name, k = h.stem, 2
+        while name in used:
+            name = f"{h.stem}~{k}"
+            k += 1
+        used.add(name)
+        out.append((name, h))
+    return out
+
+
+def layout_spec(path: Path) -> str:
+    """What ``generate --layout`` should be given: the preset name for a packaged preset, else the absolute path."""
+    from occlu.cameras import LAYOUT_DIR
+
+    path = Path(path).resolve()
+    return path.stem if path.parent == Path(LAYOUT_DIR).resolve() else str(path)
+
+
+def plan_sample(config: SelectConfig, sources: list[str], rng: np.random.Generator):
+    """Load the motions and choose the windows: [(sequence id, motion, start, stop)]."""
+    from occlu.generate import _stem, load_source
+
+    if config.max_motions is not None and len(sources) > config.max_motions:
+        pick = np.sort(rng.choice(len(sources), size=config.max_motions, replace=False))
+        sources = [sources[i] for i in pick]
+    plan, used = [], set()
+    for src in sources:
+        motion = load_source(src, config.fps)
+        if not motion.source:
+            motion.source = src
+        stem = _stem(src)
+        while stem in used:
+            stem += "~"
+        used.add(stem)
+        n = motion.num_frames
+        if n <= config.window:
+            starts = [0]
+        else:
+            k = min(config.windows_per_motion, n - config.window + 1)
+            starts = sorted(int(s) for s in rng.choice(n - config.window + 1, size=k, replace=False))
+        for s in starts:
+            plan.append((f"{stem}@{s}", motion, s, min(n, s + config.window)))
+    return plan
+
+
+def _captures_of(rec, names) -> "object":
+    from occlu.formats.capture import Capture
+
+    return Capture(marker_names=names, positions=np.where(rec.visible[..., None], rec.markers, np.nan),
+                   visible=rec.visible, fps=rec.fps, source="", name=rec.name)
+
+
+def run_selection(config: SelectConfig, progress: bool = False) -> dict:
+    """Simulate every candidate (and the random baseline) on one motion sample, compare with the reference, rank.
+
+    Returns the selection dict written as selection.json (docs/kl_select.md).
+    """
+    from tqdm import tqdm
+
+    from occlu.body.bank import list_bodies
+    from occlu.cameras import load_rig
+    from occlu.generate import BUILTIN_PREFIX, GenerateConfig, _Resources, expand_motions, sequence_seed
+    from occlu.marker_names import normalise_labels
+    from occlu.reference import load_reference
+
+    config.validate()
+    t0 = time.perf_counter()
+    reference = load_reference(config.reference)
+    if config.fps is None:
+        rates = sorted({float(i.get("fps", 0)) for i in reference.get("inputs", []) if i.get("fps")})
+        config = SelectConfig(**{**asdict(config), "fps": rates[-1] if rates else 120.0})
+    cands = expand_candidates(list(config.candidates))
+    for name, path in cands:
+        load_rig(path)  # validate before any work
+    if config.motions:
+        sources = expand_motions(list(config.motions))
+    else:
+        from occlu.builtin_motions import list_builtin
+        sources = [BUILTIN_PREFIX + n for n in list_builtin()]
+    rng = np.random.default_rng(sequence_seed(config.seed, "kl-select"))
+    bank = list_bodies()
+    bodies = sorted(rng.choice(len(bank), size=min(config.bodies, len(bank)), replace=False).tolist())
+    plan = plan_sample(config, sources, rng)
+
+    common = dict(marker_layout=config.marker_layout, bodies=[str(b) for b in bodies], fps=config.fps,
+                  seed=config.seed, backend=config.backend, min_cameras=config.min_cameras)
+    if config.random_part > 0:
+        ray_cfg = GenerateConfig(layouts=[n for n, _ in cands], occlusion="both", **common,
+                                 corruption={"occlusion_sigma": config.random_part, "shift_sigma": 0.0})
+    else:
+        ray_cfg = GenerateConfig(layouts=[n for n, _ in cands], occlusion="raytrace", **common)
+    rand_cfg = GenerateConfig(layouts=[cands[0][0]], occlusion="random", **common,
+                              corruption={"occlusion_sigma": config.baseline_sigma, "shift_sigma": 0.0})
+    ray_res = _Resources(ray_cfg, {n: str(p) for n, p in cands})
+    rand_res = _Resources(rand_cfg, {cands[0][0]: str(cands[0][1])})
+    names = normalise_labels(ray_res.layout.names)
+
+    caps: dict[str, list] = {n: [] for n, _ in cands}
+    caps[BASELINE_NAME] = []
+    frames = sum(b - a for _, _, a, b in plan)
+    bar = tqdm(total=frames * (len(cands) + 1), desc="kl-select", unit="frame", disable=not progress,
+               file=sys.stderr, smoothing=0.1)
+    from occlu.generate import run_sequence
+    for sid, motion, a, b in plan:  # sequence outer: one body at a time keeps the visibility cache small
+        for name, _ in cands:
+            rec, _st = run_sequence(ray_res, motion, sid, a, b, name)
+            caps[name].append(_captures_of(rec, names))
+            bar.update(b - a)
+        rec, _st = run_sequence(rand_res, motion, sid, a, b, cands[0][0])
+        caps[BASELINE_NAME].append(_captures_of(rec, names))
+        bar.update(b - a)
+    bar.close()
+
+    rows = []
+    for name, path in cands:
+        row = {"name": name, "layout": layout_spec(path), "cameras": len(load_rig(path).cameras),
+               **compare_stats(reference, stats_like(reference, caps[name]), config.eps)}
+        row["score"] = score(row, config.rank_by)
+        rows.append(row)
+    baseline = {"name": BASELINE_NAME, "layout": None, "occlusion_sigma": config.baseline_sigma,
+                **compare_stats(reference, stats_like(reference, caps[BASELINE_NAME]), config.eps)}
+    baseline["score"] = score(baseline, config.rank_by)
+    ranked, best, bad = rank_candidates(rows, config.rank_by, config.top, config.worst)
+    for i, r in enumerate(ranked):
+        r["rank"] = i + 1
+    mix_caps = [c for r in best for c in caps[r["name"]]]
+    mix = {"name": MIX_NAME, "layouts": [r["layout"] for r in best],
+           **compare_stats(reference, stats_like(reference, mix_caps), config.eps)}
+    mix["score"] = score(mix, config.rank_by)
+
+    ref_p = np.asarray(reference["markers"]["occlusion_probability"])
+    ref_names = list(reference["markers"]["names"])
+    shared = ranked[0]["marker_names"]
+    regions, ref_r = _region_vector(reference, shared)
+    g = np.asarray(reference["gap_duration"]["interior"]["counts"], np.float64)
+    o = np.asarray(reference["occluded_ratio"]["counts"], np.float64)
+    ref_block = {
+        "name": str(config.reference),
+        "provenance": reference.get("provenance"),
+        "missing_frac": ranked[0]["reference_missing_frac"],
+        "n_interior_gaps": int(g.sum()),
+        "marker_names": shared,
+        "occlusion_probability": [float(ref_p[ref_names.index(n)]) for n in shared],
+        "regions": regions,
+        "region_probability": ref_r.tolist(),
+        "gap_bin_edges_s": list(reference["gap_duration"]["bin_edges"]),
+        "gap_probabilities": (g / g.sum()).tolist() if g.sum() else [0.0] * len(g),
+        "ratio_bin_edges": list(reference["occluded_ratio"]["bin_edges"]),
+        "ratio_probabilities": (o / o.sum()).tolist() if o.sum() else [0.0] * len(o),
+    }
+    sample = [{"sequence": sid, "source": m.source, "start": int(a), "stop": int(b)} for sid, m, a, b in plan]
+    return {
+        "kind": SELECTION_KIND,
+        "version": SELECTION_VERSION,
+        "config": asdict(config),
+        "rank_by": config.rank_by,
+        "score_terms": list(RANK_BY[config.rank_by]),
+        "reference": ref_block,
+        "sample": {"sequences": sample, "frames": int(frames), "fps": config.fps,
+                   "bodies": [bank[i] for i in bodies]},
+        "selected": [_brief(r) for r in best],
+        "worst": [_brief(r) for r in bad],
+        "mix": mix,
+        "baseline": baseline,
+        "candidates": ranked,
+        "seconds": round(time.perf_counter() - t0, 2),
+    }
+
+
+_BRIEF = ("rank", "name", "layout", "cameras", "score", "kl_total", "kl_marker", "kl_region", "kl_gap", "kl_ratio",
+          "js_marker", "js_region", "js_gap", "js_ratio", "missing_frac", "rate_diff")
+
+
+def _brief(row: dict) -> dict:
+    return {k: row[k] for k in _BRIEF if k in row}
+
+
+def selection_table(result: dict) -> str:
+    """A plain-text ranking table (what the CLI prints)."""
+    lines = [f"{'rank':>4} {'candidate':<22} {'cams':>4} {'KL tot':>7} {'KL mrk':>7} {'KL reg':>7} {'KL gap':>7} "
+             f"{'KL rat':>7} {'JS mrk':>6} {'JS gap':>6} {'occl %':>7}"]
+
+    def line(tag, r):
+        return (f"{tag:>4} {r['name'][:22]:<22} {str(r.get('cameras', '-')):>4} {r['kl_total']:7.3f} "
+                f"{r['kl_marker']:7.3f} {r['kl_region']:7.3f} {r['kl_gap']:7.3f} {r['kl_ratio']:7.3f} "
+                f"{r['js_marker']:6.3f} {r['js_gap']:6.3f} {100 * r['missing_frac']:7.2f}")
+
+    sel = {r["name"] for r in result["selected"]}
+    bad = {r["name"] for r in result["worst"]}
+    for r in result["candidates"]:
+        mark = "*" if r["name"] in sel else ("w" if r["name"] in bad else "")
+        lines.append(line(f"{r['rank']}{mark}", r))
+    lines.append(line("mix", result["mix"]))
+    lines.append(line("rnd", result["baseline"]))
+    lines.append(f"{'ref':>4} {result['reference']['name'][:22]:<22} {'':>4} {'':>7} {'':>7} {'':>7} {'':>7} {'':>7} "
+                 f"{'':>6} {'':>6} {100 * result['reference']['missing_frac']:7.2f}")
+    return "\n".join(lines)
+
+
+def write_json_atomic(obj, path: str | os.PathLike) -> Path:
+    import json
+
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        with open(tmp, "w", encoding="utf-8") as f:
+            json.dump(obj, f, indent=1)
+            f.write("\n")
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return path
+
+
+# ----------------------------------------------------------------------------------------------- plots
+def _series(result: dict) -> list[tuple[str, dict, str]]:
+    """(label, block, colour) of what the figures compare: reference, best rig, selected mix, random baseline."""
+    best = result["candidates"][0]
+    out = [(f"reference ({result['reference']['name']})", result["reference"], "#333333"),
+           (f"best rig: {best['name']}", best, "#4e79a7")]
+    if len(result["selected"]) > 1:
+        out.append((f"selected mix ({len(result['selected'])} rigs)", result["mix"], "#59a14f"))
+    out.append((f"Holden random (sigma {result['baseline'].get('occlusion_sigma', 0.1)})", result["baseline"],
+                "#e15759"))
+    return out
+
+
+def plot_marker_probabilities(result: dict, ax) -> None:
+    """Per-marker occlusion probability (%), markers grouped by body region (like the paper's Fig. 3)."""
+    from occlu.marker_names import OTHER_REGION, REGIONS
+    from occlu.stats_plot import REGION_COLOURS
+    from occlu.marker_names import body_region
+
+    names = result["reference"]["marker_names"]
+    order_r = list(REGIONS) + [OTHER_REGION]
+    regs = [body_region(n) for n in names]
+    order = sorted(range(len(names)), key=lambda i: (order_r.index(regs[i]), names[i]))
+    x = np.arange(len(order))
+    series = _series(result)
+    width = 0.8 / len(series)
+    top = 0.0
+    for k, (label, block, colour) in enumerate(series):
+        p = 100.0 * np.asarray(block["occlusion_probability"])[order]
+        top = max(top, float(p.max()) if p.size else 0.0)
+        rate = 100.0 * block["missing_frac"]
+        ax.bar(x - 0.4 + width * (k + 0.5), p, width=width, color=colour, label=f"{label}: {rate:.1f} %")
+    top = max(1.0, top * 1.12)
+    start = 0
+    for reg in order_r:
+        k = sum(1 for i in order if regs[i] == reg)
+        if k:
+            ax.axvspan(start - 0.5, start + k - 0.5, color=REGION_COLOURS[reg], alpha=0.08, lw=0)
+            ax.text(start + (k - 1) / 2.0, top * 0.98, reg, ha="center", va="top", fontsize=8,
+                    color=REGION_COLOURS[reg], fontweight="bold")
+            start += k
+    ax.set_xticks(x, [names[i] for i in order], rotation=90, fontsize=6.5)
+    ax.set_xlim(-0.7, len(order) - 0.3)
+    ax.set_ylim(0, top)
+    ax.set_ylabel("occluded samples (%)")
+    ax.set_title("Per-marker occlusion probability")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(0.0, 0.9))
+
+
+def plot_gap_durations(result: dict, ax) -> None:
+    """Interior gap-duration distributions (seconds, log bins; like the paper's Fig. 6)."""
+    edges = np.asarray(result["reference"]["gap_bin_edges_s"])
+    for label, block, colour in _series(result):
+        p = 100.0 * np.asarray(block["gap_probabilities"])
+        n = block.get("n_interior_gaps", 0)
+        ref = block is result["reference"]
+        ax.stairs(p, edges, color=colour, lw=2.2 if ref else 1.5, fill=ref, alpha=0.35 if ref else 1.0,
+                  label=f"{label} (n={n})" + ("" if ref else f", KL {block['kl_gap']:.2f}"))
+    ax.set_xscale("log")
+    ax.set_xlabel("gap duration (s)")
+    ax.set_ylabel("gaps (%)")
+    ax.set_title("Interior gap durations")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7)
+
+
+def plot_ranking(result: dict, ax) -> None:
+    """KL score of every candidate, the selected mix and the random baseline (lower = closer to the reference)."""
+    sel = {r["name"] for r in result["selected"]}
+    bad = {r["name"] for r in result["worst"]}
+    rows = list(result["candidates"]) + [result["mix"], result["baseline"]]
+    rows.sort(key=lambda r: r["score"])
+    colours = ["#59a14f" if r["name"] in sel or r["name"] == MIX_NAME else "#e15759" if r["name"] == BASELINE_NAME
+               else "#f28e2b" if r["name"] in bad else "#9c9c9c" for r in rows]
+    y = np.arange(len(rows))[::-1]
+    terms = result["score_terms"]
+    left = np.zeros(len(rows))
+    hatches = ["", "//", "..", "xx"]
+    for k, term in enumerate(terms):
+        v = np.array([r[term] for r in rows])
+        ax.barh(y, v, left=left, color=colours, hatch=hatches[k % len(hatches)], edgecolor="white",
+                label=term)
+        left += v
+    ax.set_yticks(y, [r["name"] for r in rows], fontsize=7 if len(rows) < 20 else 5.5)
+    ax.set_xlabel(" + ".join(terms) + " (nats)")
+    ax.set_title("Ranking (green: selected, red: random baseline)")
+    ax.legend(fontsize=7, loc="lower right")
+    ax.grid(alpha=0.3, axis="x")
+
+
+def plot_selection(result: dict, out_path: str | os.PathLike, which: str = "all") -> Path:
+    """Render a selection (the dict of :func:`run_selection`) to PNG, atomically.
+
+    ``which``: ``all`` (three panels), ``markers``, ``gaps`` or ``ranking`` (one panel each).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if which == "all":
+        fig = plt.figure(figsize=(15, 9.5), constrained_layout=True)
+        gs = fig.add_gridspec(2, 2, height_ratios=[1.1, 1.0])
+        plot_marker_probabilities(result, fig.add_subplot(gs[0, :]))
+        plot_gap_durations(result, fig.add_subplot(gs[1, 0]))
+        plot_ranking(result, fig.add_subplot(gs[1, 1]))
+        s = result["sample"]
+        fig.suptitle(f"kl-select against {result['reference']['name']}: {len(result['candidates'])} candidates, "
+                     f"{len(s['sequences'])} sequences, {s['frames']} frames at {s['fps']:g} fps", fontsize=11)
+    else:
+        panels = {"markers": (plot_marker_probabilities, (14, 5)), "gaps": (plot_gap_durations, (7.5, 4.8)),
+                  "ranking": (plot_ranking, (7.5, 0.28 * len(result["candidates"]) + 2.5))}
+        if which not in panels:
+            raise ValueError(f"which must be all or one of {', '.join(panels)}")
+        fn, size = panels[which]
+        fig, ax = plt.subplots(figsize=size, constrained_layout=True)
+        fn(result, ax)
+    out = Path(out_path)
+    tmp = out.with_name(out.name + ".tmp.png")
+    try:
+        fig.savefig(tmp, dpi=110)
+        os.replace(tmp, out)
+    finally:
+        plt.close(fig)
+        if tmp.exists():
+            tmp.unlink()
+    return out
