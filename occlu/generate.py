@@ -29,6 +29,7 @@ OCCLUSION = ("raytrace", "random", "both")
 LAYOUT_MODES = ("random", "all")
 BUILTIN_PREFIX = "builtin:"
 CHUNK = 512  # frames posed and traced at a time (bounds memory: 512 x 13k vertices x 12 B = 80 MB)
+KEEP_MOTION_FRAMES = 200_000  # one worker: motions read while planning are kept for the run up to this many frames
 
 
 @dataclass
@@ -187,6 +188,15 @@ class _Resources:
         self.layout = load_layout(config.marker_layout)
         self.corruption = CorruptionConfig.from_dict(config.corruption, "--corruption")
         self._vis = {}
+        self._buffer = np.empty((0, 0, 3), np.float32)
+        self.motions: dict[str, object] = {}  # source -> Motion already read while planning (one process only)
+
+    def vertex_buffer(self, frames: int, vertices: int) -> np.ndarray:
+        """A reused (frames, vertices, 3) float32 array for the skinned chunk: allocating ~80 MB afresh for every
+        chunk costs more in page faults than the skinning itself."""
+        if self._buffer.shape[0] < frames or self._buffer.shape[1] != vertices:
+            self._buffer = np.empty((max(frames, CHUNK), vertices, 3), np.float32)
+        return self._buffer[:frames]
 
     def body(self, rng: np.random.Generator):
         from occlu.body.bank import list_bodies, load_body, sample_body
@@ -268,7 +278,7 @@ def run_sequence(res: _Resources, motion, seq_id: str, start: int, stop: int, la
     counts = np.zeros((t, m), np.uint8)
     for lo in range(0, t, CHUNK):
         hi = min(t, lo + CHUNK)
-        verts = skin(body, globals_[lo:hi])
+        verts = skin(body, globals_[lo:hi], out=res.vertex_buffer(hi - lo, body.num_vertices))
         tick("skin")
         markers[lo:hi] = place_markers(placed, verts, body.faces)  # normals at the markers' triangles only
         tick("markers")
@@ -326,7 +336,7 @@ def run_job(res: _Resources, job: Job, parts_dir: Path, progress=None,
     if not todo:
         return []
     tick = _Stopwatch(timings)
-    motion = load_source(job.source, res.config.fps)
+    motion = res.motions.pop(job.source, None) or load_source(job.source, res.config.fps)
     if not motion.source:
         motion.source = job.source
     tick("read")
@@ -349,13 +359,19 @@ def _worker_init(config_json: str, rig_paths: dict[str, str], threads: int):
     _WORKER = _Resources(GenerateConfig(**json.loads(config_json)), rig_paths)
 
 
-def _worker_run(job: Job, parts_dir: str):
-    return run_job(_WORKER, job, Path(parts_dir))
+def _worker_run(job: Job, parts_dir: str, timed: bool = False):
+    timings = {} if timed else None
+    stats = run_job(_WORKER, job, Path(parts_dir), timings=timings)
+    return (stats, timings) if timed else stats
 
 
 def generate(config: GenerateConfig, out: str | os.PathLike, *, resume: bool = False, force: bool = False,
-             workers: int = 1, quiet: bool = False) -> dict:
-    """Run the whole generation; returns a summary dict (also written into the file's ``config`` attribute)."""
+             workers: int = 1, quiet: bool = False, timings: dict | None = None) -> dict:
+    """Run the whole generation; returns a summary dict (also written into the file's ``config`` attribute).
+
+    ``timings``: when a dict is given, seconds per stage are added to it: ``plan`` (reading every motion once
+    for its frame count), the per-sequence stages of :func:`run_job` (summed over workers: CPU-seconds, not
+    wall time, when ``workers > 1``) and ``merge`` (parts → final HDF5)."""
     from tqdm import tqdm
 
     from occlu.cameras import load_rig, resolve_layout
@@ -391,10 +407,17 @@ def generate(config: GenerateConfig, out: str | os.PathLike, *, resume: bool = F
         sources = [BUILTIN_PREFIX + n for n in list_builtin()]
 
     # frame counts (after resampling) drive the plan; unreadable files are reported here
+    tick = _Stopwatch(timings)
     counts, failed = {}, []
+    kept: dict[str, object] = {}  # with one worker, motions read here are not read again (up to a frame budget)
+    kept_frames = 0
     for src in tqdm(sources, desc="reading motions", unit="file", disable=quiet or len(sources) < 4):
         try:
-            counts[src] = load_source(src, config.fps).num_frames
+            motion = load_source(src, config.fps)
+            counts[src] = motion.num_frames
+            if workers == 1 and kept_frames + motion.num_frames <= KEEP_MOTION_FRAMES:
+                kept[src] = motion
+                kept_frames += motion.num_frames
         except InputError as err:
             if config.on_error == "stop":
                 raise
@@ -403,6 +426,7 @@ def generate(config: GenerateConfig, out: str | os.PathLike, *, resume: bool = F
     if not sources:
         raise InputError(None, "--motions", "no readable motion file" + (f" ({failed[0][1]})" if failed else ""))
     jobs = plan_jobs(config, sources, counts, list(rig_paths))
+    tick("plan")
     seq_ids = [s[0] for j in jobs for s in j.sequences]
     frames_planned = sum(b - a for j in jobs for _, a, b, _ in j.sequences)
 
@@ -428,9 +452,10 @@ def generate(config: GenerateConfig, out: str | os.PathLike, *, resume: bool = F
 
     if workers == 1:
         res = _Resources(config, rig_paths)
+        res.motions = kept
         for job in jobs:
             try:
-                handle(job, run_job(res, job, parts, bar))
+                handle(job, run_job(res, job, parts, bar, timings=timings))
             except InputError as err:
                 handle(job, err)
     else:
@@ -439,10 +464,16 @@ def generate(config: GenerateConfig, out: str | os.PathLike, *, resume: bool = F
         ctx = mp.get_context("spawn")  # numba's thread pools do not survive fork
         threads = max(1, (os.cpu_count() or 1) // workers)
         with ctx.Pool(workers, initializer=_worker_init, initargs=(config.to_json(), rig_paths, threads)) as pool:
-            pending = [(job, pool.apply_async(_worker_run, (job, str(parts)))) for job in jobs]
+            pending = [(job, pool.apply_async(_worker_run, (job, str(parts), timings is not None)))
+                       for job in jobs]
             for job, fut in pending:
                 try:
-                    handle(job, fut.get())
+                    result = fut.get()
+                    if timings is not None:
+                        result, job_times = result
+                        for k, v in job_times.items():
+                            timings[k] = timings.get(k, 0.0) + v
+                    handle(job, result)
                 except InputError as err:
                     handle(job, err)
                 bar.update(sum(b - a for _, a, b, _ in job.sequences))
@@ -460,7 +491,9 @@ def generate(config: GenerateConfig, out: str | os.PathLike, *, resume: bool = F
     header = DatasetHeader(marker_names=layout.names, joint_names=skel.names, joint_parents=skel.parents,
                            rig_yaml=rig_yaml, generator_version=__version__, config=config.to_json(),
                            extra_attrs={"seed": int(config.seed), "marker_layout": layout.name})
+    tick.t = time.perf_counter()
     merge_parts(parts, out, header, done, remove_parts=True, progress=False)
+    tick("merge")
     summary.update(dataset_summary(out))
     summary["frames_per_second"] = round(summary["frames_generated"] / elapsed, 1) if elapsed > 0 else None
     return summary
