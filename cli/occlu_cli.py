@@ -11,6 +11,9 @@ COMMANDS = {
     "generate": "cli.occlu_generate:generate",
     "info": "cli.occlu_generate:info",
     "stats": "cli.occlu_stats:stats",
+    "kl-select": "cli.occlu_klselect:kl_select",
+    "sample-rigs": "cli.occlu_klselect:sample_rigs",
+    "oversample": "cli.occlu_oversample:oversample",
     "export": "cli.occlu_export:export",
     "render": "cli.occlu_render:render",
 }
