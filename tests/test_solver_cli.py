@@ -73,3 +73,17 @@ def test_unknown_first_argument_routes_to_default_command(monkeypatch):
     res = CliRunner().invoke(solve_cli.main, ["in.c3d", "out.bvh"])
     assert res.exit_code == 0, res.output
     assert seen["args"] == ("in.c3d", "out.bvh")
+
+
+@pytest.mark.parametrize("flag", ["--no-chain", "--no-decouple"])
+def test_ablation_switches_train_and_are_recorded(tmp_path, flag):
+    data = tmp_path / "d.h5"
+    solver_synth.write_h5(data, n_seq=4, frames=40, seed=2)
+    out = tmp_path / "m.pt"
+    res = CliRunner().invoke(solve_cli.main, ["train", str(data), "--out", str(out), "--epochs", "1", "--d-model", "32",
+                                              "--pos-layers", "1", "--rot-layers", "1", "--workers", "0", "-q", flag])
+    assert res.exit_code == 0, res.output
+    cfg = read_checkpoint(out)["config"]
+    assert cfg["chain"] is (flag != "--no-chain") and cfg["decouple"] is (flag != "--no-decouple")
+    res = CliRunner().invoke(solve_cli.main, ["eval", str(data), "--model", str(out), "-q"])
+    assert res.exit_code == 0, res.output
