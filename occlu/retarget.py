@@ -61,6 +61,71 @@ def _frame(up: np.ndarray, lateral: np.ndarray) -> np.ndarray:
     return np.stack([x, np.cross(z, x), z], axis=1)
 
 
+# canonical T-pose: the direction from each canonical joint towards its chain child (facing -Y, left = +X, up = +Z)
+_X, _Z, _FWD = np.array([1.0, 0, 0]), np.array([0, 0, 1.0]), np.array([0, -1.0, 0])
+CANONICAL_DIRECTION = {
+    "LeftUpLeg": -_Z, "LeftLeg": -_Z, "LeftFoot": _FWD, "RightUpLeg": -_Z, "RightLeg": -_Z, "RightFoot": _FWD,
+    "LowerBack": _Z, "Spine": _Z, "Spine1": _Z, "Neck": _Z, "Neck1": _Z,
+    "LeftShoulder": _X, "LeftArm": _X, "LeftForeArm": _X, "LeftHand": _X, "LeftFingerBase": _X,
+    "RightShoulder": -_X, "RightArm": -_X, "RightForeArm": -_X, "RightHand": -_X, "RightFingerBase": -_X,
+}
+_TPOSE_CHECK = ("LeftArm", "LeftForeArm", "RightArm", "RightForeArm", "LeftUpLeg", "LeftLeg", "RightUpLeg",
+                "RightLeg", "Spine1")
+AUTO_REST_OK_DEG = 25.0  # 'auto' keeps the skeleton's rest pose as reference when it is this close to a T-pose
+
+
+def _root_frame(pos: np.ndarray, idx: dict[str, int]) -> np.ndarray:
+    return _frame(pos[idx["Head"]] - pos[idx["Hips"]], pos[idx["LeftUpLeg"]] - pos[idx["RightUpLeg"]])
+
+
+def _chain_child(canon: str, present) -> str | None:
+    child = CHAIN_CHILD.get(canon)
+    while child is not None and child not in present:
+        child = CHAIN_CHILD.get(child)
+    return child
+
+
+def tpose_error(pos: np.ndarray, idx: dict[str, int]) -> float:
+    """Mean angle (degrees) between a pose's limb/spine directions and the canonical T-pose, after turning the pose
+    to face -Y. ``pos`` (J, 3) world joint positions, ``idx`` canonical name -> joint index."""
+    facing = _root_frame(pos, idx)
+    errs = []
+    for c in _TPOSE_CHECK:
+        child = _chain_child(c, idx)
+        if c in idx and child is not None:
+            v = facing.T @ (pos[idx[child]] - pos[idx[c]])
+            n = np.linalg.norm(v)
+            if n > 1e-9:
+                errs.append(np.degrees(np.arccos(np.clip(v @ CANONICAL_DIRECTION[c] / n, -1, 1))))
+    return float(np.mean(errs)) if errs else 180.0
+
+
+def canonical_correction(parents: np.ndarray, pos: np.ndarray, idx: dict[str, int], common: set[str]) -> np.ndarray:
+    """World rotations (J, 3, 3) that bring a skeleton posed at ``pos`` into the canonical T-pose: at the root a
+    frame alignment (up = hips->head, lateral = right hip->left hip), then, down the hierarchy, the smallest
+    rotation taking each bone (rotated by its parent's correction) onto its canonical direction. Bones are measured
+    towards the next canonical joint in ``common`` (present in both skeletons), so both sides use the same bones."""
+    canon_of = {}
+    for c, j in idx.items():
+        canon_of.setdefault(j, c)
+    corr = np.zeros((len(parents), 3, 3))
+    for j, p in enumerate(parents):
+        if p < 0:
+            corr[j] = _root_frame(pos, idx).T
+            continue
+        corr[j] = corr[p]
+        c = canon_of.get(j)
+        if c is None or c not in common or c not in CANONICAL_DIRECTION:
+            continue
+        child = _chain_child(c, common)
+        if child is None:
+            continue
+        v = corr[p] @ (pos[idx[child]] - pos[j])
+        if np.linalg.norm(v) > 1e-6:
+            corr[j] = rotation_between(v, CANONICAL_DIRECTION[c]) @ corr[p]
+    return corr
+
+
 def _leg_length(pos: np.ndarray, idx: dict[str, int]) -> float:
     total = 0.0
     for side in ("Left", "Right"):
@@ -74,7 +139,10 @@ def retarget(motion: Motion, target: Skeleton, *, source_map: str | None = None,
     """Retarget ``motion`` onto ``target``; returns the new Motion (on ``target``) and what was done.
 
     ``source_map``: a family name from occlu.retarget_maps.FAMILIES or a YAML map file; auto-detected when None.
-    ``reference``: 'rest' (the skeleton's zero pose) or 'first-frame'; the family's default when None.
+    ``reference``: the source pose taken as its T-pose: 'rest' (the skeleton's zero pose), 'first-frame', or
+    'auto' (the default: the rest pose when it is within 25 degrees of a T-pose, else whichever of the two is
+    closer). Either way both skeletons are then rotated bone by bone into one canonical T-pose, so the choice only
+    affects the twist of the bones about their own axes, never where the joints go.
     """
     src = motion.skeleton
     if source_map is not None and source_map not in _families():
@@ -93,57 +161,38 @@ def retarget(motion: Motion, target: Skeleton, *, source_map: str | None = None,
     t_canon = {t_map[c]: c for c in t_map}  # target joint name -> canonical
 
     gs = motion.global_transforms()  # (T, Js, 4, 4)
-    if reference == "first-frame":
-        gs_ref = gs[0]
-    elif reference == "rest":
-        gs_ref = src.rest_global()
-    else:
-        raise InputError(path, "reference", f"must be 'rest' or 'first-frame', got {reference!r}")
-    rs, rs_ref, ps_ref = gs[..., :3, :3], gs_ref[:, :3, :3], gs_ref[:, :3, 3]
-
-    gt0 = target.rest_global()
-    rt0, pt0 = gt0[:, :3, :3], gt0[:, :3, 3]
+    s_idx_of = {c: s_idx[n] for c, n in s_map.items()}
     t_idx = {n: i for i, n in enumerate(target.names)}
+    t_idx_of = {c: t_idx[n] for c, n in t_map.items()}
+    candidates = {"rest": src.rest_global(), "first-frame": gs[0]}
+    if reference == "auto":
+        scores = {k: tpose_error(g[:, :3, 3], s_idx_of) for k, g in candidates.items()}
+        reference = "rest" if scores["rest"] < AUTO_REST_OK_DEG else min(scores, key=scores.get)
+    if reference not in candidates:
+        raise InputError(path, "reference", f"must be 'auto', 'rest' or 'first-frame', got {reference!r}")
+    gs_ref = candidates[reference]
+    ps_ref = gs_ref[:, :3, 3]
+    rs = gs[..., :3, :3]
 
-    def sidx(canon):
-        name = s_map.get(canon)
-        return None if name is None else s_idx[name]
+    # both skeletons are brought into one canonical T-pose; the per-frame mapping is relative to those poses
+    common = set(s_idx_of) & set(t_idx_of)
+    s_corr = canonical_correction(src.parents, gs_ref[:, :3, 3], s_idx_of, common)
+    gt0 = target.rest_global()
+    t_corr = canonical_correction(target.parents, gt0[:, :3, 3], t_idx_of, common)
+    rs_ref = s_corr @ gs_ref[:, :3, :3]  # source's canonical-T-pose global rotations
+    r_ref = t_corr @ gt0[:, :3, :3]  # target's
+    pt0 = gt0[:, :3, 3]
+    nt = target.num_joints
+    source_of = np.full(nt, -1)
+    for c in common:
+        if t_map[c] in t_canon and t_canon[t_map[c]] == c:
+            source_of[t_idx_of[c]] = s_idx_of[c]
 
     def tidx(canon):
-        name = t_map.get(canon)
-        return None if name is None else t_idx[name]
+        return t_idx_of.get(canon)
 
-    # --- rest correction, down the target hierarchy -------------------------------------------------------------
-    nt = target.num_joints
-    corr = np.zeros((nt, 3, 3))
-    source_of = np.full(nt, -1)
-    for j in range(nt):
-        canon = t_canon.get(target.names[j])
-        si = sidx(canon) if canon else None
-        if si is not None:
-            source_of[j] = si
-        p = target.parents[j]
-        if p < 0:
-            up_t = pt0[tidx("Head")] - pt0[j]
-            up_s = ps_ref[sidx("Head")] - ps_ref[sidx("Hips")]
-            lat_t = pt0[tidx("LeftUpLeg")] - pt0[tidx("RightUpLeg")]
-            lat_s = ps_ref[sidx("LeftUpLeg")] - ps_ref[sidx("RightUpLeg")]
-            corr[j] = _frame(up_s, lat_s) @ _frame(up_t, lat_t).T
-            continue
-        acc = corr[p]
-        corr[j] = acc
-        if si is None:
-            continue
-        child = CHAIN_CHILD.get(canon)
-        while child is not None and (tidx(child) is None or sidx(child) is None):
-            child = CHAIN_CHILD.get(child)
-        if child is None:
-            continue
-        v_t = acc @ (pt0[tidx(child)] - pt0[j])
-        v_s = ps_ref[sidx(child)] - ps_ref[si]
-        if np.linalg.norm(v_t) > 1e-6 and np.linalg.norm(v_s) > 1e-6:
-            corr[j] = rotation_between(v_t, v_s) @ acc
-    r_ref = corr @ rt0  # target's reference-pose global rotations
+    def sidx(canon):
+        return s_idx_of.get(canon)
 
     # --- per-frame global rotations, then local ---------------------------------------------------------------
     nf = motion.num_frames

@@ -25,9 +25,9 @@ CHAIN_CHILD = {
     "LHipJoint": "LeftUpLeg", "LeftUpLeg": "LeftLeg", "LeftLeg": "LeftFoot", "LeftFoot": "LeftToeBase",
     "RHipJoint": "RightUpLeg", "RightUpLeg": "RightLeg", "RightLeg": "RightFoot", "RightFoot": "RightToeBase",
     "LowerBack": "Spine", "Spine": "Spine1", "Spine1": "Neck", "Neck": "Neck1", "Neck1": "Head",
-    "LeftShoulder": "LeftArm", "LeftArm": "LeftForeArm", "LeftForeArm": "LeftHand", "LeftHand": "LeftHandIndex1",
+    "LeftShoulder": "LeftArm", "LeftArm": "LeftForeArm", "LeftForeArm": "LeftHand", "LeftHand": "LeftFingerBase",
     "LeftFingerBase": "LeftHandIndex1",
-    "RightShoulder": "RightArm", "RightArm": "RightForeArm", "RightForeArm": "RightHand", "RightHand": "RightHandIndex1",
+    "RightShoulder": "RightArm", "RightArm": "RightForeArm", "RightForeArm": "RightHand", "RightHand": "RightFingerBase",
     "RightFingerBase": "RightHandIndex1",
 }
 
@@ -58,7 +58,7 @@ FAMILIES: dict[str, dict] = {
             "LeftArm": "{Side}Arm", "LeftForeArm": "{Side}ForeArm", "LeftHand": "{Side}Hand",
             "LeftFingerBase": "{Side}FingerBase", "LeftHandIndex1": "{Side}HandIndex1", "LThumb": "{S}Thumb"}),
         "aliases": {"LeftHandIndex1": ["LFingers", "LeftHandFinger1"], "RightHandIndex1": ["RFingers", "RightHandFinger1"]},
-        "reference": "rest",
+        "reference": "auto",
     },
     "cmu_3dsmax": {  # cgspeed 3dsMax-friendly CMU BVH
         "joints": _sided({
@@ -67,7 +67,7 @@ FAMILIES: dict[str, dict] = {
             "Spine1": "Chest2", "Neck": "lowerneck", "Neck1": "Neck", "Head": "Head", "LeftShoulder": "{Side}Collar",
             "LeftArm": "{Side}Shoulder", "LeftForeArm": "{Side}Elbow", "LeftHand": "{Side}Wrist",
             "LeftFingerBase": "{s}hand", "LeftHandIndex1": "{S}Fingers", "LThumb": "{S}Thumb"}),
-        "reference": "rest",
+        "reference": "auto",
     },
     "asf": {  # CMU / HDM05 ASF-AMC bone names (joint = bone start)
         "joints": _sided({
@@ -76,7 +76,7 @@ FAMILIES: dict[str, dict] = {
             "Spine1": "thorax", "Neck": "lowerneck", "Neck1": "upperneck", "Head": "head",
             "LeftShoulder": "{s}clavicle", "LeftArm": "{s}humerus", "LeftForeArm": "{s}radius",
             "LeftHand": "{s}wrist", "LeftFingerBase": "{s}hand", "LeftHandIndex1": "{s}fingers", "LThumb": "{s}thumb"}),
-        "reference": "rest",
+        "reference": "auto",
     },
     "cc_base": {  # Reallusion Character Creator / iClone (CC_Base_*)
         "joints": _sided({
@@ -87,7 +87,7 @@ FAMILIES: dict[str, dict] = {
             "LeftShoulder": "CC_Base_{S}_Clavicle", "LeftArm": "CC_Base_{S}_Upperarm",
             "LeftForeArm": "CC_Base_{S}_Forearm", "LeftHand": "CC_Base_{S}_Hand",
             "LeftHandIndex1": "CC_Base_{S}_Mid1", "LThumb": "CC_Base_{S}_Thumb1"}),
-        "reference": "first-frame",  # the iClone CMU files start with a T-pose frame
+        "reference": "auto",  # rest offsets are not a T-pose; some files start with one
     },
     "daz": {  # DAZ Genesis-style BVH (hip, abdomen, chest, lCollar, lShldr ...)
         "joints": _sided({
@@ -95,7 +95,7 @@ FAMILIES: dict[str, dict] = {
             "LeftFoot": "{s}Foot", "LowerBack": "abdomen", "Spine1": "chest", "Neck": "neck", "Head": "head",
             "LeftShoulder": "{s}Collar", "LeftArm": "{s}Shldr", "LeftForeArm": "{s}ForeArm", "LeftHand": "{s}Hand",
             "LeftHandIndex1": "{s}Mid1", "LThumb": "{s}Thumb1"}),
-        "reference": "rest",
+        "reference": "auto",
     },
     "mixamo": {  # Mixamo (the "mixamorig:" prefix is stripped before matching)
         "joints": _sided({
@@ -104,7 +104,7 @@ FAMILIES: dict[str, dict] = {
             "Neck": "Neck", "Head": "Head", "LeftShoulder": "{Side}Shoulder", "LeftArm": "{Side}Arm",
             "LeftForeArm": "{Side}ForeArm", "LeftHand": "{Side}Hand", "LeftHandIndex1": "{Side}HandMiddle1",
             "LThumb": "{Side}HandThumb1"}),
-        "reference": "rest",
+        "reference": "auto",
         "requires": ["Spine2"],  # tells Mixamo apart from cmu_mb, which shares many names
     },
     "smpl": {  # SMPL / SMPL-H / AMASS body joints
@@ -113,7 +113,7 @@ FAMILIES: dict[str, dict] = {
             "LeftToeBase": "{side}_foot", "LowerBack": "spine1", "Spine": "spine2", "Spine1": "spine3",
             "Neck": "neck", "Head": "head", "LeftShoulder": "{side}_collar", "LeftArm": "{side}_shoulder",
             "LeftForeArm": "{side}_elbow", "LeftHand": "{side}_wrist", "LeftHandIndex1": "{side}_hand"}),
-        "reference": "rest",
+        "reference": "auto",
     },
 }
 
@@ -157,7 +157,7 @@ def resolve_map(names: list[str], family: str | None = None, path: str | None = 
 
 
 def load_map_yaml(path: str | Path) -> dict:
-    """A custom map: ``joints: {CanonicalName: source_name, ...}``, optional ``reference: rest|first-frame``."""
+    """A custom map: ``joints: {CanonicalName: source_name, ...}``, optional ``reference: auto|rest|first-frame``."""
     path = Path(path)
     try:
         doc = yaml.safe_load(path.read_text())
@@ -169,7 +169,7 @@ def load_map_yaml(path: str | Path) -> dict:
     if unknown:
         raise InputError(path, "joints", f"unknown canonical joint(s) {', '.join(unknown)}; "
                          f"canonical names are the CMU BVH ones: {', '.join(CANONICAL)}")
-    reference = doc.get("reference", "rest")
-    if reference not in ("rest", "first-frame"):
-        raise InputError(path, "reference", f"must be 'rest' or 'first-frame', got {reference!r}")
+    reference = doc.get("reference", "auto")
+    if reference not in ("auto", "rest", "first-frame"):
+        raise InputError(path, "reference", f"must be 'auto', 'rest' or 'first-frame', got {reference!r}")
     return {"joints": {str(k): str(v) for k, v in doc["joints"].items()}, "reference": reference}

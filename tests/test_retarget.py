@@ -69,7 +69,9 @@ def bone_direction_errors(src: Motion, dst: Motion, mapped: dict[str, str]) -> n
             continue
         a = pd[:, di[child]] - pd[:, di[t]]
         b = ps[:, si[mapped[child]]] - ps[:, si[s]]
-        cos = np.sum(a * b, -1) / np.linalg.norm(a, axis=-1) / np.linalg.norm(b, axis=-1)
+        na, nb = np.linalg.norm(a, axis=-1), np.linalg.norm(b, axis=-1)
+        ok = (na > 1e-6) & (nb > 1e-6)  # zero-length bones have no direction
+        cos = np.sum(a[ok] * b[ok], -1) / na[ok] / nb[ok]
         errs.append(np.degrees(np.arccos(np.clip(cos, -1, 1))))
     return np.concatenate(errs)
 
@@ -135,3 +137,64 @@ def test_rotation_between_handles_opposite_vectors():
         r = rotation_between(np.array(a, float), np.array(b, float))
         np.testing.assert_allclose(r @ np.array(a, float), b, atol=1e-12)
         np.testing.assert_allclose(r @ r.T, np.eye(3), atol=1e-12)
+
+
+def test_auto_reference_picks_a_tpose_first_frame_when_the_rest_pose_is_not_one():
+    tpose = humanoid("cmu_mb")
+    # a skeleton whose rest pose has the arms hanging down; its first frame lifts them into a T-pose
+    rest = humanoid("cmu_mb", arm_drop_deg=85)
+    frames = 6
+    rot = np.broadcast_to(np.eye(3), (frames, rest.num_joints, 3, 3)).copy()
+    lift = Rotation.from_euler("y", -85, degrees=True).as_matrix()
+    rot[:, rest.index("LeftArm")] = lift
+    rot[:, rest.index("RightArm")] = lift.T
+    rot[3:, rest.index("LeftForeArm")] = Rotation.from_euler("z", 60, degrees=True).as_matrix()
+    root = np.tile([0, 0, 0.95], (frames, 1))
+    src = Motion(rest, rot, root, 120.0)
+    np.testing.assert_allclose(src.joint_positions()[0], Motion(tpose, np.broadcast_to(np.eye(3), rot.shape),
+                                                                root, 120.0).joint_positions()[0], atol=1e-9)
+    out, info = retarget(src, humanoid("cmu_mb", arm_drop_deg=49))
+    assert info.reference == "first-frame"
+    assert bone_direction_errors(src, out, info.mapped).max() < 1e-4
+
+
+PELVIS_BONES = ("LHipJoint", "RHipJoint")  # pelvis geometry: rigid with the hips, its direction is the body's own
+
+
+def real_motion_files(root):
+    files = sorted((root / "bvh").rglob("*.bvh"))
+    extra = root / "motion-extra"
+    files += sorted(extra.glob("cmu-acrnn-daz/*/0[1-5].bvh.gz"))
+    files += sorted(extra.glob("cmu-*-amc/*.amc.gz"))
+    files += sorted(extra.glob("hdm05-jointlearning/test/*/*_01[0-2]_120.amc.gz"))[:12]
+    return files
+
+
+def test_every_real_motion_retargets_onto_the_body(shared_data):
+    from occlu.body.bank import load_body
+    from occlu.body.skinning import skin
+    from occlu.formats.motion_io import load_motion
+
+    body = load_body(0)
+    files = real_motion_files(shared_data)
+    assert len(files) > 60
+    walks = ("007_", "002_01", "002_02", "131_02")
+    for f in files:
+        m = load_motion(f)
+        out, info = retarget(m, body.skeleton, path=str(f))
+        mapped = {t: s for t, s in info.mapped.items() if t not in PELVIS_BONES}
+        errs = bone_direction_errors(m, out, mapped)
+        assert errs.max() < 0.5, f"{f.name}: bone directions off by {errs.max():.2f} deg"
+        step = max(1, m.num_frames // 60)
+        verts = skin(body, out.global_transforms()[::step])
+        assert np.isfinite(verts).all(), f.name
+        if f.name.startswith(walks):
+            # the soles stay on the floor: the lowest vertex follows the source's lowest foot joint (some takes
+            # drift up a few cm themselves) with a nearly constant clearance, and sits near z = 0
+            low = verts[..., 2].min(axis=1)
+            feet = [m.skeleton.index(info.mapped[c]) for c in ("LeftFoot", "RightFoot", "LeftToeBase", "RightToeBase")
+                    if c in info.mapped]
+            src_low = info.scale * m.joint_positions()[::step, feet, 2].min(axis=1)
+            p5, p95 = np.percentile(low - src_low, [5, 95])
+            assert p95 - p5 < 0.05, f"{f.name}: foot clearance varies by {p95 - p5:.3f} m"
+            assert abs(np.median(low)) < 0.05, f"{f.name}: median lowest vertex at {np.median(low):.3f} m"
