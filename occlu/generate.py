@@ -210,11 +210,17 @@ class _Resources:
         return load_body(int(rng.integers(len(list_bodies()))))
 
     def visibility(self, body, layout_name: str):
+        """The visibility tracer of a rig for a body's mesh topology. The numba BVH is refitted to the posed
+        vertices every frame and an any-hit answer does not depend on the tree's shape, so one tree (built on the
+        first body's rest pose) serves every body with the same faces — bank bodies share one topology — and the
+        ~0.2 s build is paid once per (topology, layout) instead of once per sequence."""
         from occlu.visibility import Visibility
 
-        key = (body.name, layout_name)
+        faces = np.ascontiguousarray(body.faces)
+        key = (body.num_vertices, faces.shape, hashlib.sha1(faces.tobytes()).hexdigest(), layout_name)
         if key not in self._vis:
-            self._vis = {k: v for k, v in self._vis.items() if k[0] == body.name}  # keep memory bounded
+            if len(self._vis) >= 16:  # keep memory bounded (a tree is ~1 MB)
+                self._vis.pop(next(iter(self._vis)))
             self._vis[key] = Visibility(self.rigs[layout_name], body.rest_vertices, body.faces,
                                         backend=self.config.backend)
         return self._vis[key]
@@ -359,6 +365,14 @@ def _worker_init(config_json: str, rig_paths: dict[str, str], threads: int):
     _WORKER = _Resources(GenerateConfig(**json.loads(config_json)), rig_paths)
 
 
+def _start_pool(config: GenerateConfig, rig_paths: dict[str, str], workers: int):
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")  # numba's thread pools do not survive fork
+    threads = max(1, (os.cpu_count() or 1) // workers)
+    return ctx.Pool(workers, initializer=_worker_init, initargs=(config.to_json(), rig_paths, threads))
+
+
 def _worker_run(job: Job, parts_dir: str, timed: bool = False):
     timings = {} if timed else None
     stats = run_job(_WORKER, job, Path(parts_dir), timings=timings)
@@ -406,41 +420,48 @@ def generate(config: GenerateConfig, out: str | os.PathLike, *, resume: bool = F
         from occlu.builtin_motions import list_builtin
         sources = [BUILTIN_PREFIX + n for n in list_builtin()]
 
-    # frame counts (after resampling) drive the plan; unreadable files are reported here
-    tick = _Stopwatch(timings)
-    counts, failed = {}, []
-    kept: dict[str, object] = {}  # with one worker, motions read here are not read again (up to a frame budget)
-    kept_frames = 0
-    for src in tqdm(sources, desc="reading motions", unit="file", disable=quiet or len(sources) < 4):
-        try:
-            motion = load_source(src, config.fps)
-            counts[src] = motion.num_frames
-            if workers == 1 and kept_frames + motion.num_frames <= KEEP_MOTION_FRAMES:
-                kept[src] = motion
-                kept_frames += motion.num_frames
-        except InputError as err:
-            if config.on_error == "stop":
-                raise
-            failed.append((src, str(err)))
-    sources = [s for s in sources if s in counts]
-    if not sources:
-        raise InputError(None, "--motions", "no readable motion file" + (f" ({failed[0][1]})" if failed else ""))
-    jobs = plan_jobs(config, sources, counts, list(rig_paths))
-    tick("plan")
-    seq_ids = [s[0] for j in jobs for s in j.sequences]
-    frames_planned = sum(b - a for j in jobs for _, a, b, _ in j.sequences)
+    # with several workers, start them now: their imports and start-up overlap the planning below
+    pool = _start_pool(config, rig_paths, workers) if workers > 1 else None
+    try:
+        # frame counts (after resampling) drive the plan; unreadable files are reported here
+        tick = _Stopwatch(timings)
+        counts, failed = {}, []
+        kept: dict[str, object] = {}  # with one worker, motions read here are not read again (up to a frame budget)
+        kept_frames = 0
+        for src in tqdm(sources, desc="reading motions", unit="file", disable=quiet or len(sources) < 4):
+            try:
+                motion = load_source(src, config.fps)
+                counts[src] = motion.num_frames
+                if workers == 1 and kept_frames + motion.num_frames <= KEEP_MOTION_FRAMES:
+                    kept[src] = motion
+                    kept_frames += motion.num_frames
+            except InputError as err:
+                if config.on_error == "stop":
+                    raise
+                failed.append((src, str(err)))
+        sources = [s for s in sources if s in counts]
+        if not sources:
+            raise InputError(None, "--motions", "no readable motion file" + (f" ({failed[0][1]})" if failed else ""))
+        jobs = plan_jobs(config, sources, counts, list(rig_paths))
+        tick("plan")
+        seq_ids = [s[0] for j in jobs for s in j.sequences]
+        frames_planned = sum(b - a for j in jobs for _, a, b, _ in j.sequences)
 
-    parts = out.with_name(f"{out.name}.parts-{config.digest()}")
-    if parts.exists() and not resume:
-        shutil.rmtree(parts)
-    parts.mkdir(exist_ok=True)
-    done_before = sum(part_exists(parts, s) for s in seq_ids)
+        parts = out.with_name(f"{out.name}.parts-{config.digest()}")
+        if parts.exists() and not resume:
+            shutil.rmtree(parts)
+        parts.mkdir(exist_ok=True)
+        done_before = sum(part_exists(parts, s) for s in seq_ids)
 
-    t0 = time.perf_counter()
-    stats: list[SequenceStats] = []
-    errors: list[tuple[str, str]] = list(failed)
-    bar = tqdm(total=frames_planned, desc="generate", unit="frame", disable=quiet, smoothing=0.1)
-    bar.update(sum(b - a for j in jobs for sid, a, b, _ in j.sequences if part_exists(parts, sid)))
+        t0 = time.perf_counter()
+        stats: list[SequenceStats] = []
+        errors: list[tuple[str, str]] = list(failed)
+        bar = tqdm(total=frames_planned, desc="generate", unit="frame", disable=quiet, smoothing=0.1)
+        bar.update(sum(b - a for j in jobs for sid, a, b, _ in j.sequences if part_exists(parts, sid)))
+    except BaseException:
+        if pool is not None:
+            pool.terminate()
+        raise
 
     def handle(job, result_or_exc):
         if isinstance(result_or_exc, InputError):
@@ -459,13 +480,11 @@ def generate(config: GenerateConfig, out: str | os.PathLike, *, resume: bool = F
             except InputError as err:
                 handle(job, err)
     else:
-        import multiprocessing as mp
-
-        ctx = mp.get_context("spawn")  # numba's thread pools do not survive fork
-        threads = max(1, (os.cpu_count() or 1) // workers)
-        with ctx.Pool(workers, initializer=_worker_init, initargs=(config.to_json(), rig_paths, threads)) as pool:
+        with pool:
+            # longest jobs first (better balance); the file's order is the plan's, whatever order they finish in
+            order = sorted(jobs, key=lambda j: -sum(b - a for _, a, b, _ in j.sequences))
             pending = [(job, pool.apply_async(_worker_run, (job, str(parts), timings is not None)))
-                       for job in jobs]
+                       for job in order]
             for job, fut in pending:
                 try:
                     result = fut.get()

@@ -148,3 +148,25 @@ def test_fast_place_markers_matches_the_float64_reference_to_a_micrometre():
         full = place_markers(placed, verts, body.faces, normals=vertex_normals(verts, body.faces))
         assert np.abs(fast - full).max() < 1e-6
         np.testing.assert_allclose(place_markers(placed, verts[7], body.faces), fast[7], atol=1e-6)
+
+
+def test_one_bvh_serves_every_bank_body_with_identical_flags():
+    """generate reuses a tree built on one body's rest pose for all bodies of the same topology."""
+    from occlu.body.bank import load_body
+    from occlu.body.skinning import skin
+    from occlu.builtin_motions import builtin_motion
+    from occlu.cameras import load_rig
+    from occlu.markers import bind_layout, load_layout, place_markers
+    from occlu.retarget import retarget
+    from occlu.visibility import Visibility
+
+    rig = load_rig("rig8")
+    a, b = load_body(0), load_body(9)
+    assert a.rest_vertices.shape != b.rest_vertices.shape or not np.allclose(a.rest_vertices, b.rest_vertices)
+    target, _ = retarget(builtin_motion("bend_forward").slice(0, 40), b.skeleton)
+    verts = skin(b, target.global_transforms())
+    markers = place_markers(bind_layout(load_layout("production56"), b), verts, b.faces)
+    own = Visibility(rig, b.rest_vertices, b.faces)(markers, verts, per_camera=True)[1]
+    other = Visibility(rig, a.rest_vertices, a.faces)(markers, verts, per_camera=True)[1]
+    assert own.any() and (~own).any()
+    np.testing.assert_array_equal(own, other)
