@@ -141,13 +141,15 @@ def test_a_random_part_adds_occlusion_and_bad_options_are_input_errors():
 
 def test_cli_end_to_end_writes_json_and_plot(tmp_path):
     out, png = tmp_path / "selection.json", tmp_path / "selection.png"
-    r = CliRunner().invoke(main, ["kl-select", "--reference", "sfu", "--candidates", "rig4", "--candidates", "rig8",
-                                  "--candidates", "rig16", "--motions", "builtin:walk", "--fps", "20",
+    # a shell-expanded glob after one --candidates flag works as well as repeated flags
+    r = CliRunner().invoke(main, ["kl-select", "--reference", "sfu", "--candidates", "camera_layouts/rig4.yaml",
+                                  "camera_layouts/rig8.yaml", "--candidates", "rig16", "--motions", "builtin:walk", "--fps", "20",
                                   "--window", "40", "--bodies", "1", "--top", "2", "--worst", "1", "--quiet",
                                   "--out", str(out), "--plot", str(png)])
     assert r.exit_code == 0, r.output
     data = json.loads(out.read_text())
     assert len(data["selected"]) == 2 and len(data["worst"]) == 1
+    assert sorted(r["name"] for r in data["candidates"]) == ["rig16", "rig4", "rig8"]
     assert png.stat().st_size > 10_000 and png.read_bytes()[:4] == b"\x89PNG"
     assert "holden-random" in r.output and "selected:" in r.output
     assert not list(tmp_path.glob("*.tmp*"))
