@@ -19,6 +19,7 @@ from cli.common import quiet_option, user_errors
 COMMANDS = {
     "train": "cli.solve_cli:train_cmd",
     "eval": "cli.solve_cli:eval_cmd",
+    "solve": "cli.solve_cli:solve_cmd",
 }
 DEFAULT_COMMAND = "solve"
 
@@ -123,6 +124,57 @@ def eval_cmd(data, model_path, json_path, batch_size, device, quiet):
 def _exists(path):
     if not os.path.exists(path):
         raise FileNotFoundError(2, "No such file or directory", path)
+
+
+@click.command("solve")
+@click.argument("input_path", metavar="INPUT", type=click.Path(dir_okay=False))
+@click.argument("output", metavar="OUTPUT.bvh", type=click.Path(dir_okay=False))
+@click.option("--model", "-m", "model_path", type=click.Path(dir_okay=False),
+              help="Checkpoint (.pt); default: the packaged model (solver/default_model.pt).")
+@click.option("--filled", type=click.Path(dir_okay=False), help="Also write the gap-filled markers as C3D.")
+@click.option("--npz", "npz_path", type=click.Path(dir_okay=False),
+              help="Also write joints, rotations, predicted and observed markers (input's axes, metres).")
+@click.option("--marker-map", type=click.Path(dir_okay=False), help="YAML 'file label: model marker' map.")
+@click.option("--up", type=click.Choice(["z", "y"], case_sensitive=False), default=None,
+              help="The input's up axis (default: from the file, else detected).")
+@click.option("--sequence", default=None, help="Sequence name or index in an HDF5 input.")
+@click.option("--fps", type=float, default=None, help="Frame rate override (SFU text files have none; 120).")
+@click.option("--smooth", is_flag=True, help="Temporal smoothing of rotations and root position.")
+@click.option("--smooth-sigma", type=float, default=None, help="Smoothing sigma in seconds (default 1/60).")
+@click.option("--bvh-units", type=click.Choice(["cm", "m", "mm"]), default="cm", show_default=True)
+@click.option("--batch-size", default=1024, show_default=True)
+@click.option("--device", default=None, help="cpu, cuda ... (default: CUDA when available).")
+@quiet_option
+@user_errors
+def solve_cmd(input_path, output, model_path, filled, npz_path, marker_map, up, sequence, fps, smooth, smooth_sigma,
+              bvh_units, batch_size, device, quiet):
+    """Solve a capture (C3D, SFU txt, TRC, OpenMoCap npz, HDF5): skeleton animation to OUTPUT.bvh."""
+    from occlu.formats.capture import load_capture
+    from solver import pipeline as pl
+    from solver.checkpoint import load_checkpoint
+    from solver.infer import pick_device
+
+    for path, field in ((output, "OUTPUT"), (filled, "--filled"), (npz_path, "--npz")):
+        if path:
+            pl.check_output_path(path, field)
+    if sequence is not None and sequence.isdigit():
+        sequence = int(sequence)
+    cap = load_capture(input_path, fps=fps, up_axis=up.upper() if up else None, sequence=sequence)
+    mmap = pl.load_marker_map(marker_map) if marker_map else None
+    dev = pick_device(device)
+    model, ck = load_checkpoint(model_path or pl.default_model_path(), dev)
+    match = pl.match_markers(cap, ck["marker_names"], mmap, map_path=marker_map)
+    if match.unknown:
+        click.echo(f"warning: ignored {len(match.unknown)} label(s) the model does not know: "
+                   f"{', '.join(match.unknown)}", err=True)
+    if match.duplicates:
+        click.echo(f"warning: ignored duplicate label(s): {', '.join(match.duplicates)}", err=True)
+    kw = {} if smooth_sigma is None else {"smooth_sigma_s": smooth_sigma}
+    solved = pl.solve_capture(model, ck, cap, match, device=dev, batch_size=batch_size, progress=not quiet,
+                              smooth=smooth, **kw)
+    written = pl.write_outputs(solved, output, npz=npz_path, filled=filled, bvh_units=bvh_units)
+    click.echo(pl.format_summary(pl.summarise(solved)))
+    click.echo("wrote " + ", ".join(str(p) for p in written.values()))
 
 
 if __name__ == "__main__":
