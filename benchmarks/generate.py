@@ -35,17 +35,28 @@ def run_once(config: GenerateConfig, workers: int, out_dir: Path, profile: int =
         out.unlink()
     timings: dict[str, float] = {}
     prof = cProfile.Profile() if profile else None
+    cpu0 = _cpu()
     t0 = time.perf_counter()
     if prof:
         prof.enable()
-    summary = generate(config, out, workers=workers, quiet=True, force=True, timings=timings)
+    try:
+        summary = generate(config, out, workers=workers, quiet=True, force=True, timings=timings)
+    except TypeError:  # an older occlu without per-stage timings (for before/after comparisons)
+        summary = generate(config, out, workers=workers, quiet=True, force=True)
     if prof:
         prof.disable()
     wall = time.perf_counter() - t0
+    timings["cpu_s"] = _cpu() - cpu0
     if prof:
         print(f"\n--- cProfile, {workers} worker(s), top {profile} by cumulative time ---")
         pstats.Stats(prof, stream=sys.stdout).sort_stats("cumulative").print_stats(profile)
     return summary, timings, wall, out
+
+
+def _cpu() -> float:
+    """CPU seconds of this process and its finished children (workers are joined when generate returns)."""
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
 
 
 def main(argv=None):
@@ -78,20 +89,23 @@ def main(argv=None):
         for w in [int(x) for x in args.workers.split(",")]:
             summary, timings, wall, out = run_once(config, w, out_dir, args.profile if w == 1 else 0)
             frames = summary["frames"]
+            cpu = timings.pop("cpu_s")
             total = sum(timings.values())
             rows.append({"workers": w, "frames": frames, "wall_s": round(wall, 2),
-                         "frames_per_s": round(frames / wall, 1), "load_avg": round(os.getloadavg()[0], 2),
+                         "frames_per_s": round(frames / wall, 1), "cpu_s": round(cpu, 1),
+                         "frames_per_cpu_s": round(frames / cpu, 1), "load_avg": round(os.getloadavg()[0], 2),
                          "stage_s": {k: round(timings.get(k, 0.0), 3) for k in STAGES},
-                         "stage_pct": {k: round(100 * timings.get(k, 0.0) / total, 1) for k in STAGES},
+                         "stage_pct": {k: round(100 * timings.get(k, 0.0) / max(total, 1e-9), 1) for k in STAGES},
                          "summary": summary, "bytes": out.stat().st_size})
     finally:
         if not args.keep:
             shutil.rmtree(out_dir, ignore_errors=True)
 
-    print(f"\n{'workers':>7} {'frames':>8} {'wall s':>7} {'frames/s':>9} {'load':>5}  "
+    print(f"\n{'workers':>7} {'frames':>8} {'wall s':>7} {'frames/s':>9} {'cpu s':>6} {'fr/cpu-s':>8} {'load':>5}  "
           + " ".join(f"{k:>10}" for k in STAGES))
     for r in rows:
-        print(f"{r['workers']:>7} {r['frames']:>8} {r['wall_s']:>7.1f} {r['frames_per_s']:>9.0f} {r['load_avg']:>5.2f}  "
+        print(f"{r['workers']:>7} {r['frames']:>8} {r['wall_s']:>7.1f} {r['frames_per_s']:>9.0f} {r['cpu_s']:>6.1f} "
+              f"{r['frames_per_cpu_s']:>8.0f} {r['load_avg']:>5.2f}  "
               + " ".join(f"{r['stage_pct'][k]:>9.1f}%" for k in STAGES))
     best = max(rows, key=lambda r: r["frames_per_s"])
     print(f"\n8 M frames at {best['frames_per_s']:.0f} frames/s ({best['workers']} workers): "
