@@ -536,7 +536,8 @@ def plot_ranking(result: dict, ax) -> None:
     bad = {r["name"] for r in result["worst"]}
     rows = list(result["candidates"]) + [result["mix"], result["baseline"]]
     rows.sort(key=lambda r: r["score"])
-    colours = ["#59a14f" if r["name"] in sel or r["name"] == MIX_NAME else "#e15759" if r["name"] == BASELINE_NAME
+    colours = ["#1b5e20" if r["name"] == MIX_NAME else "#59a14f" if r["name"] in sel
+               else "#e15759" if r["name"] == BASELINE_NAME
                else "#f28e2b" if r["name"] in bad else "#9c9c9c" for r in rows]
     y = np.arange(len(rows))[::-1]
     terms = result["score_terms"]
@@ -549,7 +550,7 @@ def plot_ranking(result: dict, ax) -> None:
         left += v
     ax.set_yticks(y, [r["name"] for r in rows], fontsize=7 if len(rows) < 20 else 5.5)
     ax.set_xlabel(" + ".join(terms) + " (nats)")
-    ax.set_title("Ranking (green: selected, red: random baseline)")
+    ax.set_title("Ranking (green: selected, dark green: their mix, orange: worst, red: random)")
     ax.legend(fontsize=7, loc="lower right")
     ax.grid(alpha=0.3, axis="x")
 

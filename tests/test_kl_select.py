@@ -133,6 +133,12 @@ def test_a_random_part_adds_occlusion_and_bad_options_are_input_errors():
     more = run_selection(SelectConfig(**{**SMALL, "candidates": ["rig8"], "top": 1, "worst": 0,
                                          "random_part": 0.1}))
     assert more["candidates"][0]["missing_frac"] > base["candidates"][0]["missing_frac"]
+    # a stats JSON path works as the reference as well as a shipped name
+    from occlu.reference import reference_dir
+    squat = run_selection(SelectConfig(**{**SMALL, "candidates": ["rig8"], "top": 1, "worst": 0,
+                                          "reference": str(reference_dir() / "squat.json")}))
+    assert squat["reference"]["provenance"]["name"] == "squat"
+    assert squat["reference"]["missing_frac"] != base["reference"]["missing_frac"]
     with pytest.raises(InputError):
         run_selection(SelectConfig(**{**SMALL, "rank_by": "nonsense"}))
     with pytest.raises(InputError):
