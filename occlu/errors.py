@@ -16,6 +16,9 @@ class InputError(Exception):
         self.message = message
         super().__init__(str(self))
 
+    def __reduce__(self):  # pickle with the three fields (errors travel back from worker processes)
+        return (type(self), (self.path, self.field, self.message))
+
     def __str__(self) -> str:  # one line, always
         parts = [p for p in (self.path, self.field) if p]
         text = ": ".join(parts + [self.message])

@@ -170,3 +170,44 @@ def test_one_bvh_serves_every_bank_body_with_identical_flags():
     other = Visibility(rig, a.rest_vertices, a.faces)(markers, verts, per_camera=True)[1]
     assert own.any() and (~own).any()
     np.testing.assert_array_equal(own, other)
+
+
+ODD_BVH = """HIERARCHY
+ROOT Foo
+{
+  OFFSET 0 0 0
+  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation
+  JOINT Bar
+  {
+    OFFSET 0 10 0
+    CHANNELS 3 Zrotation Xrotation Yrotation
+    End Site
+    {
+      OFFSET 0 10 0
+    }
+  }
+}
+MOTION
+Frames: 3
+Frame Time: 0.0333333
+""" + "0 0 0 0 0 0 0 0 0\n" * 3
+
+
+def test_an_error_inside_a_worker_is_reported_not_hung(tmp_path):
+    """A file that reads (planning passes) but cannot be retargeted fails inside a worker process; the
+    InputError must survive pickling back to the parent (it used not to: the pool hung)."""
+    import pickle
+
+    from occlu.errors import InputError
+
+    e = pickle.loads(pickle.dumps(InputError("a.bvh", "frames", "bad")))
+    assert isinstance(e, InputError) and str(e) == "a.bvh: frames: bad"
+    odd = tmp_path / "odd.bvh"
+    odd.write_text(ODD_BVH)
+    cfg = dict(layouts=["rig8"], motions=[str(odd), "builtin:stand"], fps=20, window=20, seed=1)
+    summary = generate(GenerateConfig(**cfg), tmp_path / "o.h5", workers=2, quiet=True)
+    assert len(summary["errors"]) == 1 and "odd.bvh" in summary["errors"][0]["error"]
+    assert summary["sequences"] >= 1
+    with pytest.raises(InputError, match="retarget"):
+        generate(GenerateConfig(**{**cfg, "on_error": "stop"}), tmp_path / "p.h5", workers=2, quiet=True)
+    assert not (tmp_path / "p.h5").exists()
