@@ -436,8 +436,9 @@ def write_outputs(solved: Solved, bvh: str | os.PathLike, *, npz: str | None = N
     from solver.bvh_out import solved_motion, write_solved_bvh
 
     jobs = []
+    # the rest pose is measured from the take (its proportions); solved.rest_positions is the model's
     motion = solved_motion(solved.joints, solved.joint_rotations, solved.joint_names, solved.joint_parents,
-                           solved.rest_positions, solved.fps, name=solved.capture.name, source=solved.capture.source)
+                           None, solved.fps, name=solved.capture.name, source=solved.capture.source)
     jobs.append(("bvh", Path(bvh), lambda p: write_solved_bvh(p, motion, units=bvh_units)))
     if npz:
         arrays = npz_arrays(solved)
