@@ -373,6 +373,14 @@ def _start_pool(config: GenerateConfig, rig_paths: dict[str, str], workers: int)
     return ctx.Pool(workers, initializer=_worker_init, initargs=(config.to_json(), rig_paths, threads))
 
 
+def _count_frames(args: tuple[str, float | None]):
+    src, fps = args
+    try:
+        return src, load_source(src, fps).num_frames, None
+    except InputError as err:
+        return src, None, err
+
+
 def _worker_run(job: Job, parts_dir: str, timed: bool = False):
     timings = {} if timed else None
     stats = run_job(_WORKER, job, Path(parts_dir), timings=timings)
@@ -428,17 +436,28 @@ def generate(config: GenerateConfig, out: str | os.PathLike, *, resume: bool = F
         counts, failed = {}, []
         kept: dict[str, object] = {}  # with one worker, motions read here are not read again (up to a frame budget)
         kept_frames = 0
-        for src in tqdm(sources, desc="reading motions", unit="file", disable=quiet or len(sources) < 4):
-            try:
-                motion = load_source(src, config.fps)
-                counts[src] = motion.num_frames
-                if workers == 1 and kept_frames + motion.num_frames <= KEEP_MOTION_FRAMES:
-                    kept[src] = motion
-                    kept_frames += motion.num_frames
-            except InputError as err:
+        if pool is None:
+            def read_all():
+                for src in sources:
+                    try:
+                        yield src, load_source(src, config.fps), None
+                    except InputError as err:
+                        yield src, None, err
+            reads = read_all()
+        else:  # the workers read the files in parallel and send back frame counts only
+            reads = pool.imap(_count_frames, [(src, config.fps) for src in sources])
+        for src, motion, err in tqdm(reads, total=len(sources), desc="reading motions", unit="file",
+                                     disable=quiet or len(sources) < 4):
+            if err is not None:
                 if config.on_error == "stop":
-                    raise
+                    raise err
                 failed.append((src, str(err)))
+                continue
+            n = motion if isinstance(motion, int) else motion.num_frames
+            counts[src] = n
+            if pool is None and kept_frames + n <= KEEP_MOTION_FRAMES:
+                kept[src] = motion
+                kept_frames += n
         sources = [s for s in sources if s in counts]
         if not sources:
             raise InputError(None, "--motions", "no readable motion file" + (f" ({failed[0][1]})" if failed else ""))
