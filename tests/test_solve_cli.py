@@ -355,3 +355,30 @@ def test_blender_imports_bvh(tmp_path, skel):
         heads = np.array([res["heads"][str(f)][n] for n in names])
         # Blender's import (forward -Z, up Y) maps the file's Y-up back onto our Z-up world
         np.testing.assert_allclose(heads, p[f - 1], atol=1e-4)
+
+
+# ------------------------------------------------------------------------------------------------ real data
+
+def test_real_captures_with_default_model(tmp_path, shared_data):
+    if not pl.DEFAULT_MODEL.exists():
+        pytest.skip(f"no packaged default model yet ({pl.DEFAULT_MODEL})")
+    squat = shared_data / "c3d" / "nimblephysics" / "squat.c3d"
+    out, filled = tmp_path / "squat.bvh", tmp_path / "squat_filled.c3d"
+    r = run([squat, out, "--filled", filled, "--device", "cpu", "-q"])
+    assert r.exit_code == 0, r.output
+    assert "53 of 56" in r.output
+    m = read_bvh(out)
+    src = ezc3d.c3d(str(squat))
+    n = src["data"]["points"].shape[2]
+    assert m.num_frames == n
+    a, b = src["data"]["points"], ezc3d.c3d(str(filled))["data"]["points"]
+    ok = np.isfinite(a[:3]).all(0)
+    np.testing.assert_array_equal(b[:3, : a.shape[1]][:, ok], a[:3][:, ok])
+    if shutil.which("blender"):
+        frames = [1, n // 2, n]
+        res = blender_heads(out, tmp_path, frames)
+        assert res["bones"] == 31 and res["frame_range"][1] - res["frame_range"][0] + 1 == n
+        p = m.joint_positions() * 100.0  # Blender imports the centimetre file at scale 1
+        for f in frames:
+            heads = np.array([res["heads"][str(f)][nm] for nm in m.skeleton.names])
+            np.testing.assert_allclose(heads, p[f - 1], atol=1e-2)
