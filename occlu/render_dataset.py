@@ -63,17 +63,33 @@ def sequence_rig(dataset, seq):
         raise InputError(dataset.path, "rig_yaml", f"no rig text for layout {seq.layout!r} of sequence {seq.name!r}"
                          f" (the file has: {', '.join(sorted(dataset.rig_yaml)) or 'none'})")
     try:
-        rig = rig_from_dict(yaml.safe_load(text), f"{dataset.path}:rig_yaml[{seq.layout}]")
-    except yaml.YAMLError as err:
-        raise InputError(dataset.path, f"rig_yaml[{seq.layout}]", f"invalid YAML ({err})") from None
-    rig.name = seq.layout
-    try:
         cfg = json.loads(dataset.config) if dataset.config else {}
     except json.JSONDecodeError:
         cfg = {}
-    if isinstance(cfg, dict) and cfg.get("min_cameras"):
+    cfg = cfg if isinstance(cfg, dict) else {}
+    try:
+        rig = rig_from_dict(yaml.safe_load(text), f"{dataset.path}:rig_yaml[{seq.layout}]",
+                            base_dir=_rig_dir(cfg.get("layouts") or [], seq.layout))
+    except yaml.YAMLError as err:
+        raise InputError(dataset.path, f"rig_yaml[{seq.layout}]", f"invalid YAML ({err})") from None
+    rig.name = seq.layout
+    if cfg.get("min_cameras"):
         rig.min_cameras = int(cfg["min_cameras"])
     return rig
+
+
+def _rig_dir(layout_specs, name: str) -> str:
+    """Folder of the rig file a layout came from (mesh obstacles are relative to it), if it still exists."""
+    from occlu.cameras import resolve_layout
+
+    for spec in layout_specs:
+        try:
+            path = resolve_layout(spec)
+        except InputError:
+            continue
+        if path.stem == name:
+            return str(path.parent)
+    return "."
 
 
 def sequence_body(dataset, seq):
