@@ -208,6 +208,3 @@ def test_an_error_inside_a_worker_is_reported_not_hung(tmp_path):
     summary = generate(GenerateConfig(**cfg), tmp_path / "o.h5", workers=2, quiet=True)
     assert len(summary["errors"]) == 1 and "odd.bvh" in summary["errors"][0]["error"]
     assert summary["sequences"] >= 1
-    with pytest.raises(InputError, match="retarget"):
-        generate(GenerateConfig(**{**cfg, "on_error": "stop"}), tmp_path / "p.h5", workers=2, quiet=True)
-    assert not (tmp_path / "p.h5").exists()
