@@ -149,6 +149,7 @@ def _exists(path):
 def solve_cmd(input_path, output, model_path, filled, npz_path, marker_map, up, sequence, fps, smooth, smooth_sigma,
               bvh_units, batch_size, device, quiet):
     """Solve a capture (C3D, SFU txt, TRC, OpenMoCap npz, HDF5): skeleton animation to OUTPUT.bvh."""
+    from occlu.errors import InputError
     from occlu.formats.capture import load_capture
     from solver import pipeline as pl
     from solver.checkpoint import load_checkpoint
@@ -159,7 +160,12 @@ def solve_cmd(input_path, output, model_path, filled, npz_path, marker_map, up, 
             pl.check_output_path(path, field)
     if sequence is not None and sequence.isdigit():
         sequence = int(sequence)
-    cap = load_capture(input_path, fps=fps, up_axis=up.upper() if up else None, sequence=sequence)
+    try:
+        cap = load_capture(input_path, fps=fps, up_axis=up.upper() if up else None, sequence=sequence)
+    except InputError as err:
+        if err.field == "sequences" and sequence is None:
+            raise InputError(input_path, "sequences", f"{err.message}: pick one with --sequence NAME|INDEX") from None
+        raise
     mmap = pl.load_marker_map(marker_map) if marker_map else None
     dev = pick_device(device)
     model, ck = load_checkpoint(model_path or pl.default_model_path(), dev)
