@@ -11,7 +11,6 @@ epochs, last validation metrics), ``state_dict``; training state (``optimizer``,
 from __future__ import annotations
 
 import os
-import tempfile
 from importlib import metadata
 
 import torch
@@ -19,6 +18,7 @@ import torch
 from occlu.errors import InputError
 
 from .model import OpenMoCapSolver, SolverConfig
+from occlu.formats._text import temp_beside
 
 FORMAT = "mocap-solve-checkpoint"
 VERSION = 1
@@ -58,7 +58,7 @@ def save_checkpoint(path, checkpoint: dict) -> None:
     path = os.fspath(path)
     folder = os.path.dirname(os.path.abspath(path))
     os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".pt", dir=folder)
+    fd, tmp = temp_beside(os.path.join(folder, "x"), ".tmp-", ".pt")
     os.close(fd)
     try:
         torch.save(checkpoint, tmp)

@@ -26,6 +26,17 @@ def read_text(path: str | os.PathLike) -> str:
         raise InputError(path, None, f"cannot read: {err}") from None
 
 
+def temp_beside(path: str | os.PathLike, prefix: str, suffix: str) -> tuple[int, str]:
+    """``tempfile.mkstemp`` in the target's folder, but with the permissions a normal new file gets (mkstemp makes
+    it 0600, which would survive the rename and surprise users sharing their outputs)."""
+    folder = Path(path).parent
+    fd, tmp = tempfile.mkstemp(prefix=prefix, suffix=suffix, dir=str(folder) if str(folder) else ".")
+    umask = os.umask(0)
+    os.umask(umask)
+    os.fchmod(fd, 0o666 & ~umask)
+    return fd, tmp
+
+
 @contextmanager
 def atomic_write(path: str | os.PathLike, mode: str = "w"):
     """Write to a temporary file beside ``path`` and rename it into place only when the block succeeds.
@@ -33,7 +44,7 @@ def atomic_write(path: str | os.PathLike, mode: str = "w"):
     ``*.gz`` targets are gzip-compressed. Nothing is left behind on failure.
     """
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent or ".")
+    fd, tmp = temp_beside(path, f".{path.name}.", ".part")
     os.close(fd)
     try:
         if path.suffix.lower() == ".gz":

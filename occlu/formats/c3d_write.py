@@ -8,13 +8,13 @@ The file is written to a temporary name beside the target and renamed when compl
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 
 from occlu.errors import InputError
+from occlu.formats._text import temp_beside
 
 
 def write_c3d(path: str | os.PathLike, points: np.ndarray, labels: Sequence[str], rate: float, *,
@@ -56,7 +56,7 @@ def write_c3d(path: str | os.PathLike, points: np.ndarray, labels: Sequence[str]
     c["data"]["meta_points"] = {"residuals": residuals}
 
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.stem + ".", suffix=".tmp.c3d", dir=path.parent)
+    fd, tmp = temp_beside(path, path.stem + ".", ".tmp.c3d")
     os.close(fd)
     try:
         c.write(tmp)

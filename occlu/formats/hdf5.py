@@ -29,7 +29,6 @@ import hashlib
 import json
 import os
 import re
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Iterator, Sequence
@@ -38,6 +37,7 @@ import h5py
 import numpy as np
 
 from occlu.errors import InputError
+from occlu.formats._text import temp_beside
 
 SCHEMA_VERSION = 1
 CHUNK_FRAMES = 1024
@@ -276,7 +276,7 @@ def write_part(parts_dir: str | os.PathLike, sequence_id: str, rec: SequenceReco
               for name, (dtype, _k) in FRAME_FIELDS.items()}
     meta = {"name": rec.name, "source": rec.source, "layout": rec.layout, "body": rec.body_json(),
             "fps": float(rec.fps), "seed": int(rec.seed), "sequence_id": sequence_id}
-    fd, tmp = tempfile.mkstemp(prefix=target.stem + ".", suffix=".tmp", dir=target.parent)
+    fd, tmp = temp_beside(target, target.stem + ".", ".tmp")
     try:
         with os.fdopen(fd, "wb") as fh:
             np.savez(fh, meta=np.array(json.dumps(meta, sort_keys=True)), **arrays)
@@ -537,7 +537,7 @@ def write_openmocap_npz(path: str | os.PathLike, rec: SequenceRecord | SequenceV
     """Write one sequence as an OpenMoCap input npz, atomically."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.stem + ".", suffix=".tmp", dir=path.parent)
+    fd, tmp = temp_beside(path, path.stem + ".", ".tmp")
     try:
         with os.fdopen(fd, "wb") as fh:
             np.savez(fh, **openmocap_arrays(rec))
