@@ -168,6 +168,10 @@ def solve_cmd(input_path, output, model_path, filled, npz_path, marker_map, up, 
         raise
     mmap = pl.load_marker_map(marker_map) if marker_map else None
     dev = pick_device(device)
+    if dev.type == "cuda":
+        import torch
+        if not torch.cuda.is_available():
+            raise InputError(None, "--device", f"{device}: CUDA is not available here (use --device cpu)")
     model, ck = load_checkpoint(model_path or pl.default_model_path(), dev)
     match = pl.match_markers(cap, ck["marker_names"], mmap, map_path=marker_map)
     if match.unknown:

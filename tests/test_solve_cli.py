@@ -382,3 +382,10 @@ def test_real_captures_with_default_model(tmp_path, shared_data):
         for f in frames:
             heads = np.array([res["heads"][str(f)][nm] for nm in m.skeleton.names])
             np.testing.assert_allclose(heads, p[f - 1], atol=1e-2)
+
+
+def test_cuda_unavailable_is_a_user_error(tmp_path, c3d_in, model_path):
+    if torch.cuda.is_available():
+        pytest.skip("CUDA is available here")
+    r = run([c3d_in, tmp_path / "o.bvh", "--model", model_path, "--device", "cuda", "-q"])
+    _assert_clean_failure(r, tmp_path, "--device")
