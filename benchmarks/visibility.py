@@ -22,7 +22,7 @@ from occlu.cameras import load_rig
 from occlu.formats.motion_io import load_motion
 from occlu.retarget import retarget
 from occlu.visibility import Visibility, numba_bvh
-from occlu.visibility.stand_in_markers import stand_in_markers
+from occlu.markers import bind_layout, load_layout, place_markers
 
 DEFAULT_BVH = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "bvh" / "cmu" / "131_02.bvh"
 
@@ -57,13 +57,14 @@ def main():
     verts, _ = pose_body(body, motion)
     t_skin = time.perf_counter() - t0
     t0 = time.perf_counter()
-    markers, labels = stand_in_markers(body, verts)
+    placed = bind_layout(load_layout("production56"), body)
+    markers, labels = place_markers(placed, verts, body.faces), placed.names
     t_mark = time.perf_counter() - t0
     M = markers.shape[1]
     print(f"body {body.name}: {body.num_vertices} vertices, {body.num_faces} triangles; motion {Path(a.bvh).name}, "
-          f"{T} frames; {M} stand-in markers")
+          f"{T} frames; {M} production56 markers")
     print(f"skinning (numba LBS): {t_skin / T * 1e3:.3f} ms/frame ({T / t_skin:.0f} frames/s); "
-          f"markers incl. normals: {t_mark / T * 1e3:.3f} ms/frame")
+          f"marker placement: {t_mark / T * 1e3:.3f} ms/frame")
     print()
     print("| cameras | backend | ms/frame | frames/s | rays/s | refit ms/frame | mean cameras/marker | lost % |")
     print("|---|---|---|---|---|---|---|---|")

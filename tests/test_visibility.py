@@ -162,13 +162,13 @@ def test_numba_matches_embree_on_real_body_walk(shared_data):
     from occlu.body.skinning import pose_body
     from occlu.formats.motion_io import load_motion
     from occlu.retarget import retarget
-    from occlu.visibility.stand_in_markers import stand_in_markers
+    from occlu.markers import bind_layout, load_layout, place_markers
 
     body = bank.load_body(0)
     motion = load_motion(shared_data / "bvh" / "cmu" / "131_02.bvh").slice(0, 1200, 10)  # 120 frames of a walk
     motion, _ = retarget(motion, body.skeleton)
     verts, _ = pose_body(body, motion)
-    markers, _ = stand_in_markers(body, verts)
+    markers = place_markers(bind_layout(load_layout("production56"), body), verts, body.faces)
     rig = load_rig("rig8")
     ca, fa = Visibility(rig, body.rest_vertices, body.faces, backend="numba")(markers, verts, per_camera=True)
     cb, fb = Visibility(rig, body.rest_vertices, body.faces, backend="embree")(markers, verts, per_camera=True)
