@@ -53,6 +53,12 @@ def _parse_kv(values: tuple[str, ...]) -> dict:
 @click.option("--corruption", "corruption", multiple=True, metavar="KEY=VALUE",
               help="Corruption settings, e.g. occlusion_sigma=0.1 shift_max=0.3 gap_rate=0.05 jitter_sigma=0.001.")
 @click.option("--retarget-map", default=None, help="Skeleton family name or YAML joint map for unusual skeletons.")
+@click.option("--smpl-model", type=click.Path(exists=True), default=None,
+              help="Your SMPL/SMPL-H model file (npz or chumpy-free pkl) or folder: bodies with random betas from it "
+                   "instead of the embedded bank.")
+@click.option("--smpl-betas-sigma", type=float, default=1.0, show_default=True,
+              help="Standard deviation of the betas drawn per sequence for --smpl-model.")
+@click.option("--smpl-gender", default="neutral", show_default=True, help="Model gender for --smpl-model folders.")
 @click.option("--on-error", type=click.Choice(["skip", "stop"]), default="skip", show_default=True)
 @click.option("--workers", type=int, default=1, show_default=True, help="Worker processes.")
 @click.option("--resume", is_flag=True, help="Keep sequences finished by an interrupted run with the same settings.")
@@ -62,7 +68,8 @@ def _parse_kv(values: tuple[str, ...]) -> dict:
 @user_errors
 def generate(layouts, motions, out, marker_layout, bodies, body_categories, placement_jitter, fps, window, stride,
              seed, backend, occlusion, layout_mode, random_heading, centre, min_cameras, merge_px, corruption,
-             retarget_map, on_error, workers, resume, force, json_out, quiet):
+             retarget_map, smpl_model, smpl_betas_sigma, smpl_gender, on_error, workers, resume, force, json_out,
+             quiet):
     """Generate a ray-traced occlusion dataset (HDF5) from motion files."""
     from occlu.generate import GenerateConfig, generate as run
 
@@ -72,6 +79,7 @@ def generate(layouts, motions, out, marker_layout, bodies, body_categories, plac
                             backend=backend, occlusion=occlusion, layout_mode=layout_mode,
                             random_heading=random_heading, centre=centre, min_cameras=min_cameras,
                             merge_px=merge_px, corruption=_parse_kv(corruption), retarget_map=retarget_map,
+                            smpl_model=smpl_model, smpl_betas_sigma=smpl_betas_sigma, smpl_gender=smpl_gender,
                             on_error=on_error)
     summary = run(config, out, resume=resume, force=force, workers=workers, quiet=quiet)
     for e in summary["errors"]:

@@ -54,6 +54,9 @@ class GenerateConfig:
     corruption: dict = field(default_factory=dict)  # occlu.corruption.CorruptionConfig fields
     retarget_map: str | None = None
     on_error: str = "skip"
+    smpl_model: str | None = None  # a user's SMPL/SMPL-H model file or folder: bodies from it instead of the bank
+    smpl_betas_sigma: float = 1.0  # each sequence draws betas ~ N(0, sigma^2) (10 coefficients)
+    smpl_gender: str = "neutral"
 
     def validate(self) -> None:
         if not self.layouts:
@@ -74,6 +77,10 @@ class GenerateConfig:
             raise InputError(None, "--placement-jitter", "must not be negative")
         if self.min_cameras is not None and self.min_cameras < 1:
             raise InputError(None, "--min-cameras", "must be at least 1")
+        if self.smpl_model is not None and (self.bodies or self.body_categories):
+            raise InputError(None, "--smpl-model", "cannot be combined with --body / --body-category (bank bodies)")
+        if self.smpl_betas_sigma < 0:
+            raise InputError(None, "--smpl-betas-sigma", "must not be negative")
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), sort_keys=True)
@@ -202,6 +209,12 @@ class _Resources:
         from occlu.body.bank import list_bodies, load_body, sample_body
 
         c = self.config
+        if c.smpl_model:
+            from occlu.body.smpl import load_smpl_body
+            betas = np.round(rng.normal(0.0, c.smpl_betas_sigma, 10), 6)
+            body = load_smpl_body(c.smpl_model, betas=betas, gender=c.smpl_gender)
+            body.name = "smpl-" + hashlib.sha1(betas.tobytes()).hexdigest()[:8]
+            return body
         if c.bodies:
             choice = c.bodies[int(rng.integers(len(c.bodies)))]
             return load_body(int(choice) if str(choice).isdigit() else choice)
@@ -305,7 +318,8 @@ def run_sequence(res: _Resources, motion, seq_id: str, start: int, stop: int, la
         observed, visible, shifted = r.observed.astype(np.float32), r.visible, r.shifted
     # joint rotations relative to the rest pose: identity when the body stands in its rest pose
     joint_rot = globals_[..., :3, :3] @ np.swapaxes(rest_rot, -1, -2)[None]
-    body_rec = {"name": body.name, **{k: v for k, v in body.shape.items() if np.isscalar(v)},
+    body_rec = {"name": body.name, **{k: (v if np.isscalar(v) else np.asarray(v).tolist())
+                                      for k, v in body.shape.items()},
                 "placement": placed.layout, "heading_deg": round(float(np.degrees(yaw)), 6)}
     rec = SequenceRecord(name=seq_id, markers=markers, observed=observed, visible=visible, camera_count=counts,
                          shifted=shifted, joints=globals_[..., :3, 3].astype(np.float32),
@@ -422,6 +436,9 @@ def generate(config: GenerateConfig, out: str | os.PathLike, *, resume: bool = F
         rig_yaml[name] = Path(path).read_text()
         del rig
     layout = load_layout(config.marker_layout)
+    if config.smpl_model:
+        from occlu.body.smpl import load_smpl_model
+        load_smpl_model(config.smpl_model, config.smpl_gender)  # a bad model file stops the run here
     if config.motions:
         sources = expand_motions(config.motions)
     else:
@@ -522,7 +539,10 @@ def generate(config: GenerateConfig, out: str | os.PathLike, *, resume: bool = F
     if not done:
         raise InputError(None, "--motions", "no sequence could be generated: " + "; ".join(e for _, e in errors[:3]))
     from occlu.body.bank import load_body
-    skel = load_body(0).skeleton
+    if config.smpl_model:  # the joint set of the user's model (SMPL 24 / SMPL-H 52 ...)
+        skel = _Resources(config, {}).body(np.random.default_rng(0)).skeleton
+    else:
+        skel = load_body(0).skeleton
     summary = {"frames_generated": int(sum(s.frames for s in stats)),
                "seconds": round(elapsed, 3), "resumed_sequences": done_before,
                "errors": [{"source": s, "error": e} for s, e in errors]}

@@ -119,3 +119,19 @@ def test_cli_generate_and_info(tmp_path):
     assert r.exit_code == 0 and "kneel@rig6" in r.output and "kneel@rig12" in r.output
     r = runner.invoke(main, ["generate", "--out", str(tmp_path / "w.h5"), "--fps", "-1"])
     assert r.exit_code == 2 and r.output.strip().startswith("error:") and "--fps" in r.output
+
+
+def test_generate_with_a_user_smpl_model(tmp_path):
+    from smpl_synth import make_model, write_npz
+
+    model = write_npz(tmp_path / "smpl.npz", make_model())
+    cfg = GenerateConfig(**{**SMALL, "motions": ["builtin:walk"], "smpl_model": str(model)})
+    s = generate(cfg, tmp_path / "smpl.h5", quiet=True)
+    with h5py.File(tmp_path / "smpl.h5") as f:
+        names = [n.decode() if isinstance(n, bytes) else n for n in f.attrs["joint_names"]]
+        assert names[0] == "pelvis" and f["joints"].shape[1] == 24
+        assert np.isfinite(f["markers"][:]).all() and s["frames"] > 0
+        import json
+        assert "betas" in json.loads(f["sequences/body"][0])
+    with pytest.raises(InputError, match="--smpl-model"):
+        GenerateConfig(**{**SMALL, "smpl_model": str(model), "bodies": ["0"]}).validate()
