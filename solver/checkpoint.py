@@ -18,7 +18,7 @@ import torch
 from occlu.errors import InputError
 
 from .model import OpenMoCapSolver, SolverConfig
-from occlu.formats._text import temp_beside
+from occlu.formats._text import atomic_path
 
 FORMAT = "mocap-solve-checkpoint"
 VERSION = 1
@@ -58,15 +58,8 @@ def save_checkpoint(path, checkpoint: dict) -> None:
     path = os.fspath(path)
     folder = os.path.dirname(os.path.abspath(path))
     os.makedirs(folder, exist_ok=True)
-    fd, tmp = temp_beside(os.path.join(folder, "x"), ".tmp-", ".pt")
-    os.close(fd)
-    try:
+    with atomic_path(path, ".tmp.pt") as tmp:
         torch.save(checkpoint, tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def read_checkpoint(path) -> dict:

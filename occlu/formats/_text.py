@@ -38,21 +38,14 @@ def temp_beside(path: str | os.PathLike, prefix: str, suffix: str) -> tuple[int,
 
 
 @contextmanager
-def atomic_write(path: str | os.PathLike, mode: str = "w"):
-    """Write to a temporary file beside ``path`` and rename it into place only when the block succeeds.
-
-    ``*.gz`` targets are gzip-compressed. Nothing is left behind on failure.
-    """
+def atomic_path(path: str | os.PathLike, suffix: str = ".tmp"):
+    """Yield a temporary file name beside ``path``; rename it onto ``path`` when the block succeeds, remove it when
+    it fails (including Ctrl-C). For writers that want a file name (h5py, ezc3d, torch.save, np.savez)."""
     path = Path(path)
-    fd, tmp = temp_beside(path, f".{path.name}.", ".part")
+    fd, tmp = temp_beside(path, f".{path.name}.", suffix)
     os.close(fd)
     try:
-        if path.suffix.lower() == ".gz":
-            fh = gzip.open(tmp, mode + "t" if "b" not in mode else mode, encoding=None if "b" in mode else "utf-8")
-        else:
-            fh = open(tmp, mode, encoding=None if "b" in mode else "utf-8", newline="\n" if "b" not in mode else None)
-        with fh:
-            yield fh
+        yield tmp
         os.replace(tmp, path)
     except BaseException:
         try:
@@ -60,3 +53,19 @@ def atomic_write(path: str | os.PathLike, mode: str = "w"):
         except FileNotFoundError:
             pass
         raise
+
+
+@contextmanager
+def atomic_write(path: str | os.PathLike, mode: str = "w"):
+    """Write to a temporary file beside ``path`` and rename it into place only when the block succeeds.
+
+    ``*.gz`` targets are gzip-compressed. Nothing is left behind on failure.
+    """
+    path = Path(path)
+    with atomic_path(path, ".part") as tmp:
+        if path.suffix.lower() == ".gz":
+            fh = gzip.open(tmp, mode + "t" if "b" not in mode else mode, encoding=None if "b" in mode else "utf-8")
+        else:
+            fh = open(tmp, mode, encoding=None if "b" in mode else "utf-8", newline="\n" if "b" not in mode else None)
+        with fh:
+            yield fh

@@ -14,7 +14,7 @@ from typing import Sequence
 import numpy as np
 
 from occlu.errors import InputError
-from occlu.formats._text import temp_beside
+from occlu.formats._text import atomic_path
 
 
 def write_c3d(path: str | os.PathLike, points: np.ndarray, labels: Sequence[str], rate: float, *,
@@ -56,15 +56,6 @@ def write_c3d(path: str | os.PathLike, points: np.ndarray, labels: Sequence[str]
     c["data"]["meta_points"] = {"residuals": residuals}
 
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = temp_beside(path, path.stem + ".", ".tmp.c3d")
-    os.close(fd)
-    try:
+    with atomic_path(path, ".tmp.c3d") as tmp:
         c.write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
     return path

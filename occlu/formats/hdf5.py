@@ -37,7 +37,7 @@ import h5py
 import numpy as np
 
 from occlu.errors import InputError
-from occlu.formats._text import temp_beside
+from occlu.formats._text import atomic_path
 
 SCHEMA_VERSION = 1
 CHUNK_FRAMES = 1024
@@ -276,19 +276,10 @@ def write_part(parts_dir: str | os.PathLike, sequence_id: str, rec: SequenceReco
               for name, (dtype, _k) in FRAME_FIELDS.items()}
     meta = {"name": rec.name, "source": rec.source, "layout": rec.layout, "body": rec.body_json(),
             "fps": float(rec.fps), "seed": int(rec.seed), "sequence_id": sequence_id}
-    fd, tmp = temp_beside(target, target.stem + ".", ".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, meta=np.array(json.dumps(meta, sort_keys=True)), **arrays)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, target)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+    with atomic_path(target, ".tmp") as tmp, open(tmp, "wb") as fh:
+        np.savez(fh, meta=np.array(json.dumps(meta, sort_keys=True)), **arrays)
+        fh.flush()
+        os.fsync(fh.fileno())
     return target
 
 
@@ -537,17 +528,8 @@ def write_openmocap_npz(path: str | os.PathLike, rec: SequenceRecord | SequenceV
     """Write one sequence as an OpenMoCap input npz, atomically."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = temp_beside(path, path.stem + ".", ".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, **openmocap_arrays(rec))
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+    with atomic_path(path, ".tmp") as tmp, open(tmp, "wb") as fh:
+        np.savez(fh, **openmocap_arrays(rec))
     return path
 
 
