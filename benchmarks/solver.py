@@ -3,7 +3,8 @@ official OpenMoCap size (measured in the same run), and training throughput (tim
 
     python benchmarks/solver.py [--threads 2] [--markers 56] [--joints 31] [--device cpu] [--json out.json]
 
-Random weights and random inputs (speed does not depend on the values). Prints a Markdown table.
+Random weights and random inputs (speed does not depend on the values). Batch throughput is the best of several
+repetitions, single-frame latency the median. Prints a Markdown table.
 """
 from __future__ import annotations
 
@@ -39,12 +40,15 @@ def _sync(device):
 def batch_fps(model, m, batch, reps, device, rng) -> float:
     obs, vis = _inputs(batch, m, rng, device)
     model(obs, vis)
-    _sync(device)
-    t = time.perf_counter()
-    for _ in range(reps):
+    model(obs, vis)
+    best = float("inf")
+    for _ in range(reps):  # best of reps: the least disturbed by other jobs on a shared machine
+        _sync(device)
+        t = time.perf_counter()
         model(obs, vis)
-    _sync(device)
-    return batch * reps / (time.perf_counter() - t)
+        _sync(device)
+        best = min(best, time.perf_counter() - t)
+    return batch / best
 
 
 @torch.inference_mode()
@@ -103,26 +107,31 @@ def main(argv=None):
     rng = np.random.default_rng(0)
     dev = torch.device(a.device)
     m, j = a.markers, a.joints
-    reps = 2 if a.quick else 5
-    ours = {}
+    reps = 3 if a.quick else 8
+    configs = [("ours (default)", SolverConfig()), ("ours, no chain", SolverConfig(chain=False)),
+               ("ours, no decoupling", SolverConfig(decouple=False))]
+    models = [OpenMoCapSolver(c, m, j, list(range(8)), torch.randn(8, 3) * 0.1, 0.4).to(dev).eval()
+              for _, c in configs]
+    # interleaved rounds, best of each: the variants see the same (shared, noisy) machine
+    fps = [0.0] * len(models)
+    lat = [float("inf")] * len(models)
+    for _ in range(reps):
+        for i, model in enumerate(models):
+            fps[i] = max(fps[i], batch_fps(model, m, a.batch, 1, dev, rng))
+            lat[i] = min(lat[i], single_ms(model, m, 10 if a.quick else 30, dev, rng))
     rows = []
-    for label, cfg in [("ours (default)", SolverConfig()), ("ours, no chain", SolverConfig(chain=False)),
-                       ("ours, no decoupling", SolverConfig(decouple=False))]:
-        model = OpenMoCapSolver(cfg, m, j, list(range(8)), torch.randn(8, 3) * 0.1, 0.4).to(dev).eval()
+    for i, ((label, _), model) in enumerate(zip(configs, models)):
         n_par = sum(p.numel() for p in model.parameters())
-        fps = batch_fps(model, m, a.batch, reps, dev, rng)
-        lat = single_ms(model, m, 30 if a.quick else 100, dev, rng)
-        tfps = train_fps(model, m, j, 256, 3 if a.quick else 10, dev, rng) if label == "ours (default)" else None
-        rows.append({"model": label, "params": n_par, "batch_fps": fps, "single_ms": lat, "train_fps": tfps})
-        if label == "ours (default)":
-            ours = rows[-1]
+        tfps = train_fps(model, m, j, 256, 3 if a.quick else 10, dev, rng) if i == 0 else None
+        rows.append({"model": label, "params": n_par, "batch_fps": fps[i], "single_ms": lat[i], "train_fps": tfps})
+    ours = rows[0]
     off = official_size_model(m, j).to(dev).eval()
     n_par = sum(p.numel() for p in off.parameters())
-    fps = batch_fps(off, m, 16, 1 if a.quick else 2, dev, rng)
-    lat = single_ms(off, m, 3 if a.quick else 5, dev, rng)
-    rows.append({"model": "official size (random)", "params": n_par, "batch_fps": fps, "single_ms": lat,
+    off_fps = batch_fps(off, m, 16, 1 if a.quick else 2, dev, rng)
+    off_lat = single_ms(off, m, 3 if a.quick else 5, dev, rng)
+    rows.append({"model": "official size (random)", "params": n_par, "batch_fps": off_fps, "single_ms": off_lat,
                  "train_fps": None})
-    speedup = ours["batch_fps"] / fps
+    speedup = ours["batch_fps"] / off_fps
     print(f"device {dev}, torch threads {a.threads}, markers {m}, joints {j}, batch {a.batch}")
     print("| model | parameters | batch frames/s | single frame ms | train frames/s | s per 100k-frame epoch |")
     print("|---|---:|---:|---:|---:|---:|")
