@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import functools
+import os
 import sys
 
 import click
@@ -27,3 +28,19 @@ def user_errors(fn):
 
 
 quiet_option = click.option("--quiet", "-q", is_flag=True, help="No progress bars.")
+
+
+force_option = click.option("--force", is_flag=True, help="Replace output files that already exist.")
+
+
+def refuse_overwrite(force: bool, *paths, option: str = "--out") -> None:
+    """Nothing the user had is overwritten silently: an existing output file is an error unless ``--force``."""
+    for p in paths:
+        if p is not None and os.path.exists(p) and not force:
+            raise InputError(p, option, "exists; pass --force to replace it")
+
+
+def refuse_nonempty_dir(force: bool, folder, option: str = "--out") -> None:
+    """For commands writing many files into a folder: an existing non-empty folder needs ``--force``."""
+    if folder is not None and os.path.isdir(folder) and os.listdir(folder) and not force:
+        raise InputError(folder, option, "folder exists and is not empty; pass --force to write into it")

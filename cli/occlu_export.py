@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import click
 
-from cli.common import quiet_option, user_errors
+from cli.common import force_option, quiet_option, refuse_nonempty_dir, user_errors
 
 FORMATS = ("openmocap-npz", "c3d")
 
@@ -18,14 +18,16 @@ FORMATS = ("openmocap-npz", "c3d")
 @click.option("--sequence", "sequences", multiple=True, help="Only this sequence (repeatable; default: all).")
 @click.option("--which", type=click.Choice(["observed", "markers"]), default="observed", show_default=True,
               help="C3D only: the corrupted observation or the clean markers.")
+@force_option
 @quiet_option
 @user_errors
-def export(path, fmt, out_dir, sequences, which, quiet):
+def export(path, fmt, out_dir, sequences, which, force, quiet):
     """Export the sequences of an HDF5 dataset as OpenMoCap npz or C3D files."""
     from tqdm import tqdm
 
     from occlu.formats.hdf5 import export_c3d, export_openmocap, open_dataset
 
+    refuse_nonempty_dir(force, out_dir)
     with open_dataset(path) as ds:
         names = list(sequences) or ds.sequence_names
         for name in names:  # every name checked before anything is written

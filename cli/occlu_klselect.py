@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from cli.common import quiet_option, user_errors
+from cli.common import force_option, quiet_option, refuse_nonempty_dir, refuse_overwrite, user_errors
 
 
 @click.command("kl-select")
@@ -39,10 +39,12 @@ from cli.common import quiet_option, user_errors
               show_default=True, help="Selection JSON.")
 @click.option("--plot", "plot", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Selection figure (PNG): per-marker occlusion, gap durations, ranking.")
+@force_option
 @quiet_option
 @user_errors
 def kl_select(reference, candidates, more_candidates, motions, max_motions, fps, window, windows_per_motion, bodies,
-              seed, random_part, baseline_sigma, rank_by, top, worst, eps, marker_layout, backend, out, plot, quiet):
+              seed, random_part, baseline_sigma, rank_by, top, worst, eps, marker_layout, backend, out, plot, force,
+              quiet):
     """Simulate each candidate camera rig on a motion sample (ray-traced occlusion) and rank the rigs by
     KL(reference || candidate) of the per-marker occlusion distribution and the gap-duration histogram."""
     from occlu.kl_select import SelectConfig, run_selection, selection_table, write_json_atomic
@@ -50,6 +52,8 @@ def kl_select(reference, candidates, more_candidates, motions, max_motions, fps,
     from occlu.errors import InputError
     if not out.parent.is_dir():
         raise InputError(out, "--out", f"folder {out.parent} does not exist")
+    refuse_overwrite(force, out, option="--out")
+    refuse_overwrite(force, plot, option="--plot")
     cfg = SelectConfig(reference=reference, candidates=list(candidates) + list(more_candidates),
                        motions=list(motions), fps=fps, window=window, windows_per_motion=windows_per_motion,
                        max_motions=max_motions, bodies=bodies, seed=seed, random_part=random_part,
@@ -80,7 +84,8 @@ def kl_select(reference, candidates, more_candidates, motions, max_motions, fps,
               help="Look-at height (m), sets the tilt.")
 @click.option("--hfov", nargs=2, type=float, default=(50.0, 80.0), show_default=True,
               help="Horizontal field of view (degrees).")
-def sample_rigs(out_dir, n, seed, prefix, cameras, radius, height, target_height, hfov):
+@force_option
+def sample_rigs(out_dir, n, seed, prefix, cameras, radius, height, target_height, hfov, force):
     """Write N randomised candidate camera rigs (YAML) into OUT_DIR, for kl-select --candidates OUT_DIR."""
     import numpy as np
 
@@ -91,6 +96,7 @@ def sample_rigs(out_dir, n, seed, prefix, cameras, radius, height, target_height
     def run():
         if n < 1:
             raise InputError(None, "--count", "must be at least 1")
+        refuse_nonempty_dir(force, out_dir, option="OUT_DIR")
         ranges = RigRanges(count=tuple(cameras), radius=tuple(radius), height=tuple(height),
                            target_height=tuple(target_height), hfov_deg=tuple(hfov))
         try:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from cli.common import user_errors
+from cli.common import force_option, refuse_overwrite, user_errors
 
 
 @click.command()
@@ -19,14 +19,17 @@ from cli.common import user_errors
 @click.option("--view", type=click.Choice(["front", "back", "side", "top"]), default="front", show_default=True,
               help="View of the GIF clip.")
 @click.option("--dpi", type=int, default=120, show_default=True)
+@force_option
 @user_errors
-def render(path, sequence, frame, out, gif, gif_frames, gif_step, view, dpi):
+def render(path, sequence, frame, out, gif, gif_frames, gif_step, view, dpi, force):
     """Render a frame (and optionally a GIF clip) of a generated sequence."""
     from occlu.errors import InputError
     from occlu.render_dataset import render_frame, render_gif
 
     if out is None and gif is None:
         raise InputError(None, "--out", "give --out frame.png and/or --gif clip.gif")
+    refuse_overwrite(force, out, option="--out")
+    refuse_overwrite(force, gif, option="--gif")
     if out is not None:
         render_frame(path, sequence, frame, out, dpi=dpi)
         click.echo(f"wrote {out}")

@@ -1,25 +1,12 @@
 """`cmu-occlu stats FILES... [--out stats.json] [--plot stats.png]`: occlusion statistics of marker captures."""
 from __future__ import annotations
 
-import json
-import os
 from pathlib import Path
 
 import click
 
-from cli.common import quiet_option, user_errors
-
-
-def write_json_atomic(obj, path: Path) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    try:
-        with open(tmp, "w", encoding="utf-8") as f:
-            json.dump(obj, f, indent=1)
-            f.write("\n")
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+from cli.common import force_option, quiet_option, refuse_overwrite, user_errors
+from occlu.formats._text import atomic_path, write_json
 
 
 @click.command("stats")
@@ -29,19 +16,23 @@ def write_json_atomic(obj, path: Path) -> None:
 @click.option("--fps", type=float, default=None,
               help="Frame rate for files that do not store one (SFU text: default 120).")
 @click.option("--title", default=None, help="Plot title.")
+@force_option
 @quiet_option
 @user_errors
-def stats(files, out, plot, fps, title, quiet):
+def stats(files, out, plot, fps, title, force, quiet):
     """Occlusion statistics of FILES (.c3d, SFU .txt, .trc, OpenMoCap .npz, our .h5): per-marker occlusion
     probability, gap durations (seconds, interior vs start/end of take), per-frame occluded ratio, body regions."""
     from occlu.stats import stats_from_files
 
+    refuse_overwrite(force, out, option="--out")
+    refuse_overwrite(force, plot, option="--plot")
     result = stats_from_files(files, fps=fps, progress=not quiet)
     if out:
-        write_json_atomic(result, out)
+        write_json(out, result)
     if plot:
         from occlu.stats_plot import plot_stats
-        plot_stats(result, plot, title=title)
+        with atomic_path(plot, plot.suffix or ".png") as tmp:
+            plot_stats(result, tmp, title=title)
     t = result["totals"]
     g = t["interior_gap_s"]
     click.echo(f"{t['takes']} take(s), {t['frames']} frames ({t['duration_s']:.1f} s), "

@@ -449,19 +449,9 @@ def selection_table(result: dict) -> str:
 
 
 def write_json_atomic(obj, path: str | os.PathLike) -> Path:
-    import json
+    from occlu.formats._text import write_json
 
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    try:
-        with open(tmp, "w", encoding="utf-8") as f:
-            json.dump(obj, f, indent=1)
-            f.write("\n")
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return path
+    return write_json(path, obj)
 
 
 # ----------------------------------------------------------------------------------------------- plots

@@ -16,7 +16,7 @@ import click
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from cli.occlu_stats import write_json_atomic  # noqa: E402
+from occlu.formats._text import write_json  # noqa: E402
 from occlu.reference import reference_dir  # noqa: E402
 from occlu.stats import stats_from_files  # noqa: E402
 
@@ -72,7 +72,7 @@ def main(data: Path, plot_dir: Path | None, only):
             "provenance_line": line.split("||")[0].strip(),
             "made_by": "scripts/make_reference_stats.py (same code as `cmu-occlu stats`)",
         }
-        write_json_atomic(stats, out_dir / f"{name}.json")
+        write_json(out_dir / f"{name}.json", stats)
         t = stats["totals"]
         click.echo(f"{name}: {t['frames']} frames, {100 * t['missing_frac']:.2f} % missing, "
                    f"{t['n_interior_gaps']} interior gaps -> {out_dir / (name + '.json')}")

@@ -69,3 +69,13 @@ def atomic_write(path: str | os.PathLike, mode: str = "w"):
             fh = open(tmp, mode, encoding=None if "b" in mode else "utf-8", newline="\n" if "b" not in mode else None)
         with fh:
             yield fh
+
+
+def write_json(path: str | os.PathLike, obj) -> Path:
+    """``obj`` as indented JSON, written atomically."""
+    import json
+
+    with atomic_write(path) as fh:
+        json.dump(obj, fh, indent=1)
+        fh.write("\n")
+    return Path(path)
