@@ -75,7 +75,13 @@ AUTO_REST_OK_DEG = 25.0  # 'auto' keeps the skeleton's rest pose as reference wh
 
 
 def _root_frame(pos: np.ndarray, idx: dict[str, int]) -> np.ndarray:
-    return _frame(pos[idx["Head"]] - pos[idx["Hips"]], pos[idx["LeftUpLeg"]] - pos[idx["RightUpLeg"]])
+    """The pelvis frame of a reference pose. A pose standing upright (hips->head within 30 degrees of +Z) takes the
+    world's up axis: the head's lean over the hips is spine posture, which differs between skeletons (anny's head is
+    ~3 deg forward, CMU's ~2 deg back) and must not tilt the pelvis. Otherwise (a lying rest pose) hips->head is up."""
+    up = pos[idx["Head"]] - pos[idx["Hips"]]
+    if up[2] > np.cos(np.radians(30.0)) * np.linalg.norm(up):
+        up = np.array([0.0, 0.0, 1.0])
+    return _frame(up, pos[idx["LeftUpLeg"]] - pos[idx["RightUpLeg"]])
 
 
 def _chain_child(canon: str, present) -> str | None:
@@ -100,11 +106,14 @@ def tpose_error(pos: np.ndarray, idx: dict[str, int]) -> float:
     return float(np.mean(errs)) if errs else 180.0
 
 
-def canonical_correction(parents: np.ndarray, pos: np.ndarray, idx: dict[str, int], common: set[str]) -> np.ndarray:
+def canonical_correction(parents: np.ndarray, pos: np.ndarray, idx: dict[str, int], common: set[str],
+                         directions: dict | None = None) -> np.ndarray:
     """World rotations (J, 3, 3) that bring a skeleton posed at ``pos`` into the canonical T-pose: at the root a
-    frame alignment (up = hips->head, lateral = right hip->left hip), then, down the hierarchy, the smallest
-    rotation taking each bone (rotated by its parent's correction) onto its canonical direction. Bones are measured
-    towards the next canonical joint in ``common`` (present in both skeletons), so both sides use the same bones."""
+    frame alignment (up = world up for an upright pose, lateral = right hip->left hip), then, down the hierarchy,
+    the smallest rotation taking each bone (rotated by its parent's correction) onto its canonical direction
+    (``directions``, default CANONICAL_DIRECTION). Bones are measured towards the next canonical joint in
+    ``common`` (present in both skeletons), so both sides use the same bones."""
+    directions = CANONICAL_DIRECTION if directions is None else directions
     canon_of = {}
     for c, j in idx.items():
         canon_of.setdefault(j, c)
@@ -115,14 +124,14 @@ def canonical_correction(parents: np.ndarray, pos: np.ndarray, idx: dict[str, in
             continue
         corr[j] = corr[p]
         c = canon_of.get(j)
-        if c is None or c not in common or c not in CANONICAL_DIRECTION:
+        if c is None or c not in common or c not in directions:
             continue
         child = _chain_child(c, common)
         if child is None:
             continue
         v = corr[p] @ (pos[idx[child]] - pos[j])
         if np.linalg.norm(v) > 1e-6:
-            corr[j] = rotation_between(v, CANONICAL_DIRECTION[c]) @ corr[p]
+            corr[j] = rotation_between(v, directions[c]) @ corr[p]
     return corr
 
 
@@ -176,9 +185,10 @@ def retarget(motion: Motion, target: Skeleton, *, source_map: str | None = None,
 
     # both skeletons are brought into one canonical T-pose; the per-frame mapping is relative to those poses
     common = set(s_idx_of) & set(t_idx_of)
-    s_corr = canonical_correction(src.parents, gs_ref[:, :3, 3], s_idx_of, common)
     gt0 = target.rest_global()
-    t_corr = canonical_correction(target.parents, gt0[:, :3, 3], t_idx_of, common)
+    directions = CANONICAL_DIRECTION
+    s_corr = canonical_correction(src.parents, gs_ref[:, :3, 3], s_idx_of, common, directions)
+    t_corr = canonical_correction(target.parents, gt0[:, :3, 3], t_idx_of, common, directions)
     rs_ref = s_corr @ gs_ref[:, :3, :3]  # source's canonical-T-pose global rotations
     r_ref = t_corr @ gt0[:, :3, :3]  # target's
     pt0 = gt0[:, :3, 3]
