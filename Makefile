@@ -15,8 +15,14 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	touch $@
 
+# the main job on the embedded default: built-in motions, embedded bodies, rig8 -> HDF5 + summary; a rendered frame;
+# one sequence exported as a synthetic C3D capture and solved back into a BVH with the shipped model
 demo: $(STAMP)
-	$(BIN)/cmu-occlu demo --out demo-out
+	mkdir -p demo-out
+	$(BIN)/cmu-occlu generate --layout rig8 --out demo-out/demo.h5 --force
+	$(BIN)/cmu-occlu render demo-out/demo.h5 --sequence walk --frame 60 --out demo-out/walk_frame60.png --force
+	$(BIN)/cmu-occlu export demo-out/demo.h5 --format c3d --sequence walk --out demo-out/c3d --force
+	$(BIN)/mocap-solve demo-out/c3d/walk.c3d demo-out/walk.bvh --filled demo-out/walk_filled.c3d --force
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

@@ -7,13 +7,13 @@ lazily so ``mocap-solve --help`` stays fast.
 from __future__ import annotations
 
 import importlib
-import json
 import os
 import sys
 
 import click
 
-from cli.common import quiet_option, user_errors
+from cli.common import force_option, quiet_option, refuse_overwrite, user_errors
+from occlu.formats._text import write_json
 
 # subcommand name -> "module:attribute" of a click.Command; a later issue adds "solve"
 COMMANDS = {
@@ -70,10 +70,11 @@ def main():
 @click.option("--no-decouple", is_flag=True, help="Ablation: one network, alignment from raw reference markers.")
 @click.option("--no-augment", is_flag=True, help="No rotation/occlusion/shift augmentation.")
 @click.option("--max-steps", type=int, default=None, help="Stop after this many optimiser steps.")
+@force_option
 @quiet_option
 @user_errors
 def train_cmd(data, out, val, val_fraction, epochs, batch_size, lr, weight_decay, seed, workers, device, resume,
-              d_model, heads, pos_layers, rot_layers, no_chain, no_decouple, no_augment, max_steps, quiet):
+              d_model, heads, pos_layers, rot_layers, no_chain, no_decouple, no_augment, max_steps, force, quiet):
     """Train the solver on DATA (HDF5, design.md §8) and write a checkpoint."""
     from solver.model import SolverConfig
     from solver.train import TrainConfig, train
@@ -81,6 +82,8 @@ def train_cmd(data, out, val, val_fraction, epochs, batch_size, lr, weight_decay
     _exists(data)
     if val:
         _exists(val)
+    if not resume:
+        refuse_overwrite(force, out, option="--out")
     mcfg = SolverConfig(d_model=d_model, heads=heads, pos_layers=pos_layers, rot_layers=rot_layers,
                         chain=not no_chain, decouple=not no_decouple)
     cfg = TrainConfig(data=data, out=out, val=val, val_fraction=val_fraction, epochs=epochs, batch_size=batch_size,
@@ -99,15 +102,17 @@ def train_cmd(data, out, val, val_fraction, epochs, batch_size, lr, weight_decay
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), help="Also write the metrics as JSON here.")
 @click.option("--batch-size", default=2048, show_default=True)
 @click.option("--device", default=None, help="cpu, cuda ... (default: CUDA when available).")
+@force_option
 @quiet_option
 @user_errors
-def eval_cmd(data, model_path, json_path, batch_size, device, quiet):
+def eval_cmd(data, model_path, json_path, batch_size, device, force, quiet):
     """Evaluate a checkpoint on DATA: JPE, JOE, occluded/shifted marker errors, by occlusion severity."""
     from solver.checkpoint import load_checkpoint
     from solver.evaluate import check_compatible, evaluate, format_table
     from solver.infer import pick_device
 
     _exists(data)
+    refuse_overwrite(force, json_path, option="--json")
     dev = pick_device(device)
     model, ck = load_checkpoint(model_path, dev)
     check_compatible(ck, data)
@@ -115,10 +120,7 @@ def eval_cmd(data, model_path, json_path, batch_size, device, quiet):
     result["model"] = os.path.abspath(model_path)
     click.echo(format_table(result))
     if json_path:
-        tmp = json_path + ".tmp"
-        with open(tmp, "w") as fh:
-            json.dump(result, fh, indent=2)
-        os.replace(tmp, json_path)
+        write_json(json_path, result)
 
 
 def _exists(path):
@@ -144,10 +146,11 @@ def _exists(path):
 @click.option("--bvh-units", type=click.Choice(["cm", "m", "mm"]), default="cm", show_default=True)
 @click.option("--batch-size", default=1024, show_default=True)
 @click.option("--device", default=None, help="cpu, cuda ... (default: CUDA when available).")
+@force_option
 @quiet_option
 @user_errors
 def solve_cmd(input_path, output, model_path, filled, npz_path, marker_map, up, sequence, fps, smooth, smooth_sigma,
-              bvh_units, batch_size, device, quiet):
+              bvh_units, batch_size, device, force, quiet):
     """Solve a capture (C3D, SFU txt, TRC, OpenMoCap npz, HDF5): skeleton animation to OUTPUT.bvh."""
     from occlu.errors import InputError
     from occlu.formats.capture import load_capture
@@ -158,6 +161,7 @@ def solve_cmd(input_path, output, model_path, filled, npz_path, marker_map, up, 
     for path, field in ((output, "OUTPUT"), (filled, "--filled"), (npz_path, "--npz")):
         if path:
             pl.check_output_path(path, field)
+            refuse_overwrite(force, path, option=field)
     if sequence is not None and sequence.isdigit():
         sequence = int(sequence)
     try:
