@@ -27,7 +27,8 @@ METRICS = ("jpe_cm", "joe_deg", "occluded_marker_error_cm", "shifted_marker_erro
 def _frame_metrics(pred_j, pred_r, pred_m, fr) -> dict[str, np.ndarray]:
     """Per-frame values (NaN where a frame has no marker of that kind)."""
     jpe = 100.0 * np.linalg.norm(pred_j - fr["joints"], axis=-1).mean(-1)
-    joe = np.degrees(geodesic_angle(pred_r, fr["joint_rotations"])).mean(-1)
+    joe_j = np.degrees(geodesic_angle(pred_r, fr["joint_rotations"]))  # (T, J)
+    joe = joe_j.mean(-1)
     em = 100.0 * np.linalg.norm(pred_m - fr["markers"], axis=-1)
     vis, sh = fr["visible"], fr["shifted"] & fr["visible"]
 
@@ -38,7 +39,7 @@ def _frame_metrics(pred_j, pred_r, pred_m, fr) -> dict[str, np.ndarray]:
 
     return {"jpe_cm": jpe, "joe_deg": joe, "occluded_marker_error_cm": masked(~vis),
             "shifted_marker_error_cm": masked(sh), "visible_marker_error_cm": masked(vis & ~sh),
-            "occluded_fraction": (~vis).mean(-1)}
+            "occluded_fraction": (~vis).mean(-1), "joe_per_joint": joe_j}
 
 
 def _summary(per_frame: dict[str, np.ndarray]) -> dict:
@@ -81,6 +82,8 @@ def evaluate(model: OpenMoCapSolver, path, batch_size: int = 2048, device=None, 
     allm = {k: np.concatenate(v) for k, v in frames_all.items()}
     result = {"file": str(path), "sequences": len(per_seq), **_summary(allm),
               "occluded_fraction": float(allm["occluded_fraction"].mean())}
+    # which joints the error comes from: finger and thumb joints carry no marker, so their rotation is a guess
+    result["joe_deg_per_joint"] = {n: float(v) for n, v in zip(info.joint_names, allm["joe_per_joint"].mean(0))}
     by = {}
     for t in SEVERITY_THRESHOLDS:
         key = f"over_{t}pct"
