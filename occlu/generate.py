@@ -262,7 +262,7 @@ def run_sequence(res: _Resources, motion, seq_id: str, start: int, stop: int, la
     ``timings``: when a dict is given, the seconds spent in each stage (retarget, skin, markers, visibility,
     corruption) are added to it (keys created as needed).
     """
-    from occlu.body.skinning import skin
+    from occlu.body.skinning import pose_body, skin
     from occlu.corruption import corrupt
     from occlu.formats.hdf5 import SequenceRecord
     from occlu.markers import bind_layout, jitter_layout, place_markers
@@ -297,7 +297,10 @@ def run_sequence(res: _Resources, motion, seq_id: str, start: int, stop: int, la
     counts = np.zeros((t, m), np.uint8)
     for lo in range(0, t, CHUNK):
         hi = min(t, lo + CHUNK)
-        verts = skin(body, globals_[lo:hi], out=res.vertex_buffer(hi - lo, body.num_vertices))
+        if body.posedirs is None:
+            verts = skin(body, globals_[lo:hi], out=res.vertex_buffer(hi - lo, body.num_vertices))
+        else:  # an SMPL body: pose blend shapes too
+            verts = pose_body(body, target.slice(lo, hi))[0]
         tick("skin")
         markers[lo:hi] = place_markers(placed, verts, body.faces)  # normals at the markers' triangles only
         tick("markers")

@@ -185,10 +185,9 @@ def test_pose_body_from_skinning_agrees(tmp_path, smpl_model):
     plain = replace(body, posedirs=None)  # linear blend skinning alone
     verts, _ = skinning.pose_body(plain, motion)
     np.testing.assert_allclose(verts, lbs_reference(plain, motion), atol=2e-5)
-    verts, _ = skinning.pose_body(body, motion)
-    if not np.allclose(verts, lbs_reference(body, motion), atol=2e-5):
-        np.testing.assert_allclose(verts, lbs_reference(plain, motion), atol=2e-5)
-        pytest.skip("occlu.body.skinning.pose_body does not apply Body.posedirs (pose blend shapes) yet")
+    verts, _ = skinning.pose_body(body, motion)  # with the pose blend shapes
+    np.testing.assert_allclose(verts, lbs_reference(body, motion), atol=2e-5)
+    assert not np.allclose(verts, lbs_reference(plain, motion), atol=2e-5)  # the blend shapes do move vertices
 
 
 def test_pose_smpl_body_applies_blend_shapes(tmp_path, smpl_model):

@@ -124,6 +124,9 @@ def pose_body(body: Body, motion: Motion) -> tuple[np.ndarray, np.ndarray]:
     """
     if list(motion.skeleton.names) != list(body.skeleton.names):
         raise ValueError(f"motion {motion.name!r} is not on the skeleton of body {body.name!r}: retarget it first")
+    if body.posedirs is not None:  # SMPL-style pose blend shapes need the local rotations, not just the globals
+        from occlu.body.smpl import pose_smpl_body
+        return pose_smpl_body(body, motion)
     g = motion.global_transforms()
     return skin(body, g), g
 
