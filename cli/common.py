@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import functools
+import importlib
 import os
 import sys
 
@@ -44,3 +45,30 @@ def refuse_nonempty_dir(force: bool, folder, option: str = "--out") -> None:
     """For commands writing many files into a folder: an existing non-empty folder needs ``--force``."""
     if folder is not None and os.path.isdir(folder) and os.listdir(folder) and not force:
         raise InputError(folder, option, "folder exists and is not empty; pass --force to write into it")
+
+
+class LazyGroup(click.Group):
+    """A click group whose subcommands live in other modules (``commands``: name -> "module:attribute") and are
+    imported only when used, so ``--help`` stays fast. With ``default`` set, a first argument that is not a command
+    name or an option goes to that command (``mocap-solve in.c3d out.bvh`` = ``mocap-solve solve in.c3d out.bvh``)."""
+
+    def __init__(self, *args, commands: dict[str, str] | None = None, default: str | None = None, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.lazy_commands = commands if commands is not None else {}  # the registry itself, not a copy
+        self.default_command = default
+
+    def list_commands(self, ctx):
+        return sorted(self.lazy_commands)
+
+    def get_command(self, ctx, name):
+        target = self.lazy_commands.get(name)
+        if target is None:
+            return None
+        module, attr = target.split(":")
+        return getattr(importlib.import_module(module), attr)
+
+    def resolve_command(self, ctx, args):
+        if (self.default_command and args and not args[0].startswith("-") and args[0] not in self.lazy_commands
+                and self.default_command in self.lazy_commands):
+            args = [self.default_command, *args]
+        return super().resolve_command(ctx, args)

@@ -2,9 +2,9 @@
 registered here; modules are imported lazily so `cmu-occlu --help` stays fast."""
 from __future__ import annotations
 
-import importlib
-
 import click
+
+from cli.common import LazyGroup
 
 # subcommand name -> "module:function" (a click.Command)
 COMMANDS = {
@@ -19,19 +19,7 @@ COMMANDS = {
 }
 
 
-class LazyGroup(click.Group):
-    def list_commands(self, ctx):
-        return sorted(COMMANDS)
-
-    def get_command(self, ctx, name):
-        target = COMMANDS.get(name)
-        if target is None:
-            return None
-        module, attr = target.split(":")
-        return getattr(importlib.import_module(module), attr)
-
-
-@click.group(cls=LazyGroup)
+@click.group(cls=LazyGroup, commands=COMMANDS)
 @click.version_option(package_name="cmu-occlu")
 def main():
     """Ray-traced marker occlusion for optical motion-capture training data."""

@@ -6,13 +6,12 @@ lazily so ``mocap-solve --help`` stays fast.
 """
 from __future__ import annotations
 
-import importlib
 import os
 import sys
 
 import click
 
-from cli.common import force_option, quiet_option, refuse_overwrite, user_errors
+from cli.common import LazyGroup, force_option, quiet_option, refuse_overwrite, user_errors
 from occlu.formats._text import write_json
 
 # subcommand name -> "module:attribute" of a click.Command; a later issue adds "solve"
@@ -24,26 +23,7 @@ COMMANDS = {
 DEFAULT_COMMAND = "solve"
 
 
-class DefaultGroup(click.Group):
-    """A lazy group; an unknown first argument (not an option) goes to ``DEFAULT_COMMAND`` when it exists."""
-
-    def list_commands(self, ctx):
-        return sorted(COMMANDS)
-
-    def get_command(self, ctx, name):
-        target = COMMANDS.get(name)
-        if target is None:
-            return None
-        module, attr = target.split(":")
-        return getattr(importlib.import_module(module), attr)
-
-    def resolve_command(self, ctx, args):
-        if args and not args[0].startswith("-") and args[0] not in COMMANDS and DEFAULT_COMMAND in COMMANDS:
-            args = [DEFAULT_COMMAND, *args]
-        return super().resolve_command(ctx, args)
-
-
-@click.group(cls=DefaultGroup)
+@click.group(cls=LazyGroup, commands=COMMANDS, default=DEFAULT_COMMAND)
 @click.version_option(package_name="cmu-occlu")
 def main():
     """The OpenMoCap solver: gappy marker data in, skeleton motion out."""
