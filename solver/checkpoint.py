@@ -62,6 +62,18 @@ def save_checkpoint(path, checkpoint: dict) -> None:
         torch.save(checkpoint, tmp)
 
 
+TRAINING_STATE = ("optimizer", "scheduler")
+
+
+def export_for_inference(src, dst) -> dict:
+    """Copy a checkpoint without its optimiser/schedule state (what `--resume` needs, not what inference needs):
+    the file to ship. Everything else, the training record included, is kept."""
+    ck = read_checkpoint(src)
+    slim = {k: v for k, v in ck.items() if k not in TRAINING_STATE}
+    save_checkpoint(dst, slim)
+    return slim
+
+
 def read_checkpoint(path) -> dict:
     path = os.fspath(path)
     if not os.path.exists(path):

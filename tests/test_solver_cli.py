@@ -87,3 +87,25 @@ def test_ablation_switches_train_and_are_recorded(tmp_path, flag):
     assert cfg["chain"] is (flag != "--no-chain") and cfg["decouple"] is (flag != "--no-decouple")
     res = CliRunner().invoke(solve_cli.main, ["eval", str(data), "--model", str(out), "-q"])
     assert res.exit_code == 0, res.output
+
+
+def test_export_for_inference_drops_training_state_and_keeps_outputs(tmp_path):
+    import numpy as np
+    import torch
+
+    from solver.checkpoint import export_for_inference, load_checkpoint, read_checkpoint
+
+    data = tmp_path / "d.h5"
+    solver_synth.write_h5(data, n_seq=3, frames=30, seed=4)
+    full = tmp_path / "full.pt"
+    res = CliRunner().invoke(solve_cli.main, ["train", str(data), "--out", str(full), "--epochs", "1", "-q"])
+    assert res.exit_code == 0, res.output
+    slim = tmp_path / "slim.pt"
+    export_for_inference(full, slim)
+    assert "optimizer" in read_checkpoint(full) and "optimizer" not in read_checkpoint(slim)
+    assert slim.stat().st_size < full.stat().st_size
+    (a, ck), (b, _) = load_checkpoint(full), load_checkpoint(slim)
+    obs = torch.randn(5, len(ck["marker_names"]), 3)
+    vis = torch.rand(5, len(ck["marker_names"])) > 0.2
+    with torch.no_grad():
+        np.testing.assert_array_equal(a(obs, vis)["joints"].numpy(), b(obs, vis)["joints"].numpy())
