@@ -224,13 +224,18 @@ class Rig:
 
 def save_rig(rig: Rig, path: str | os.PathLike, header: str = "") -> None:
     """Write ``rig`` as rig YAML (cameras with explicit rotation matrix and intrinsics)."""
-    text = yaml.safe_dump(rig.to_dict(), sort_keys=False, default_flow_style=None, width=120)
+    save_rig_dict(rig.to_dict(), path, header)
+
+
+def save_rig_dict(d: dict, path: str | os.PathLike, header: str = "") -> None:
+    """Write a rig document (the YAML schema as a dict) atomically, with ``header`` as leading comment lines."""
+    from occlu.formats._text import atomic_write
+
+    text = yaml.safe_dump(d, sort_keys=False, default_flow_style=None, width=120)
     if header:
         text = "".join(f"# {line}\n" for line in header.splitlines()) + text
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    with atomic_write(path) as fh:
+        fh.write(text)
 
 
 # ----------------------------------------------------------------------------------------------- parsing

@@ -34,6 +34,7 @@ from scipy.spatial.distance import jensenshannon
 from scipy.special import rel_entr
 
 from occlu.errors import InputError
+from occlu.formats._text import atomic_path
 
 SELECTION_KIND = "cmu-occlu kl-select"
 SELECTION_VERSION = 1
@@ -573,12 +574,9 @@ def plot_selection(result: dict, out_path: str | os.PathLike, which: str = "all"
         fig, ax = plt.subplots(figsize=size, constrained_layout=True)
         fn(result, ax)
     out = Path(out_path)
-    tmp = out.with_name(out.name + ".tmp.png")
     try:
-        fig.savefig(tmp, dpi=110)
-        os.replace(tmp, out)
+        with atomic_path(out, ".tmp.png") as tmp:
+            fig.savefig(tmp, dpi=110, format=out.suffix.lstrip(".") or "png")
     finally:
         plt.close(fig)
-        if tmp.exists():
-            tmp.unlink()
     return out

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from occlu.cameras import rig_from_dict
+from occlu.cameras import rig_from_dict, save_rig_dict
 
 
 def _r(x, nd=4):
@@ -96,19 +96,9 @@ def write_candidate_rigs(out_dir: str | os.PathLike, n: int, rng: np.random.Gene
         d = sample_rig(rng, ranges)
         rig_from_dict(d, f"{prefix}_{i:03d}")  # validate before writing
         p = out / f"{prefix}_{i:03d}.yaml"
-        write_rig_dict(d, p, header=f"random candidate rig {i} ({len(d['cameras'])} cameras)")
+        save_rig_dict(d, p, header=f"random candidate rig {i} ({len(d['cameras'])} cameras)")
         paths.append(p)
     return paths
-
-
-def write_rig_dict(d: dict, path: str | os.PathLike, header: str = "") -> None:
-    text = yaml.safe_dump(d, sort_keys=False, default_flow_style=None, width=120)
-    if header:
-        text = "".join(f"# {line}\n" for line in header.splitlines()) + text
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def write_presets(out_dir: str | os.PathLike) -> list[Path]:
@@ -126,6 +116,6 @@ def write_presets(out_dir: str | os.PathLike) -> list[Path]:
     paths = []
     for name, (d, header) in specs.items():
         p = out / f"{name}.yaml"
-        write_rig_dict(d, p, header=header + "\n(written by occlu.rig_sampling.write_presets)")
+        save_rig_dict(d, p, header=header + "\n(written by occlu.rig_sampling.write_presets)")
         paths.append(p)
     return paths

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from occlu.marker_names import OTHER_REGION, REGIONS
+from occlu.formats._text import atomic_path
 
 REGION_COLOURS = {
     "head": "#4e79a7", "torso": "#f28e2b", "arms": "#e15759", "hands": "#76b7b2", "waist": "#59a14f",
@@ -90,12 +91,9 @@ def plot_stats(stats: dict, out_path: str | os.PathLike, title: str | None = Non
     ax.set_xlim(0, max(vals + [1.0]) * 1.2)
 
     out = Path(out_path)
-    tmp = out.with_name(out.name + ".tmp.png")
     try:
-        fig.savefig(tmp, dpi=110)
-        os.replace(tmp, out)
+        with atomic_path(out, ".tmp.png") as tmp:
+            fig.savefig(tmp, dpi=110, format=out.suffix.lstrip(".") or "png")
     finally:
         plt.close(fig)
-        if tmp.exists():
-            tmp.unlink()
     return out
