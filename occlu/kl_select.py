@@ -471,7 +471,7 @@ def _series(result: dict) -> list[tuple[str, dict, str]]:
 def plot_marker_probabilities(result: dict, ax) -> None:
     """Per-marker occlusion probability (%), markers grouped by body region (like the paper's Fig. 3)."""
     from occlu.marker_names import OTHER_REGION, REGIONS
-    from occlu.stats_plot import REGION_COLOURS
+    from occlu.stats_plot import shade_regions
     from occlu.marker_names import body_region
 
     names = result["reference"]["marker_names"]
@@ -488,14 +488,7 @@ def plot_marker_probabilities(result: dict, ax) -> None:
         rate = 100.0 * block["missing_frac"]
         ax.bar(x - 0.4 + width * (k + 0.5), p, width=width, color=colour, label=f"{label}: {rate:.1f} %")
     top = max(1.0, top * 1.12)
-    start = 0
-    for reg in order_r:
-        k = sum(1 for i in order if regs[i] == reg)
-        if k:
-            ax.axvspan(start - 0.5, start + k - 0.5, color=REGION_COLOURS[reg], alpha=0.08, lw=0)
-            ax.text(start + (k - 1) / 2.0, top * 0.98, reg, ha="center", va="top", fontsize=8,
-                    color=REGION_COLOURS[reg], fontweight="bold")
-            start += k
+    shade_regions(ax, [regs[i] for i in order], top, fontsize=8)
     ax.set_xticks(x, [names[i] for i in order], rotation=90, fontsize=6.5)
     ax.set_xlim(-0.7, len(order) - 0.3)
     ax.set_ylim(0, top)

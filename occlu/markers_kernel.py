@@ -13,6 +13,8 @@ import hashlib
 import numba
 import numpy as np
 
+from occlu.body.skinning import face_normal
+
 
 @numba.njit(parallel=True, fastmath=False, cache=True)
 def _place_kernel(verts, corner_local, used, sub_faces, sub_local, bary, offsets, out):  # pragma: no cover
@@ -23,15 +25,7 @@ def _place_kernel(verts, corner_local, used, sub_faces, sub_local, bary, offsets
         acc = np.zeros((n_used, 3), dtype=np.float32)
         for f in range(sub_faces.shape[0]):
             i0, i1, i2 = sub_faces[f, 0], sub_faces[f, 1], sub_faces[f, 2]
-            ax = verts[t, i1, 0] - verts[t, i0, 0]
-            ay = verts[t, i1, 1] - verts[t, i0, 1]
-            az = verts[t, i1, 2] - verts[t, i0, 2]
-            bx = verts[t, i2, 0] - verts[t, i0, 0]
-            by = verts[t, i2, 1] - verts[t, i0, 1]
-            bz = verts[t, i2, 2] - verts[t, i0, 2]
-            nx = ay * bz - az * by  # twice the area times the unit normal: area weighting
-            ny = az * bx - ax * bz
-            nz = ax * by - ay * bx
+            nx, ny, nz = face_normal(verts, t, i0, i1, i2)
             for k in range(3):
                 u = sub_local[f, k]
                 if u >= 0:

@@ -16,6 +16,21 @@ REGION_COLOURS = {
 }
 
 
+def shade_regions(ax, ordered_regions: list[str], top: float, fontsize: float = 9) -> None:
+    """Tinted bands with a label over consecutive bars of one body region (``ordered_regions``: the region of each
+    bar, left to right, already grouped)."""
+    start = 0
+    while start < len(ordered_regions):
+        reg = ordered_regions[start]
+        k = 1
+        while start + k < len(ordered_regions) and ordered_regions[start + k] == reg:
+            k += 1
+        ax.axvspan(start - 0.5, start + k - 0.5, color=REGION_COLOURS[reg], alpha=0.08, lw=0)
+        ax.text(start + (k - 1) / 2.0, top * 0.98, reg, ha="center", va="top", fontsize=fontsize,
+                color=REGION_COLOURS[reg], fontweight="bold")
+        start += k
+
+
 def plot_stats(stats: dict, out_path: str | os.PathLike, title: str | None = None) -> Path:
     """Render ``stats`` (from :func:`occlu.stats.compute_stats`) to a PNG; written atomically."""
     import matplotlib
@@ -39,14 +54,7 @@ def plot_stats(stats: dict, out_path: str | os.PathLike, title: str | None = Non
     ax.set_ylabel("occluded samples (%)")
     top = max(1.0, float(prob.max()) * 1.15 if len(prob) else 1.0)
     ax.set_ylim(0, top)
-    start = 0
-    for reg in order_r:
-        k = sum(1 for i in order if regions[i] == reg)
-        if k:
-            ax.axvspan(start - 0.5, start + k - 0.5, color=REGION_COLOURS[reg], alpha=0.08, lw=0)
-            ax.text(start + (k - 1) / 2.0, top * 0.97, reg, ha="center", va="top", fontsize=9,
-                    color=REGION_COLOURS[reg], fontweight="bold")
-            start += k
+    shade_regions(ax, [regions[i] for i in order], top * 0.99)
     tot = stats["totals"]
     ax.set_title(title or f"Per-marker occlusion probability ({tot['takes']} take(s), {tot['frames']} frames, "
                  f"{100 * tot['missing_frac']:.1f} % of samples missing)")

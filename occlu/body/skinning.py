@@ -131,6 +131,19 @@ def pose_body(body: Body, motion: Motion) -> tuple[np.ndarray, np.ndarray]:
     return skin(body, g), g
 
 
+@numba.njit(cache=True, inline="always")
+def face_normal(verts, t, i0, i1, i2):  # pragma: no cover - compiled
+    """Cross product of two edges of triangle (i0, i1, i2) in frame t: twice the face area times its unit
+    normal, so summing these over a vertex's faces gives the area-weighted vertex normal."""
+    ax = verts[t, i1, 0] - verts[t, i0, 0]
+    ay = verts[t, i1, 1] - verts[t, i0, 1]
+    az = verts[t, i1, 2] - verts[t, i0, 2]
+    bx = verts[t, i2, 0] - verts[t, i0, 0]
+    by = verts[t, i2, 1] - verts[t, i0, 1]
+    bz = verts[t, i2, 2] - verts[t, i0, 2]
+    return ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+
+
 @numba.njit(parallel=True, fastmath=True, cache=True)
 def _normals_kernel(verts, faces, out):  # pragma: no cover - compiled
     t_count, v_count = verts.shape[0], verts.shape[1]
@@ -138,15 +151,7 @@ def _normals_kernel(verts, faces, out):  # pragma: no cover - compiled
         acc = np.zeros((v_count, 3), dtype=np.float64)
         for f in range(faces.shape[0]):
             i0, i1, i2 = faces[f, 0], faces[f, 1], faces[f, 2]
-            ax = verts[t, i1, 0] - verts[t, i0, 0]
-            ay = verts[t, i1, 1] - verts[t, i0, 1]
-            az = verts[t, i1, 2] - verts[t, i0, 2]
-            bx = verts[t, i2, 0] - verts[t, i0, 0]
-            by = verts[t, i2, 1] - verts[t, i0, 1]
-            bz = verts[t, i2, 2] - verts[t, i0, 2]
-            nx = ay * bz - az * by  # twice the face area times its unit normal: area weighting
-            ny = az * bx - ax * bz
-            nz = ax * by - ay * bx
+            nx, ny, nz = face_normal(verts, t, i0, i1, i2)
             for i in (i0, i1, i2):
                 acc[i, 0] += nx
                 acc[i, 1] += ny
