@@ -34,7 +34,6 @@ from scipy.spatial.distance import jensenshannon
 from scipy.special import rel_entr
 
 from occlu.errors import InputError
-from occlu.formats._text import atomic_path
 
 SELECTION_KIND = "cmu-occlu kl-select"
 SELECTION_VERSION = 1
@@ -566,10 +565,6 @@ def plot_selection(result: dict, out_path: str | os.PathLike, which: str = "all"
         fn, size = panels[which]
         fig, ax = plt.subplots(figsize=size, constrained_layout=True)
         fn(result, ax)
-    out = Path(out_path)
-    try:
-        with atomic_path(out, ".tmp.png") as tmp:
-            fig.savefig(tmp, dpi=110, format=out.suffix.lstrip(".") or "png")
-    finally:
-        plt.close(fig)
-    return out
+    from occlu.stats_plot import save_figure
+
+    return save_figure(fig, out_path)

@@ -16,6 +16,19 @@ REGION_COLOURS = {
 }
 
 
+def save_figure(fig, out_path, dpi: int = 110) -> Path:
+    """Save a matplotlib figure atomically (format from the file suffix, PNG by default) and close it."""
+    import matplotlib.pyplot as plt
+
+    out = Path(out_path)
+    try:
+        with atomic_path(out, ".tmp.png") as tmp:
+            fig.savefig(tmp, dpi=dpi, format=out.suffix.lstrip(".") or "png")
+    finally:
+        plt.close(fig)
+    return out
+
+
 def shade_regions(ax, ordered_regions: list[str], top: float, fontsize: float = 9) -> None:
     """Tinted bands with a label over consecutive bars of one body region (``ordered_regions``: the region of each
     bar, left to right, already grouped)."""
@@ -98,10 +111,4 @@ def plot_stats(stats: dict, out_path: str | os.PathLike, title: str | None = Non
     ax.set_title("Per body region")
     ax.set_xlim(0, max(vals + [1.0]) * 1.2)
 
-    out = Path(out_path)
-    try:
-        with atomic_path(out, ".tmp.png") as tmp:
-            fig.savefig(tmp, dpi=110, format=out.suffix.lstrip(".") or "png")
-    finally:
-        plt.close(fig)
-    return out
+    return save_figure(fig, out_path)
