@@ -4,7 +4,7 @@
                                   [--fps F] [--profile N] [--keep DIR] [--json OUT]
 
 Default motions: the CMU BVH in ../shared/data/bvh (cmu/ and cmu-iclone/). For every worker count it runs
-``occlu.generate.generate`` into a temporary folder (never the repository) and prints wall-clock frames/s of the
+``occlu.pipeline.generate.generate`` into a temporary folder (never the repository) and prints wall-clock frames/s of the
 whole call (planning and the final HDF5 merge included) and the share of each stage; with several workers the
 stage seconds are summed over the workers (CPU-seconds). ``--profile N`` runs the one-worker case under cProfile
 and prints the N most expensive functions (cumulative). The machine's load average is printed too: other
@@ -23,7 +23,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from occlu.generate import GenerateConfig, expand_motions, generate
+from occlu.pipeline.generate import GenerateConfig, expand_motions, generate
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "bvh"
 STAGES = ("plan", "read", "retarget", "skin", "markers", "visibility", "corruption", "write", "merge")

@@ -21,7 +21,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from occlu.formats.capture import load_capture  # noqa: E402
-from solver import pipeline as pl  # noqa: E402
+from solver.capture import solve as pl  # noqa: E402
 from solver.checkpoint import load_checkpoint  # noqa: E402
 
 DATA = REPO.parent / "shared" / "data"

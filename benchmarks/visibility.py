@@ -18,11 +18,11 @@ import numpy as np
 
 from occlu.body.bank import load_body
 from occlu.body.skinning import pose_body
-from occlu.cameras import load_rig
+from occlu.cameras.rig import load_rig
 from occlu.formats.motion_io import load_motion
-from occlu.retarget import retarget
+from occlu.motion.retarget import retarget
 from occlu.visibility import Visibility, numba_bvh
-from occlu.markers import bind_layout, load_layout, place_markers
+from occlu.markers.layout import bind_layout, load_layout, place_markers
 
 DEFAULT_BVH = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "bvh" / "cmu" / "131_02.bvh"
 
@@ -108,7 +108,7 @@ def main():
         for i in np.argsort(-lostf)[:12]:
             print(f"  {labels[i]:>18s}  {lostf[i] * 100:5.1f} %   (mean cameras {counts[:, i].mean():.2f})")
     if a.render:
-        from occlu.render import render_visibility_frame
+        from occlu.viz.render import render_visibility_frame
 
         lost_per_frame = (counts < rig.min_cameras).sum(1)
         f = int(np.argmax(lost_per_frame))

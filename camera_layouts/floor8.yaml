@@ -1,5 +1,5 @@
 # 8 low cameras (0.35/0.5 m) on a 3.5 m ring tilted up at (0, 0, 0.9)
-# (written by occlu.rig_sampling.write_presets)
+# (written by occlu.analysis.rig_sampling.write_presets)
 version: 1
 units: m
 up_axis: Z

@@ -1,5 +1,5 @@
 # 4 cameras on a 4 m ring at 2.2/2.9 m, looking at (0, 0, 1); 6 x 6 m volume
-# (written by occlu.rig_sampling.write_presets)
+# (written by occlu.analysis.rig_sampling.write_presets)
 version: 1
 units: m
 up_axis: Z

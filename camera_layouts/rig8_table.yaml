@@ -1,5 +1,5 @@
 # rig8 with a 1.2 x 0.8 x 0.75 m table (solid box) beside the centre as an obstacle
-# (written by occlu.rig_sampling.write_presets)
+# (written by occlu.analysis.rig_sampling.write_presets)
 version: 1
 units: m
 up_axis: Z

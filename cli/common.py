@@ -8,7 +8,7 @@ import sys
 
 import click
 
-from occlu.errors import InputError
+from occlu.core.errors import InputError
 
 
 def user_errors(fn):

@@ -13,7 +13,7 @@ def _parse_kv(values: tuple[str, ...]) -> dict:
     for item in values:
         key, sep, val = item.partition("=")
         if not sep:
-            from occlu.errors import InputError
+            from occlu.core.errors import InputError
             raise InputError(None, "--corruption", f"expected KEY=VALUE, got {item!r}")
         try:
             out[key.strip()] = json.loads(val)
@@ -71,7 +71,7 @@ def generate(layouts, motions, out, marker_layout, bodies, body_categories, plac
              retarget_map, smpl_model, smpl_betas_sigma, smpl_gender, on_error, workers, resume, force, json_out,
              quiet):
     """Generate a ray-traced occlusion dataset (HDF5) from motion files."""
-    from occlu.generate import GenerateConfig, generate as run
+    from occlu.pipeline.generate import GenerateConfig, generate as run
 
     config = GenerateConfig(layouts=list(layouts), motions=list(motions), marker_layout=marker_layout,
                             bodies=list(bodies), body_categories=list(body_categories),
@@ -113,7 +113,7 @@ def format_summary(out, s: dict) -> str:
 def info(path):
     """Print what an HDF5 dataset holds."""
     from occlu.formats.hdf5 import open_dataset
-    from occlu.generate import dataset_summary
+    from occlu.pipeline.generate import dataset_summary
 
     ds = open_dataset(path)
     s = dataset_summary(path)

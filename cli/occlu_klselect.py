@@ -47,9 +47,9 @@ def kl_select(reference, candidates, more_candidates, motions, max_motions, fps,
               quiet):
     """Simulate each candidate camera rig on a motion sample (ray-traced occlusion) and rank the rigs by
     KL(reference || candidate) of the per-marker occlusion distribution and the gap-duration histogram."""
-    from occlu.kl_select import SelectConfig, run_selection, selection_table, write_json_atomic
+    from occlu.analysis.kl_select import SelectConfig, run_selection, selection_table, write_json_atomic
 
-    from occlu.errors import InputError
+    from occlu.core.errors import InputError
     if not out.parent.is_dir():
         raise InputError(out, "--out", f"folder {out.parent} does not exist")
     refuse_overwrite(force, out, option="--out")
@@ -62,7 +62,7 @@ def kl_select(reference, candidates, more_candidates, motions, max_motions, fps,
     result = run_selection(cfg, progress=not quiet)
     write_json_atomic(result, out)
     if plot:
-        from occlu.kl_select import plot_selection
+        from occlu.analysis.kl_select import plot_selection
         plot_selection(result, plot)
     click.echo(selection_table(result))
     click.echo(f"{result['sample']['frames']} frames x {len(result['candidates']) + 1} simulations in "
@@ -89,8 +89,8 @@ def sample_rigs(out_dir, n, seed, prefix, cameras, radius, height, target_height
     """Write N randomised candidate camera rigs (YAML) into OUT_DIR, for kl-select --candidates OUT_DIR."""
     import numpy as np
 
-    from occlu.errors import InputError
-    from occlu.rig_sampling import RigRanges, write_candidate_rigs
+    from occlu.core.errors import InputError
+    from occlu.analysis.rig_sampling import RigRanges, write_candidate_rigs
 
     @user_errors
     def run():

@@ -30,8 +30,8 @@ from cli.common import quiet_option, user_errors
 def oversample(in_path, out_path, by, bins, target, mode, size, max_weight, seed, force, json_out, quiet):
     """Oversample the rare heavily occluded frames/sequences of IN (our HDF5) into OUT; prints the before/after
     histogram of the per-frame occluded ratio."""
-    from occlu.kl_select import write_json_atomic
-    from occlu.oversample import OversampleConfig, oversample as run, parse_bins, report_table
+    from occlu.analysis.kl_select import write_json_atomic
+    from occlu.analysis.oversample import OversampleConfig, oversample as run, parse_bins, report_table
 
     cfg = OversampleConfig(by=by, bins=parse_bins(bins), target=target, mode=mode, size=size,
                            max_weight=max_weight, seed=seed)

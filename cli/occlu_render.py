@@ -23,8 +23,8 @@ from cli.common import force_option, refuse_overwrite, user_errors
 @user_errors
 def render(path, sequence, frame, out, gif, gif_frames, gif_step, view, dpi, force):
     """Render a frame (and optionally a GIF clip) of a generated sequence."""
-    from occlu.errors import InputError
-    from occlu.render_dataset import render_frame, render_gif
+    from occlu.core.errors import InputError
+    from occlu.viz.render_dataset import render_frame, render_gif
 
     if out is None and gif is None:
         raise InputError(None, "--out", "give --out frame.png and/or --gif clip.gif")

@@ -6,7 +6,7 @@ from pathlib import Path
 import click
 
 from cli.common import force_option, quiet_option, refuse_overwrite, user_errors
-from occlu.formats._text import atomic_path, write_json
+from occlu.formats.text import atomic_path, write_json
 
 
 @click.command("stats")
@@ -22,7 +22,7 @@ from occlu.formats._text import atomic_path, write_json
 def stats(files, out, plot, fps, title, force, quiet):
     """Occlusion statistics of FILES (.c3d, SFU .txt, .trc, OpenMoCap .npz, our .h5): per-marker occlusion
     probability, gap durations (seconds, interior vs start/end of take), per-frame occluded ratio, body regions."""
-    from occlu.stats import stats_from_files
+    from occlu.analysis.stats import stats_from_files
 
     refuse_overwrite(force, out, option="--out")
     refuse_overwrite(force, plot, option="--plot")
@@ -30,7 +30,7 @@ def stats(files, out, plot, fps, title, force, quiet):
     if out:
         write_json(out, result)
     if plot:
-        from occlu.stats_plot import plot_stats
+        from occlu.viz.stats_plot import plot_stats
         with atomic_path(plot, plot.suffix or ".png") as tmp:
             plot_stats(result, tmp, title=title)
     t = result["totals"]

@@ -12,7 +12,7 @@ import sys
 import click
 
 from cli.common import LazyGroup, force_option, quiet_option, refuse_overwrite, user_errors
-from occlu.formats._text import write_json
+from occlu.formats.text import write_json
 
 # subcommand name -> "module:attribute" of a click.Command; a later issue adds "solve"
 COMMANDS = {
@@ -132,9 +132,9 @@ def _exists(path):
 def solve_cmd(input_path, output, model_path, filled, npz_path, marker_map, up, sequence, fps, smooth, smooth_sigma,
               bvh_units, batch_size, device, force, quiet):
     """Solve a capture (C3D, SFU txt, TRC, OpenMoCap npz, HDF5): skeleton animation to OUTPUT.bvh."""
-    from occlu.errors import InputError
+    from occlu.core.errors import InputError
     from occlu.formats.capture import load_capture
-    from solver import pipeline as pl
+    from solver.capture import solve as pl
     from solver.checkpoint import load_checkpoint
     from solver.infer import pick_device
 

@@ -27,7 +27,7 @@ from typing import Any, Iterable, Sequence
 
 import numpy as np
 
-from occlu.errors import InputError
+from occlu.core.errors import InputError
 
 #: MoCap-Solver's waist reference markers (production56 names), the usual choice for ``exempt``.
 REFERENCE_MARKERS = ("STRN", "L4", "RMWT", "LMWT", "RBWT", "RFWT", "LBWT", "LFWT")

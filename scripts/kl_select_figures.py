@@ -6,7 +6,7 @@ import json
 import sys
 from pathlib import Path
 
-from occlu.kl_select import plot_selection, selection_table
+from occlu.analysis.kl_select import plot_selection, selection_table
 
 
 def main(argv):

@@ -16,9 +16,9 @@ import click
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from occlu.formats._text import write_json  # noqa: E402
-from occlu.reference import reference_dir  # noqa: E402
-from occlu.stats import stats_from_files  # noqa: E402
+from occlu.formats.text import write_json  # noqa: E402
+from occlu.analysis.reference import reference_dir  # noqa: E402
+from occlu.analysis.stats import stats_from_files  # noqa: E402
 
 # name -> (path under the data folder, PROVENANCE.md to take the licence from, description)
 REFERENCES = {
@@ -77,7 +77,7 @@ def main(data: Path, plot_dir: Path | None, only):
         click.echo(f"{name}: {t['frames']} frames, {100 * t['missing_frac']:.2f} % missing, "
                    f"{t['n_interior_gaps']} interior gaps -> {out_dir / (name + '.json')}")
         if plot_dir:
-            from occlu.stats_plot import plot_stats
+            from occlu.viz.stats_plot import plot_stats
             plot_dir.mkdir(parents=True, exist_ok=True)
             plot_stats(stats, plot_dir / f"reference_{name}.png",
                        title=f"Reference '{name}': {desc}")

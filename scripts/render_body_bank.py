@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from occlu.body.bank import list_bodies, load_body
-from occlu.render import render_bodies
+from occlu.viz.render import render_bodies
 
 DEFAULT = ["neutral_m", "neutral_f", "adult01_m", "adult07_f", "adult15_f", "child01_m", "child00_f",
            "teen00_m", "elderly00_f", "heavy_m", "athletic_m", "tall_m", "short_f"]

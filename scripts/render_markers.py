@@ -21,8 +21,8 @@ import numpy as np  # noqa: E402
 
 from occlu.body.bank import load_body  # noqa: E402
 from occlu.body.skinning import pose_body  # noqa: E402
-from occlu.markers import bind_layout, list_layouts, load_layout, place_markers  # noqa: E402
-from occlu.render import VIEWS, draw_body, draw_floor, project  # noqa: E402
+from occlu.markers.layout import bind_layout, list_layouts, load_layout, place_markers  # noqa: E402
+from occlu.viz.render import VIEWS, draw_body, draw_floor, project  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 BODIES = ["neutral_m", "neutral_f", "child00_f", "heavy_m", "tall_m", "short_f", "elderly00_f"]
@@ -89,7 +89,7 @@ def presets_figure(path: Path, body_name: str = "neutral_m") -> None:
 
 def pose_figure(path: Path, motion_path: Path, frames: list[int], title: str, body_name: str = "neutral_f") -> None:
     from occlu.formats.motion_io import load_motion
-    from occlu.retarget import retarget
+    from occlu.motion.retarget import retarget
 
     body = load_body(body_name)
     motion, _ = retarget(load_motion(motion_path), body.skeleton)

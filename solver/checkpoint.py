@@ -15,10 +15,10 @@ from importlib import metadata
 
 import torch
 
-from occlu.errors import InputError
+from occlu.core.errors import InputError
 
 from .model import OpenMoCapSolver, SolverConfig
-from occlu.formats._text import atomic_path
+from occlu.formats.text import atomic_path
 
 FORMAT = "mocap-solve-checkpoint"
 VERSION = 1

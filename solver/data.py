@@ -20,7 +20,7 @@ import numpy as np
 import torch
 from torch.utils.data import IterableDataset, get_worker_info
 
-from occlu.errors import InputError
+from occlu.core.errors import InputError
 
 from .rotations import rotation_about_z
 

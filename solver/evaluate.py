@@ -13,7 +13,7 @@ import h5py
 import numpy as np
 from tqdm import tqdm
 
-from occlu.errors import InputError
+from occlu.core.errors import InputError
 
 from .data import read_frames, read_info
 from .infer import solve

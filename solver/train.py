@@ -14,7 +14,7 @@ import torch
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
-from occlu.errors import InputError
+from occlu.core.errors import InputError
 
 from .checkpoint import make_checkpoint, model_from_checkpoint, read_checkpoint, save_checkpoint
 from .data import Augment, FrameStream, read_info, sample_frames, split_sequences

@@ -6,7 +6,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from occlu.body.smpl import SMPL_JOINT_NAMES, SMPLH_JOINT_NAMES, Y_UP_TO_Z_UP, load_smpl_body
-from occlu.errors import InputError
+from occlu.core.errors import InputError
 from occlu.formats.amass import GENERIC_REST_JOINTS, generic_skeleton, load_amass
 from smpl_synth import lbs_reference, make_model, smpl_reference, write_amass, write_npz
 

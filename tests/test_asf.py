@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from occlu.errors import InputError
+from occlu.core.errors import InputError
 from occlu.formats.asf import read_amc, read_asf
 from occlu.formats.bvh import Y_UP_TO_Z_UP, read_bvh, write_bvh
 from occlu.formats.motion_io import find_asf, load_motion

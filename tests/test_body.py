@@ -10,8 +10,8 @@ from scipy.spatial.transform import Rotation
 from occlu.body import bank
 from occlu.body.anny_live import anny_pose_from_motion, motion_from_anny_pose
 from occlu.body.skinning import lbs, pose_body, skin, skinning_matrices, vertex_normals
-from occlu.errors import InputError
-from occlu.skeleton import Motion
+from occlu.core.errors import InputError
+from occlu.core.skeleton import Motion
 
 FIXTURE = Path(__file__).parent / "data" / "anny_pose_reference.npz"
 CMU_BONES = ["Hips", "LHipJoint", "LeftUpLeg", "LeftLeg", "LeftFoot", "LeftToeBase", "LowerBack", "Spine",
@@ -212,7 +212,7 @@ def test_lowres_occluder_mesh_follows_the_same_skeleton():
 
 
 def test_render_bodies_png(tmp_path):
-    from occlu.render import render_bodies
+    from occlu.viz.render import render_bodies
 
     bodies = [bank.load_body(n, lowres=True) for n in ("neutral_m", "child00_f")]
     path = tmp_path / "bank.png"

@@ -3,8 +3,8 @@ import re
 import numpy as np
 import pytest
 
-from occlu.builtin_motions import CMU_UNIT, builtin_motion, cmu_skeleton, list_builtin
-from occlu.errors import InputError
+from occlu.motion.builtin import CMU_UNIT, builtin_motion, cmu_skeleton, list_builtin
+from occlu.core.errors import InputError
 
 REQUIRED = ["stand", "walk", "squat", "bend_forward", "twist", "arms_overhead", "reach_across", "kneel",
             "sit_on_floor", "jumping_jacks", "turn_in_place"]

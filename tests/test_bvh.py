@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from occlu.errors import InputError
-from occlu.formats._text import atomic_write
+from occlu.core.errors import InputError
+from occlu.formats.text import atomic_write
 from occlu.formats.bvh import CMU_UNIT, Y_UP_TO_Z_UP, read_bvh, write_bvh
 from occlu.formats.motion_io import load_motion
 

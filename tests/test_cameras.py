@@ -8,12 +8,12 @@ import pytest
 import yaml
 from scipy.spatial.transform import Rotation
 
-from occlu.calibration import load_anipose_toml, load_calibration, load_easymocap
-from occlu.cameras import Camera, LAYOUT_DIR, fx_from_fov, list_layouts, load_rig, look_at_rotation, resolve_layout, \
+from occlu.cameras.calibration import load_anipose_toml, load_calibration, load_easymocap
+from occlu.cameras.rig import Camera, LAYOUT_DIR, fx_from_fov, list_layouts, load_rig, look_at_rotation, resolve_layout, \
     rig_from_dict, save_rig
-from occlu.errors import InputError
-from occlu.rig_sampling import RigRanges, ring_rig, write_candidate_rigs
-from occlu.triangulation import merge_2d, triangulate_with_noise
+from occlu.core.errors import InputError
+from occlu.analysis.rig_sampling import RigRanges, ring_rig, write_candidate_rigs
+from occlu.cameras.triangulation import merge_2d, triangulate_with_noise
 
 
 def base_rig(n=4):

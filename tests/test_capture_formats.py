@@ -8,11 +8,11 @@ import h5py
 import numpy as np
 import pytest
 
-from occlu.errors import InputError
+from occlu.core.errors import InputError
 from occlu.formats.capture import Capture, detect_up_axis, load_capture, load_captures, to_z_up
-from occlu.marker_names import (CMU41, OTHER_REGION, PLUG_IN_GAIT39, PRODUCTION53, PRODUCTION56, REGIONS,
+from occlu.core.marker_names import (CMU41, OTHER_REGION, PLUG_IN_GAIT39, PRODUCTION53, PRODUCTION56, REGIONS,
                                 body_region, normalise_label)
-from occlu.stats import capture_summary, marker_table
+from occlu.analysis.stats import capture_summary, marker_table
 
 ezc3d = pytest.importorskip("ezc3d")
 

@@ -3,7 +3,7 @@ import pytest
 
 from occlu.corruption import (REFERENCE_MARKERS, CorruptionConfig, corrupt, exempt_mask, gap_mask, jitter,
                               random_occlusion_and_shift)
-from occlu.errors import InputError
+from occlu.core.errors import InputError
 
 
 def _markers(t=2000, m=56, seed=0):

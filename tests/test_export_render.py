@@ -7,7 +7,7 @@ import pytest
 from click.testing import CliRunner
 
 from cli.occlu_cli import main
-from occlu.generate import GenerateConfig, generate
+from occlu.pipeline.generate import GenerateConfig, generate
 
 SMALL = dict(layouts=["rig8"], motions=["builtin:walk", "builtin:reach_across"], fps=30, window=40, seed=3)
 
@@ -87,7 +87,7 @@ def test_render_writes_a_png_and_a_gif(dataset, tmp_path):
 
 
 def test_reposed_body_carries_the_stored_markers(dataset):
-    from occlu.render_dataset import load_scene
+    from occlu.viz.render_dataset import load_scene
 
     seqs, _ = _seqs(dataset)
     for name, rec in seqs[:2]:
@@ -126,9 +126,9 @@ def test_two_workers_give_the_same_bytes_as_one(tmp_path):
 def test_fast_place_markers_matches_the_float64_reference_to_a_micrometre():
     from occlu.body.bank import load_body
     from occlu.body.skinning import skin, vertex_normals
-    from occlu.builtin_motions import builtin_motion
-    from occlu.markers import _interp_normals, bind_layout, jitter_layout, load_layout, place_markers
-    from occlu.retarget import retarget
+    from occlu.motion.builtin import builtin_motion
+    from occlu.markers.layout import _interp_normals, bind_layout, jitter_layout, load_layout, place_markers
+    from occlu.motion.retarget import retarget
 
     body = load_body(5)
     target, _ = retarget(builtin_motion("twist").slice(0, 60), body.skeleton)
@@ -154,10 +154,10 @@ def test_one_bvh_serves_every_bank_body_with_identical_flags():
     """generate reuses a tree built on one body's rest pose for all bodies of the same topology."""
     from occlu.body.bank import load_body
     from occlu.body.skinning import skin
-    from occlu.builtin_motions import builtin_motion
-    from occlu.cameras import load_rig
-    from occlu.markers import bind_layout, load_layout, place_markers
-    from occlu.retarget import retarget
+    from occlu.motion.builtin import builtin_motion
+    from occlu.cameras.rig import load_rig
+    from occlu.markers.layout import bind_layout, load_layout, place_markers
+    from occlu.motion.retarget import retarget
     from occlu.visibility import Visibility
 
     rig = load_rig("rig8")
@@ -198,7 +198,7 @@ def test_an_error_inside_a_worker_is_reported_not_hung(tmp_path):
     InputError must survive pickling back to the parent (it used not to: the pool hung)."""
     import pickle
 
-    from occlu.errors import InputError
+    from occlu.core.errors import InputError
 
     e = pickle.loads(pickle.dumps(InputError("a.bvh", "frames", "bad")))
     assert isinstance(e, InputError) and str(e) == "a.bvh: frames: bad"

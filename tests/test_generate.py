@@ -8,8 +8,8 @@ import pytest
 from click.testing import CliRunner
 
 from cli.occlu_cli import main
-from occlu.errors import InputError
-from occlu.generate import GenerateConfig, generate, plan_jobs, run_job, _Resources, sequence_seed
+from occlu.core.errors import InputError
+from occlu.pipeline.generate import GenerateConfig, generate, plan_jobs, run_job, _Resources, sequence_seed
 
 SMALL = dict(layouts=["rig8"], motions=["builtin:walk", "builtin:squat"], fps=30, window=45, seed=7)
 
@@ -70,11 +70,11 @@ def test_resume_keeps_finished_sequences_and_gives_the_same_file(tmp_path):
     generate(cfg, tmp_path / "full.h5", quiet=True)
     # an interrupted run: only the first job finished, its parts are on disk
     out = tmp_path / "resumed.h5"
-    from occlu.generate import load_source
+    from occlu.pipeline.generate import load_source
     sources = SMALL["motions"]
     counts = {s: load_source(s, cfg.fps).num_frames for s in sources}
     jobs = plan_jobs(cfg, sources, counts, ["rig8"])
-    from occlu.cameras import resolve_layout
+    from occlu.cameras.rig import resolve_layout
     parts = out.with_name(f"{out.name}.parts-{cfg.digest()}")
     parts.mkdir()
     run_job(_Resources(cfg, {"rig8": str(resolve_layout("rig8"))}), jobs[0], parts)

@@ -5,7 +5,7 @@ import h5py
 import numpy as np
 import pytest
 
-from occlu.errors import InputError
+from occlu.core.errors import InputError
 from occlu.formats import hdf5 as H
 
 

@@ -7,11 +7,11 @@ import pytest
 from click.testing import CliRunner
 
 from cli.occlu_cli import main
-from occlu.errors import InputError
+from occlu.core.errors import InputError
 from occlu.formats.capture import Capture
-from occlu.kl_select import (BASELINE_NAME, SelectConfig, compare_stats, js_distance, kl_divergence,
+from occlu.analysis.kl_select import (BASELINE_NAME, SelectConfig, compare_stats, js_distance, kl_divergence,
                              rank_candidates, run_selection, smooth_distribution, stats_like)
-from occlu.stats import compute_stats
+from occlu.analysis.stats import compute_stats
 
 NAMES = ["LFHD", "RFHD", "C7", "STRN", "LELB", "RELB", "LIWR", "RIWR", "LFWT", "RFWT", "LKNE", "RKNE", "LTOE", "RTOE"]
 
@@ -134,7 +134,7 @@ def test_a_random_part_adds_occlusion_and_bad_options_are_input_errors():
                                          "random_part": 0.1}))
     assert more["candidates"][0]["missing_frac"] > base["candidates"][0]["missing_frac"]
     # a stats JSON path works as the reference as well as a shipped name
-    from occlu.reference import reference_dir
+    from occlu.analysis.reference import reference_dir
     squat = run_selection(SelectConfig(**{**SMALL, "candidates": ["rig8"], "top": 1, "worst": 0,
                                           "reference": str(reference_dir() / "squat.json")}))
     assert squat["reference"]["provenance"]["name"] == "squat"

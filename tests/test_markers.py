@@ -6,9 +6,9 @@ import pytest
 
 from occlu.body.bank import list_bodies, load_body
 from occlu.body.skinning import pose_body
-from occlu.errors import InputError
-from occlu.marker_names import PRODUCTION53, PRODUCTION56
-from occlu.markers import (DEFAULT_OFFSET, MarkerLayout, _Surface, bind_layout, jitter_layout, landmark_rules,
+from occlu.core.errors import InputError
+from occlu.core.marker_names import PRODUCTION53, PRODUCTION56
+from occlu.markers.layout import (DEFAULT_OFFSET, MarkerLayout, _Surface, bind_layout, jitter_layout, landmark_rules,
                            list_layouts, load_layout, place_markers)
 
 PRESETS = ["production56", "production53", "plugin-gait39", "cmu41"]
@@ -124,8 +124,8 @@ def test_presets_bind_on_an_smpl_format_body(tmp_path):
 
 @pytest.fixture(scope="module")
 def walk_on_body():
-    from occlu.builtin_motions import builtin_motion
-    from occlu.retarget import retarget
+    from occlu.motion.builtin import builtin_motion
+    from occlu.motion.retarget import retarget
 
     body = load_body("neutral_f")
     motion, _ = retarget(builtin_motion("walk", fps=60.0), body.skeleton)

@@ -1,8 +1,8 @@
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from occlu.motion_ops import resample, rotate_about_up, windows
-from occlu.skeleton import Motion, Skeleton
+from occlu.motion.ops import resample, rotate_about_up, windows
+from occlu.core.skeleton import Motion, Skeleton
 
 
 def _motion(frames=121, fps=120.0, rest=None):

@@ -9,10 +9,10 @@ import pytest
 from click.testing import CliRunner
 
 from cli.occlu_cli import main
-from occlu.errors import InputError
+from occlu.core.errors import InputError
 from occlu.formats.hdf5 import open_dataset
-from occlu.generate import GenerateConfig, generate
-from occlu.oversample import (OversampleConfig, balance_weights, flatness, histogram, oversample, parse_bins)
+from occlu.pipeline.generate import GenerateConfig, generate
+from occlu.analysis.oversample import (OversampleConfig, balance_weights, flatness, histogram, oversample, parse_bins)
 
 
 @pytest.fixture(scope="module")

@@ -2,10 +2,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from occlu.errors import InputError
-from occlu.retarget import retarget, rotation_between
-from occlu.retarget_maps import CHAIN_CHILD, FAMILIES, resolve_map
-from occlu.skeleton import Motion, Skeleton
+from occlu.core.errors import InputError
+from occlu.motion.retarget import retarget, rotation_between
+from occlu.motion.retarget_maps import CHAIN_CHILD, FAMILIES, resolve_map
+from occlu.core.skeleton import Motion, Skeleton
 
 # a small humanoid: (canonical name, parent, T-pose offset in metres, Z-up, facing -Y, left = +X)
 HUMANOID = [

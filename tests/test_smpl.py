@@ -8,7 +8,7 @@ import pytest
 
 from occlu.body.smpl import (SMPL_JOINT_NAMES, SMPLH_JOINT_NAMES, Y_UP_TO_Z_UP, load_smpl_body, load_smpl_model,
                              pose_feature, pose_offsets)
-from occlu.errors import InputError
+from occlu.core.errors import InputError
 from smpl_synth import lbs_reference, make_model, write_chumpy_pkl, write_npz
 
 C = Y_UP_TO_Z_UP
@@ -54,7 +54,7 @@ def test_rest_pose_applies_betas_and_regresses_joints(npz_path, model):
     np.testing.assert_allclose(joints, (model["J_regressor"] @ v_shaped) @ C.T + [0, 0, lift], atol=1e-9)
     assert np.allclose(body.skeleton.rest_rotations_or_identity(), np.eye(3))
     # identity pose reproduces the rest mesh (the Body contract)
-    from occlu.skeleton import Motion
+    from occlu.core.skeleton import Motion
     m = Motion(body.skeleton, np.eye(3)[None, None].repeat(24, 1), joints[:1], fps=30.0)
     np.testing.assert_allclose(lbs_reference(body, m)[0], body.rest_vertices, atol=1e-6)
 

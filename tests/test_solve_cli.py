@@ -20,9 +20,9 @@ from scipy.spatial.transform import Rotation
 from cli.solve_cli import main
 from occlu.body.bank import load_body
 from occlu.formats.bvh import read_bvh
-from occlu.marker_names import PRODUCTION53, PRODUCTION56
-from solver import pipeline as pl
-from solver.bvh_out import (fit_rotations_to_joints, rest_joint_positions, solved_motion, take_rest_offsets,
+from occlu.core.marker_names import PRODUCTION53, PRODUCTION56
+from solver.capture import solve as pl
+from solver.capture.animation import (fit_rotations_to_joints, rest_joint_positions, solved_motion, take_rest_offsets,
                             write_solved_bvh)
 from solver.checkpoint import make_checkpoint, save_checkpoint
 from solver.model import OpenMoCapSolver, SolverConfig

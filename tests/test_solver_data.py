@@ -5,7 +5,7 @@ import torch
 from torch.utils.data import DataLoader
 
 import solver_synth
-from occlu.errors import InputError
+from occlu.core.errors import InputError
 from solver.data import Augment, FrameStream, read_info, split_sequences
 
 

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from occlu.errors import InputError
+from occlu.core.errors import InputError
 from occlu.formats.capture import Capture
-from occlu.reference import list_references, load_reference
-from occlu.stats import STATS_VERSION, compute_stats, default_gap_edges, gap_runs, stats_from_files
+from occlu.analysis.reference import list_references, load_reference
+from occlu.analysis.stats import STATS_VERSION, compute_stats, default_gap_edges, gap_runs, stats_from_files
 
 
 def capture(missing, names=None, fps=120.0, source=""):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from occlu.cameras import Camera, Obstacle, Rig, load_rig, rig_from_dict
+from occlu.cameras.rig import Camera, Obstacle, Rig, load_rig, rig_from_dict
 from occlu.visibility import Visibility, in_view, reconstructable, visibility
 
 BACKENDS = ["numba", "embree"]
@@ -161,8 +161,8 @@ def test_numba_matches_embree_on_real_body_walk(shared_data):
     bank = pytest.importorskip("occlu.body.bank")
     from occlu.body.skinning import pose_body
     from occlu.formats.motion_io import load_motion
-    from occlu.retarget import retarget
-    from occlu.markers import bind_layout, load_layout, place_markers
+    from occlu.motion.retarget import retarget
+    from occlu.markers.layout import bind_layout, load_layout, place_markers
 
     body = bank.load_body(0)
     motion = load_motion(shared_data / "bvh" / "cmu" / "131_02.bvh").slice(0, 1200, 10)  # 120 frames of a walk

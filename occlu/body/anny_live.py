@@ -27,7 +27,7 @@ from functools import lru_cache
 import numpy as np
 
 from occlu.body.model import Body
-from occlu.skeleton import Motion, Skeleton
+from occlu.core.skeleton import Motion, Skeleton
 
 
 def _rest_rotations_world(skeleton: Skeleton) -> np.ndarray:

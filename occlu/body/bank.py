@@ -23,8 +23,8 @@ from pathlib import Path
 import numpy as np
 
 from occlu.body.model import Body
-from occlu.errors import InputError
-from occlu.skeleton import Skeleton
+from occlu.core.errors import InputError
+from occlu.core.skeleton import Skeleton
 
 ASSETS = Path(__file__).resolve().parents[1] / "assets"
 BANK_FILE = ASSETS / "anny_bank.npz"

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from occlu.skeleton import Skeleton
+from occlu.core.skeleton import Skeleton
 
 
 @dataclass

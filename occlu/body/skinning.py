@@ -22,7 +22,7 @@ import numba
 import numpy as np
 
 from occlu.body.model import Body
-from occlu.skeleton import Motion
+from occlu.core.skeleton import Motion
 
 _BLOCK = 2048  # vertices per parallel work item
 

@@ -41,8 +41,8 @@ from pathlib import Path
 import numpy as np
 
 from occlu.body.model import Body
-from occlu.errors import InputError
-from occlu.skeleton import Skeleton
+from occlu.core.errors import InputError
+from occlu.core.skeleton import Skeleton
 
 __all__ = ["load_smpl_body", "load_smpl_model", "pose_offsets", "pose_smpl_body", "pose_feature", "joint_names_for",
            "SMPL_JOINT_NAMES", "SMPLH_JOINT_NAMES", "SMPLX_JOINT_NAMES", "Y_UP_TO_Z_UP", "MAX_INFLUENCES"]

@@ -1,4 +1,4 @@
-"""AMASS-style SMPL / SMPL-H / SMPL-X pose files (``.npz``) -> :class:`~occlu.skeleton.Motion`.
+"""AMASS-style SMPL / SMPL-H / SMPL-X pose files (``.npz``) -> :class:`~occlu.core.skeleton.Motion`.
 
 Keys read: ``poses (T, 3*J)`` axis-angle (72 SMPL, 156 SMPL-H, 165 SMPL-X), ``trans (T, 3)`` metres, ``betas``,
 ``gender``, ``mocap_framerate`` (SMPL-H "G" release) or ``mocap_frame_rate`` (SMPL-X "N" release). AMASS worlds are
@@ -31,8 +31,8 @@ from scipy.spatial.transform import Rotation, Slerp
 from occlu.body.model import Body
 from occlu.body.smpl import (SMPL_JOINT_NAMES, SMPLH_JOINT_NAMES, SMPLX_JOINT_NAMES, Y_UP_TO_Z_UP,
                              load_smpl_body)
-from occlu.errors import InputError
-from occlu.skeleton import Motion, Skeleton
+from occlu.core.errors import InputError
+from occlu.core.skeleton import Motion, Skeleton
 
 __all__ = ["load_amass", "generic_skeleton", "GENERIC_REST_JOINTS"]
 
@@ -114,7 +114,7 @@ def load_amass(path: str | os.PathLike, fps: float | None = None, *, body: Body 
 
     ``fps``: output frame rate; ``None`` keeps the file's rate (rotations are slerped, translations interpolated
     linearly when resampling). ``body`` / ``model``: take rest offsets (and the pelvis position) from a real body model
-    instead of the generic layout. Malformed files raise :class:`~occlu.errors.InputError` naming the file and key.
+    instead of the generic layout. Malformed files raise :class:`~occlu.core.errors.InputError` naming the file and key.
     """
     path = Path(path)
     if not path.is_file():

@@ -1,6 +1,6 @@
 """Acclaim ASF (skeleton) and AMC (motion) reader: CMU database and HDM05 originals.
 
-Mapping to our :class:`~occlu.skeleton.Skeleton` (documented choice):
+Mapping to our :class:`~occlu.core.skeleton.Skeleton` (documented choice):
 
 * Joint 0 is ``root`` (the ASF ``:root``); every ASF bone ``b`` becomes one joint named like the bone
   (``lhipjoint``, ``lfemur``, ...) placed at the bone's **start** point. A bone starts where its parent bone
@@ -27,10 +27,10 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from occlu.errors import InputError
-from occlu.formats._text import read_text
+from occlu.core.errors import InputError
+from occlu.formats.text import read_text
 from occlu.formats.bvh import Y_UP_TO_Z_UP, _stem
-from occlu.skeleton import Motion, Skeleton
+from occlu.core.skeleton import Motion, Skeleton
 
 __all__ = ["Asf", "AsfBone", "read_asf", "read_amc"]
 

@@ -19,7 +19,7 @@ Reading converts at the edge to the library's conventions:
 * **End Sites** become ``Skeleton.end_sites`` (offset in the joint's frame, metres, Z-up).
 
 The MOTION block is parsed in one vectorised call (``numpy.loadtxt``); only when that fails is the block
-scanned line by line to name the offending line in the :class:`~occlu.errors.InputError`.
+scanned line by line to name the offending line in the :class:`~occlu.core.errors.InputError`.
 """
 from __future__ import annotations
 
@@ -33,9 +33,9 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from occlu.errors import InputError
-from occlu.formats._text import atomic_write, read_text
-from occlu.skeleton import Motion, Skeleton
+from occlu.core.errors import InputError
+from occlu.formats.text import atomic_write, read_text
+from occlu.core.skeleton import Motion, Skeleton
 
 __all__ = ["read_bvh", "write_bvh", "guess_scale", "Y_UP_TO_Z_UP", "CMU_UNIT", "KNOWN_UNITS"]
 

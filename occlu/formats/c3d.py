@@ -14,9 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
-from occlu.errors import InputError
+from occlu.core.errors import InputError
 from occlu.formats.capture import Capture, detect_up_axis, finish, unit_scale
-from occlu.marker_names import normalise_labels, strip_prefix
+from occlu.core.marker_names import normalise_labels, strip_prefix
 
 NON_MARKER_GROUPS = ("ANGLES", "FORCES", "MOMENTS", "POWERS", "SCALARS", "REACTIONS")
 # Plug-in-Gait segment frames: a 3-letter segment code + Origin/Anterior/Lateral/Proximal.

@@ -13,8 +13,8 @@ from typing import Sequence
 
 import numpy as np
 
-from occlu.errors import InputError
-from occlu.formats._text import atomic_path
+from occlu.core.errors import InputError
+from occlu.formats.text import atomic_path
 
 
 def write_c3d(path: str | os.PathLike, points: np.ndarray, labels: Sequence[str], rate: float, *,

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from occlu.errors import InputError
+from occlu.core.errors import InputError
 
 UNIT_SCALE = {"mm": 1e-3, "cm": 1e-2, "dm": 1e-1, "m": 1.0}
 
@@ -29,7 +29,7 @@ class Capture:
     """Labelled marker trajectories of one take.
 
     positions: (T, M, 3) float64 metres, world Z-up, NaN where missing. visible: (T, M) bool (False where missing).
-    marker_names: normalised names (see :mod:`occlu.marker_names`); labels: the file's original labels.
+    marker_names: normalised names (see :mod:`occlu.core.marker_names`); labels: the file's original labels.
     units / up_axis: what the file used (the arrays are always converted to metres, Z-up).
     """
 
@@ -206,7 +206,7 @@ def read_openmocap_npz(path: str | os.PathLike, fps: float | None = None, up_axi
     Units are metres. The rate is read from an ``fps`` entry when present, else 120 Hz (CMU). The up axis is detected
     from the data (OpenMoCap's own files come from SMPL bodies, Y-up; ours are Z-up) unless given.
     """
-    from occlu.marker_names import PRODUCTION56
+    from occlu.core.marker_names import PRODUCTION56
 
     p = Path(path)
     try:
@@ -243,7 +243,7 @@ def _load_hdf5(path: Path) -> list[Capture]:
         from occlu.formats.hdf5 import open_dataset
     except ImportError:
         return _read_hdf5_schema(path)
-    from occlu.marker_names import normalise_labels
+    from occlu.core.marker_names import normalise_labels
 
     caps = []
     with open_dataset(path) as ds:
@@ -262,7 +262,7 @@ def _load_hdf5(path: Path) -> list[Capture]:
 def _read_hdf5_schema(path: Path) -> list[Capture]:
     import h5py
 
-    from occlu.marker_names import normalise_labels
+    from occlu.core.marker_names import normalise_labels
 
     try:
         f = h5py.File(path, "r")

@@ -36,8 +36,8 @@ from typing import Any, Iterable, Iterator, Sequence
 import h5py
 import numpy as np
 
-from occlu.errors import InputError
-from occlu.formats._text import atomic_path
+from occlu.core.errors import InputError
+from occlu.formats.text import atomic_path
 
 SCHEMA_VERSION = 1
 CHUNK_FRAMES = 1024

@@ -13,9 +13,9 @@ import os
 import re
 from pathlib import Path
 
-from occlu.errors import InputError
-from occlu.formats._text import read_text
-from occlu.skeleton import Motion
+from occlu.core.errors import InputError
+from occlu.formats.text import read_text
+from occlu.core.skeleton import Motion
 
 __all__ = ["load_motion", "find_asf", "MOTION_SUFFIXES"]
 

@@ -11,9 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
-from occlu.errors import InputError
+from occlu.core.errors import InputError
 from occlu.formats.capture import Capture, finish, missing_mask
-from occlu.marker_names import normalise_labels
+from occlu.core.marker_names import normalise_labels
 
 SFU_FPS = 120.0
 

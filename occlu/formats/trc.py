@@ -12,9 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
-from occlu.errors import InputError
+from occlu.core.errors import InputError
 from occlu.formats.capture import Capture, detect_up_axis, finish, missing_mask, unit_scale
-from occlu.marker_names import normalise_labels
+from occlu.core.marker_names import normalise_labels
 
 
 def read_trc(path: str | os.PathLike, up_axis: str | None = None) -> Capture:

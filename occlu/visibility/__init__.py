@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from occlu.cameras import Rig
+from occlu.cameras.rig import Rig
 from occlu.visibility import numba_bvh
 
 BACKENDS = ("numba", "embree")
@@ -97,7 +97,7 @@ class Visibility:
                  merge_px: float | None = None):
         f = self.flags(markers, vertices, progress)
         if merge_px:
-            from occlu.triangulation import merge_2d
+            from occlu.cameras.triangulation import merge_2d
 
             f = merge_2d(self.rig, np.asarray(markers).reshape(f.shape[0], f.shape[1], 3), f, merge_px)
         counts = f.sum(axis=-1, dtype=np.uint8)

@@ -1,6 +1,6 @@
 # Built-in anatomical landmarks: one rule per landmark, left side only (mirror: true makes the right one).
 # A rule: bone (CMU joint name), t (fraction joint -> chain child), dir [along, front, out] in the bone's rest frame,
-# optional shift [along, front, out] of the ray origin in bone lengths. See occlu/markers.py and docs/markers.md.
+# optional shift [along, front, out] of the ray origin in bone lengths. See occlu/markers/layout.py and docs/markers.md.
 # "front" of the foot and hand is carried over the ankle / elbow from the leg / arm (foot: front = dorsum).
 version: 1
 name: landmarks

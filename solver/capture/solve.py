@@ -8,7 +8,7 @@ Steps (each a function a test can reach):
    (:func:`smooth_rotations`, :func:`smooth_positions`).
 3. :func:`summarise` — frames, gaps filled, measured-vs-predicted residual on visible samples.
 4. Outputs, all written to temporary names and renamed only when every one of them is complete
-   (:func:`write_outputs`): the BVH (:mod:`solver.bvh_out`), ``--npz`` arrays in the input's world axes
+   (:func:`write_outputs`): the BVH (:mod:`solver.capture.animation`), ``--npz`` arrays in the input's world axes
    (:func:`npz_arrays`), ``--filled`` gap-filled C3D (:func:`write_filled_c3d`).
 """
 from __future__ import annotations
@@ -24,11 +24,11 @@ import numpy as np
 from scipy.ndimage import gaussian_filter1d
 from scipy.spatial.transform import Rotation
 
-from occlu.errors import InputError
+from occlu.core.errors import InputError
 from occlu.formats.capture import Capture, unit_scale
-from occlu.marker_names import normalise_label, strip_prefix
+from occlu.core.marker_names import normalise_label, strip_prefix
 
-DEFAULT_MODEL = Path(__file__).resolve().parent / "default_model.pt"
+DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "default_model.pt"
 MIN_MATCHED_FRACTION = 0.5
 MIN_MATCHED_COUNT = 10
 #: default temporal smoothing: Gaussian sigma in seconds
@@ -97,7 +97,7 @@ def load_marker_map(path: str | os.PathLike) -> dict[str, str]:
 def match_markers(capture: Capture, model_names, marker_map: dict[str, str] | None = None, *,
                   min_fraction: float = MIN_MATCHED_FRACTION, min_count: int = MIN_MATCHED_COUNT,
                   map_path: str | None = None) -> MarkerMatch:
-    """Match the capture's labels to ``model_names`` (aliases through :mod:`occlu.marker_names`).
+    """Match the capture's labels to ``model_names`` (aliases through :mod:`occlu.core.marker_names`).
 
     Raises InputError listing what matched when fewer than ``max(min_count, min_fraction * M)`` model markers
     (capped at M) are found, or when a map entry names a marker the model does not have.
@@ -201,7 +201,7 @@ def solve_capture(model, checkpoint: dict, capture: Capture, match: MarkerMatch,
     """Run the solver over every frame of ``capture`` (a progress bar over frames when ``progress``)."""
     from tqdm import tqdm
 
-    from solver.bvh_out import rest_joint_positions
+    from solver.capture.animation import rest_joint_positions
     from solver.infer import solve
 
     obs, vis = model_layout(capture, match)
@@ -433,7 +433,7 @@ def write_outputs(solved: Solved, bvh: str | os.PathLike, *, npz: str | None = N
                   bvh_units: str = "cm") -> dict[str, Path]:
     """Write every requested output to a temporary name beside its target; rename them all only when every one
     is complete (no partial outputs on failure)."""
-    from solver.bvh_out import solved_motion, write_solved_bvh
+    from solver.capture.animation import solved_motion, write_solved_bvh
 
     jobs = []
     # the rest pose is measured from the take (its proportions); solved.rest_positions is the model's

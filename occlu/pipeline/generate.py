@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from occlu import __version__
-from occlu.errors import InputError
+from occlu.core.errors import InputError
 
 ON_ERROR = ("skip", "stop")
 OCCLUSION = ("raytrace", "random", "both")
@@ -154,7 +154,7 @@ def plan_jobs(config: GenerateConfig, sources: list[str], frame_counts: dict[str
               layout_names: list[str]) -> list[Job]:
     """Sequence ids are ``<stem>[#k][@layout]``; with ``layout_mode='random'`` a sequence's layout is drawn from a
     generator seeded by the sequence id, so the plan itself is deterministic."""
-    from occlu.motion_ops import windows
+    from occlu.motion.ops import windows
 
     jobs, used = [], set()
     for src in sources:
@@ -183,9 +183,9 @@ class _Resources:
     """What a worker loads once: rigs, marker layout, bodies (+ their BVHs, marker bindings)."""
 
     def __init__(self, config: GenerateConfig, rig_paths: dict[str, str]):
-        from occlu.cameras import load_rig
+        from occlu.cameras.rig import load_rig
         from occlu.corruption import CorruptionConfig
-        from occlu.markers import load_layout
+        from occlu.markers.layout import load_layout
 
         self.config = config
         self.rigs = {name: load_rig(path) for name, path in rig_paths.items()}
@@ -240,10 +240,10 @@ class _Resources:
 
 
 def load_source(source: str, fps: float | None):
-    from occlu.motion_ops import resample
+    from occlu.motion.ops import resample
 
     if source.startswith(BUILTIN_PREFIX):
-        from occlu.builtin_motions import builtin_motion
+        from occlu.motion.builtin import builtin_motion
         motion = builtin_motion(source[len(BUILTIN_PREFIX):])
     else:
         from occlu.formats.motion_io import load_motion
@@ -265,9 +265,9 @@ def run_sequence(res: _Resources, motion, seq_id: str, start: int, stop: int, la
     from occlu.body.skinning import pose_body, skin
     from occlu.corruption import corrupt
     from occlu.formats.hdf5 import SequenceRecord
-    from occlu.markers import bind_layout, jitter_layout, place_markers
-    from occlu.motion_ops import rotate_about_up
-    from occlu.retarget import retarget
+    from occlu.markers.layout import bind_layout, jitter_layout, place_markers
+    from occlu.motion.ops import rotate_about_up
+    from occlu.motion.retarget import retarget
 
     tick = _Stopwatch(timings)
     c = res.config
@@ -413,9 +413,9 @@ def generate(config: GenerateConfig, out: str | os.PathLike, *, resume: bool = F
     wall time, when ``workers > 1``) and ``merge`` (parts → final HDF5)."""
     from tqdm import tqdm
 
-    from occlu.cameras import load_rig, resolve_layout
+    from occlu.cameras.rig import load_rig, resolve_layout
     from occlu.formats.hdf5 import DatasetHeader, merge_parts, part_exists
-    from occlu.markers import load_layout
+    from occlu.markers.layout import load_layout
 
     config.validate()
     out = Path(out)
@@ -445,7 +445,7 @@ def generate(config: GenerateConfig, out: str | os.PathLike, *, resume: bool = F
     if config.motions:
         sources = expand_motions(config.motions)
     else:
-        from occlu.builtin_motions import list_builtin
+        from occlu.motion.builtin import list_builtin
         sources = [BUILTIN_PREFIX + n for n in list_builtin()]
 
     # with several workers, start them now: their imports and start-up overlap the planning below

@@ -7,7 +7,7 @@ import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 
-from occlu.errors import InputError
+from occlu.core.errors import InputError
 
 
 def read_text(path: str | os.PathLike) -> str:

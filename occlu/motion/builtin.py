@@ -24,8 +24,8 @@ import numpy as np
 from scipy.interpolate import CubicSpline, PchipInterpolator
 from scipy.spatial.transform import Rotation
 
-from occlu.errors import InputError
-from occlu.skeleton import Motion, Skeleton
+from occlu.core.errors import InputError
+from occlu.core.skeleton import Motion, Skeleton
 
 CMU_UNIT = 0.0254 / 0.45  # metres per CMU ASF/BVH length unit
 

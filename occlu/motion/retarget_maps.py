@@ -10,7 +10,7 @@ from pathlib import Path
 
 import yaml
 
-from occlu.errors import InputError
+from occlu.core.errors import InputError
 
 CANONICAL = [
     "Hips", "LHipJoint", "LeftUpLeg", "LeftLeg", "LeftFoot", "LeftToeBase",

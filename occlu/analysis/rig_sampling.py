@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from occlu.cameras import rig_from_dict, save_rig_dict
+from occlu.cameras.rig import rig_from_dict, save_rig_dict
 
 
 def _r(x, nd=4):
@@ -116,6 +116,6 @@ def write_presets(out_dir: str | os.PathLike) -> list[Path]:
     paths = []
     for name, (d, header) in specs.items():
         p = out / f"{name}.yaml"
-        save_rig_dict(d, p, header=header + "\n(written by occlu.rig_sampling.write_presets)")
+        save_rig_dict(d, p, header=header + "\n(written by occlu.analysis.rig_sampling.write_presets)")
         paths.append(p)
     return paths

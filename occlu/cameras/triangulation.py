@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from occlu.cameras import Rig
+from occlu.cameras.rig import Rig
 
 
 def project_all(rig: Rig, markers: np.ndarray) -> np.ndarray:

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from occlu.marker_names import OTHER_REGION, REGIONS
-from occlu.formats._text import atomic_path
+from occlu.core.marker_names import OTHER_REGION, REGIONS
+from occlu.formats.text import atomic_path
 
 REGION_COLOURS = {
     "head": "#4e79a7", "torso": "#f28e2b", "arms": "#e15759", "hands": "#76b7b2", "waist": "#59a14f",
@@ -45,7 +45,7 @@ def shade_regions(ax, ordered_regions: list[str], top: float, fontsize: float = 
 
 
 def plot_stats(stats: dict, out_path: str | os.PathLike, title: str | None = None) -> Path:
-    """Render ``stats`` (from :func:`occlu.stats.compute_stats`) to a PNG; written atomically."""
+    """Render ``stats`` (from :func:`occlu.analysis.stats.compute_stats`) to a PNG; written atomically."""
     import matplotlib
 
     matplotlib.use("Agg")

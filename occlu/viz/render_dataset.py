@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from occlu.errors import InputError
+from occlu.core.errors import InputError
 
 
 @dataclass
@@ -36,14 +36,14 @@ class FrameScene:
     observed: np.ndarray  # (T, M, 3) NaN where not reconstructable
     camera_count: np.ndarray  # (T, M) uint8
     visible: np.ndarray  # (T, M) bool
-    rig: object  # occlu.cameras.Rig
+    rig: object  # occlu.cameras.rig.Rig
     body_name: str
     fps: float
 
 
 def world_transforms(joint_rotations: np.ndarray, joints: np.ndarray, rest_rotations: np.ndarray) -> np.ndarray:
     """``G(t) = [joint_rotations(t) @ R_rest | joints(t)]`` as (T, J, 4, 4) float64 (the inverse of what
-    ``occlu.generate.run_sequence`` stores)."""
+    ``occlu.pipeline.generate.run_sequence`` stores)."""
     r = np.asarray(joint_rotations, np.float64) @ np.asarray(rest_rotations, np.float64)[None]
     g = np.zeros(r.shape[:-2] + (4, 4))
     g[..., :3, :3] = r
@@ -56,7 +56,7 @@ def sequence_rig(dataset, seq):
     """The Rig a sequence was traced with, parsed from the file's ``rig_yaml`` attribute."""
     import yaml
 
-    from occlu.cameras import rig_from_dict
+    from occlu.cameras.rig import rig_from_dict
 
     text = dataset.rig_yaml.get(seq.layout)
     if text is None:
@@ -80,7 +80,7 @@ def sequence_rig(dataset, seq):
 
 def _rig_dir(layout_specs, name: str) -> str:
     """Folder of the rig file a layout came from (mesh obstacles are relative to it), if it still exists."""
-    from occlu.cameras import resolve_layout
+    from occlu.cameras.rig import resolve_layout
 
     for spec in layout_specs:
         try:
@@ -135,7 +135,7 @@ def render_frame(path: str | os.PathLike, sequence: str, frame: int, out: str | 
                  dpi: int = 120):
     """One frame as the visibility figure (rig from above, front and back views, markers coloured by camera
     count). Saves a PNG when ``out`` is given; returns the matplotlib Figure."""
-    from occlu.render import render_visibility_frame
+    from occlu.viz.render import render_visibility_frame
 
     sc = load_scene(path, sequence, [frame])
     occl = 100.0 * float(1 - sc.visible[0].mean())
@@ -167,7 +167,7 @@ def render_gif(path: str | os.PathLike, sequence: str, out: str | os.PathLike, s
     from matplotlib.animation import PillowWriter
 
     from occlu.formats.hdf5 import open_dataset
-    from occlu.render import draw_body, draw_markers, project
+    from occlu.viz.render import draw_body, draw_markers, project
 
     try:
         import PIL  # noqa: F401

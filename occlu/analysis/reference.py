@@ -10,8 +10,8 @@ import os
 from importlib import resources
 from pathlib import Path
 
-from occlu.errors import InputError
-from occlu.stats import validate_stats
+from occlu.core.errors import InputError
+from occlu.analysis.stats import validate_stats
 
 _PACKAGE = "occlu.assets"
 _FOLDER = "reference_stats"

@@ -1,6 +1,6 @@
 """Retarget a Motion from any supported skeleton onto a body's skeleton.
 
-Both skeletons are matched to canonical joint names (occlu.retarget_maps). For every canonical joint both have, the
+Both skeletons are matched to canonical joint names (occlu.motion.retarget_maps). For every canonical joint both have, the
 target bone takes the source bone's world-space rotation *relative to a reference pose*; a fixed per-bone rest
 correction (the smallest rotation taking the target's rest bone direction onto the source's reference bone direction,
 accumulated down the hierarchy; a full two-axis frame alignment at the root) makes the target's rest pose (anny's
@@ -16,9 +16,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from occlu.errors import InputError
-from occlu.retarget_maps import CHAIN_CHILD, load_map_yaml, resolve_map
-from occlu.skeleton import Motion, Skeleton
+from occlu.core.errors import InputError
+from occlu.motion.retarget_maps import CHAIN_CHILD, load_map_yaml, resolve_map
+from occlu.core.skeleton import Motion, Skeleton
 
 _FOOT_JOINTS = ("LeftFoot", "RightFoot", "LeftToeBase", "RightToeBase")
 
@@ -147,7 +147,7 @@ def retarget(motion: Motion, target: Skeleton, *, source_map: str | None = None,
              reference: str | None = None, path: str | None = None) -> tuple[Motion, RetargetInfo]:
     """Retarget ``motion`` onto ``target``; returns the new Motion (on ``target``) and what was done.
 
-    ``source_map``: a family name from occlu.retarget_maps.FAMILIES or a YAML map file; auto-detected when None.
+    ``source_map``: a family name from occlu.motion.retarget_maps.FAMILIES or a YAML map file; auto-detected when None.
     ``reference``: the source pose taken as its T-pose: 'rest' (the skeleton's zero pose), 'first-frame', or
     'auto' (the default: the rest pose when it is within 25 degrees of a T-pose, else whichever of the two is
     closer). Either way both skeletons are then rotated bone by bone into one canonical T-pose, so the choice only
@@ -238,5 +238,5 @@ def retarget(motion: Motion, target: Skeleton, *, source_map: str | None = None,
 
 
 def _families():
-    from occlu.retarget_maps import FAMILIES
+    from occlu.motion.retarget_maps import FAMILIES
     return FAMILIES

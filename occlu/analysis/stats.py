@@ -8,7 +8,7 @@ All statistics come from the missing-sample mask of each take (``~Capture.visibl
   gaps (true occlusions). Gap-duration histograms are in SECONDS (n frames / fps) with log-spaced bins, so takes
   at different frame rates compare;
 * per-frame occluded ratio = missing markers / markers in that frame;
-* per body region (head, torso, arms, hands, waist, legs, feet; see :mod:`occlu.marker_names`).
+* per body region (head, torso, arms, hands, waist, legs, feet; see :mod:`occlu.core.marker_names`).
 
 :func:`compute_stats` returns a JSON-able dict (``version`` :data:`STATS_VERSION`); docs/stats.md describes it.
 """
@@ -21,8 +21,8 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from occlu.errors import InputError
-from occlu.marker_names import OTHER_REGION, REGIONS, body_region
+from occlu.core.errors import InputError
+from occlu.core.marker_names import OTHER_REGION, REGIONS, body_region
 
 STATS_VERSION = 1
 STATS_KIND = "cmu-occlu occlusion statistics"

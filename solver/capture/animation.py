@@ -21,8 +21,8 @@ import os
 import numpy as np
 
 from occlu.formats.bvh import write_bvh
-from occlu.retarget import canonical_correction
-from occlu.skeleton import Motion, Skeleton
+from occlu.motion.retarget import canonical_correction
+from occlu.core.skeleton import Motion, Skeleton
 
 #: metres per BVH unit written by default (centimetres: what MotionBuilder/Blender users expect)
 BVH_UNITS = {"cm": 0.01, "m": 1.0, "mm": 0.001}
@@ -127,7 +127,7 @@ def fit_rotations_to_joints(global_rot: np.ndarray, joints: np.ndarray, offsets:
 
 
 def tpose_correction(names, parents, rest_positions: np.ndarray) -> np.ndarray:
-    """(J, 3, 3) world corrections taking the rest pose onto the canonical T-pose (see occlu.retarget)."""
+    """(J, 3, 3) world corrections taking the rest pose onto the canonical T-pose (see occlu.motion.retarget)."""
     idx = {n: i for i, n in enumerate(names)}
     return canonical_correction(np.asarray(parents), np.asarray(rest_positions, dtype=np.float64), idx, set(names))
 

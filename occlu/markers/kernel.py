@@ -1,4 +1,4 @@
-"""Fast marker placement on posed meshes (numba, float32): the kernel behind ``occlu.markers.place_markers``.
+"""Fast marker placement on posed meshes (numba, float32): the kernel behind ``occlu.markers.layout.place_markers``.
 
 A marker is the barycentric point of its triangle plus ``offset`` along the interpolated, area-weighted vertex
 normal. Only the normals of the markers' triangle corners are needed, so per frame the kernel sums the face

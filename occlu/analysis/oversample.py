@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from occlu.errors import InputError
+from occlu.core.errors import InputError
 
 BY = ("occluded-ratio", "sequence-occluded-ratio")
 TARGETS = ("uniform", "sqrt", "none")
@@ -273,9 +273,9 @@ def _recorrupt(rec, rng: np.random.Generator, gen_config: dict, min_cameras: int
 def _write_copies(ds, out: Path, w_elem, elem_of_frame, config, ratio, edges, progress) -> dict:
     from tqdm import tqdm
 
-    from occlu.cameras import rig_from_dict
+    from occlu.cameras.rig import rig_from_dict
     from occlu.formats.hdf5 import DatasetWriter
-    from occlu.generate import sequence_seed
+    from occlu.pipeline.generate import sequence_seed
 
     import yaml
 

@@ -2,8 +2,8 @@
 
 Every candidate rig is simulated on the same *motion sample* (the same windows of the same motions, posed on the
 same bodies with the same headings and marker placements: the per-sequence seed depends on the sequence id only,
-see :func:`occlu.generate.run_sequence`), with ray-traced occlusion only (optionally plus a small fixed Holden random
-part). The simulated takes' statistics (:func:`occlu.stats.compute_stats`, restricted to the markers the reference
+see :func:`occlu.pipeline.generate.run_sequence`), with ray-traced occlusion only (optionally plus a small fixed Holden random
+part). The simulated takes' statistics (:func:`occlu.analysis.stats.compute_stats`, restricted to the markers the reference
 has) are compared with the reference statistics:
 
 * ``kl_marker`` -- KL(reference || candidate) of the per-marker occlusion *distribution*: each marker's occlusion
@@ -33,7 +33,7 @@ import numpy as np
 from scipy.spatial.distance import jensenshannon
 from scipy.special import rel_entr
 
-from occlu.errors import InputError
+from occlu.core.errors import InputError
 
 SELECTION_KIND = "cmu-occlu kl-select"
 SELECTION_VERSION = 1
@@ -78,7 +78,7 @@ def js_distance(p, q, eps: float = 1e-3) -> float:
 
 # ----------------------------------------------------------------------------------------------- comparing stats
 def _region_vector(stats: dict, names: list[str]) -> tuple[list[str], np.ndarray]:
-    from occlu.marker_names import OTHER_REGION, REGIONS
+    from occlu.core.marker_names import OTHER_REGION, REGIONS
 
     idx = {n: i for i, n in enumerate(stats["markers"]["names"])}
     prob = np.asarray(stats["markers"]["occlusion_probability"], dtype=np.float64)
@@ -93,7 +93,7 @@ def _region_vector(stats: dict, names: list[str]) -> tuple[list[str], np.ndarray
 
 
 def compare_stats(reference: dict, candidate: dict, eps: float = 1e-3) -> dict:
-    """Divergences of ``candidate`` from ``reference`` (both :func:`occlu.stats.compute_stats` dicts).
+    """Divergences of ``candidate`` from ``reference`` (both :func:`occlu.analysis.stats.compute_stats` dicts).
 
     Markers are matched by (normalised) name; only shared markers count. Gap histograms must share bin edges.
     """
@@ -179,7 +179,7 @@ def restrict_captures(captures, names) -> list:
 
 def stats_like(reference: dict, captures) -> dict:
     """Statistics of ``captures`` on the reference's markers and bins (so :func:`compare_stats` applies)."""
-    from occlu.stats import compute_stats
+    from occlu.analysis.stats import compute_stats
 
     caps = restrict_captures(captures, reference["markers"]["names"])
     return compute_stats(caps, gap_edges_s=reference["gap_duration"]["bin_edges"],
@@ -229,7 +229,7 @@ class SelectConfig:
 
 def expand_candidates(specs: list[str]) -> list[tuple[str, Path]]:
     """(unique name, rig path) for every candidate: files, folders (their *.yaml / *.yml), globs, preset names."""
-    from occlu.cameras import list_layouts, resolve_layout
+    from occlu.cameras.rig import list_layouts, resolve_layout
 
     if not specs:
         specs = list_layouts()
@@ -261,7 +261,7 @@ def expand_candidates(specs: list[str]) -> list[tuple[str, Path]]:
 
 def layout_spec(path: Path) -> str:
     """What ``generate --layout`` should be given: the preset name for a packaged preset, else the absolute path."""
-    from occlu.cameras import LAYOUT_DIR
+    from occlu.cameras.rig import LAYOUT_DIR
 
     path = Path(path).resolve()
     return path.stem if path.parent == Path(LAYOUT_DIR).resolve() else str(path)
@@ -269,7 +269,7 @@ def layout_spec(path: Path) -> str:
 
 def plan_sample(config: SelectConfig, sources: list[str], rng: np.random.Generator):
     """Load the motions and choose the windows: [(sequence id, motion, start, stop)]."""
-    from occlu.generate import _stem, load_source
+    from occlu.pipeline.generate import _stem, load_source
 
     if config.max_motions is not None and len(sources) > config.max_motions:
         pick = np.sort(rng.choice(len(sources), size=config.max_motions, replace=False))
@@ -309,10 +309,10 @@ def run_selection(config: SelectConfig, progress: bool = False) -> dict:
     from tqdm import tqdm
 
     from occlu.body.bank import list_bodies
-    from occlu.cameras import load_rig
-    from occlu.generate import BUILTIN_PREFIX, GenerateConfig, _Resources, expand_motions, sequence_seed
-    from occlu.marker_names import normalise_labels
-    from occlu.reference import load_reference
+    from occlu.cameras.rig import load_rig
+    from occlu.pipeline.generate import BUILTIN_PREFIX, GenerateConfig, _Resources, expand_motions, sequence_seed
+    from occlu.core.marker_names import normalise_labels
+    from occlu.analysis.reference import load_reference
 
     config.validate()
     t0 = time.perf_counter()
@@ -326,7 +326,7 @@ def run_selection(config: SelectConfig, progress: bool = False) -> dict:
     if config.motions:
         sources = expand_motions(list(config.motions))
     else:
-        from occlu.builtin_motions import list_builtin
+        from occlu.motion.builtin import list_builtin
         sources = [BUILTIN_PREFIX + n for n in list_builtin()]
     rng = np.random.default_rng(sequence_seed(config.seed, "kl-select"))
     bank = list_bodies()
@@ -351,7 +351,7 @@ def run_selection(config: SelectConfig, progress: bool = False) -> dict:
     frames = sum(b - a for _, _, a, b in plan)
     bar = tqdm(total=frames * (len(cands) + 1), desc="kl-select", unit="frame", disable=not progress,
                file=sys.stderr, smoothing=0.1)
-    from occlu.generate import run_sequence
+    from occlu.pipeline.generate import run_sequence
     for sid, motion, a, b in plan:  # sequence outer: one body at a time keeps the visibility cache small
         for name, _ in cands:
             rec, _st = run_sequence(ray_res, motion, sid, a, b, name)
@@ -449,7 +449,7 @@ def selection_table(result: dict) -> str:
 
 
 def write_json_atomic(obj, path: str | os.PathLike) -> Path:
-    from occlu.formats._text import write_json
+    from occlu.formats.text import write_json
 
     return write_json(path, obj)
 
@@ -469,9 +469,9 @@ def _series(result: dict) -> list[tuple[str, dict, str]]:
 
 def plot_marker_probabilities(result: dict, ax) -> None:
     """Per-marker occlusion probability (%), markers grouped by body region (like the paper's Fig. 3)."""
-    from occlu.marker_names import OTHER_REGION, REGIONS
-    from occlu.stats_plot import shade_regions
-    from occlu.marker_names import body_region
+    from occlu.core.marker_names import OTHER_REGION, REGIONS
+    from occlu.viz.stats_plot import shade_regions
+    from occlu.core.marker_names import body_region
 
     names = result["reference"]["marker_names"]
     order_r = list(REGIONS) + [OTHER_REGION]
@@ -565,6 +565,6 @@ def plot_selection(result: dict, out_path: str | os.PathLike, which: str = "all"
         fn, size = panels[which]
         fig, ax = plt.subplots(figsize=size, constrained_layout=True)
         fn(result, ax)
-    from occlu.stats_plot import save_figure
+    from occlu.viz.stats_plot import save_figure
 
     return save_figure(fig, out_path)

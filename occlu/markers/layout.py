@@ -4,7 +4,7 @@ A layout (``MarkerLayout``) is a list of named markers, each given by a landmark
 skeleton maps onto the canonical CMU joint names (the anny bank, SMPL/SMPL-H bodies, ...):
 
 * a point on a bone: ``bone`` (canonical name) and ``t``, the fraction of the way from the bone's joint to its chain
-  child (``occlu.retarget_maps.CHAIN_CHILD``; a bone without one – Head, toes, fingers – ends at its End Site or at
+  child (``occlu.motion.retarget_maps.CHAIN_CHILD``; a bone without one – Head, toes, fingers – ends at its End Site or at
   the farthest rest vertex it drives), optionally ``shift``-ed by a vector in the bone frame (units: bone lengths);
 * a direction ``dir = [along, front, out]`` in the bone's rest frame:
 
@@ -40,14 +40,14 @@ from scipy import sparse
 from scipy.spatial import cKDTree
 
 from occlu.body.model import Body
-from occlu.errors import InputError
-from occlu.retarget_maps import CANONICAL, CHAIN_CHILD, resolve_map
+from occlu.core.errors import InputError
+from occlu.motion.retarget_maps import CANONICAL, CHAIN_CHILD, resolve_map
 
 __all__ = ["MarkerRule", "MarkerLayout", "PlacedMarkers", "load_layout", "list_layouts", "landmark_rules",
            "bind_layout", "jitter_layout", "place_markers", "bone_frames", "DEFAULT_OFFSET", "DEFAULT_SIGMA",
            "LAYOUT_DIR"]
 
-LAYOUT_DIR = Path(__file__).resolve().parent / "assets" / "marker_layouts"
+LAYOUT_DIR = Path(__file__).resolve().parents[1] / "assets" / "marker_layouts"
 DEFAULT_OFFSET = 0.0095  # m, marker centre above the skin (marker radius 7 mm + base 2.5 mm)
 DEFAULT_SIGMA = 0.01  # m, per-subject placement jitter (tangential, per axis)
 FACING = np.array([0.0, -1.0, 0.0])  # bodies face -Y at rest (occlu.body.model)
@@ -345,7 +345,7 @@ def load_layout(name_or_path: str | os.PathLike) -> MarkerLayout:
 
 # --------------------------------------------------------------------------------------------------- bone frames
 def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    from occlu.retarget import rotation_between
+    from occlu.motion.retarget import rotation_between
 
     return rotation_between(a, b)
 
@@ -678,7 +678,7 @@ def place_markers(placed: PlacedMarkers, vertices: np.ndarray, faces: np.ndarray
     if v.ndim != 3 or v.shape[2] != 3:
         raise ValueError(f"vertices must be (V,3) or (T,V,3), got {np.shape(vertices)}")
     if normals is None and v.shape[0] > 0:  # fast path: float32 numba kernel, normals at the markers' corners only
-        from occlu.markers_kernel import place_markers_fast
+        from occlu.markers.kernel import place_markers_fast
 
         out = place_markers_fast(placed.triangles, placed.barycentric, placed.offsets, v, faces)
         return out[0] if single else out

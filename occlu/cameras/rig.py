@@ -27,7 +27,7 @@ Rig YAML (``version: 1``; see design.md section 6 and docs/visibility.md)::
       - {type: mesh, file: prop.obj, scale: 1.0, translation: [0, 0, 0]}
 
 ``near``/``far`` bound the depth ``z_cam`` (the frustum's planes). Every user mistake raises
-:class:`~occlu.errors.InputError` naming the file and the field, e.g.
+:class:`~occlu.core.errors.InputError` naming the file and the field, e.g.
 ``rig.yaml: cameras[3].look_at: zero-length look direction``.
 """
 from __future__ import annotations
@@ -42,9 +42,9 @@ import numpy as np
 import yaml
 from scipy.spatial.transform import Rotation
 
-from occlu.errors import InputError
+from occlu.core.errors import InputError
 
-LAYOUT_DIR = Path(__file__).resolve().parents[1] / "camera_layouts"
+LAYOUT_DIR = Path(__file__).resolve().parents[2] / "camera_layouts"
 
 DEFAULT_MIN_CAMERAS = 2
 DEFAULT_MARKER_DIAMETER = 0.014
@@ -229,7 +229,7 @@ def save_rig(rig: Rig, path: str | os.PathLike, header: str = "") -> None:
 
 def save_rig_dict(d: dict, path: str | os.PathLike, header: str = "") -> None:
     """Write a rig document (the YAML schema as a dict) atomically, with ``header`` as leading comment lines."""
-    from occlu.formats._text import atomic_write
+    from occlu.formats.text import atomic_write
 
     text = yaml.safe_dump(d, sort_keys=False, default_flow_style=None, width=120)
     if header:

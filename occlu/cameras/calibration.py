@@ -1,4 +1,4 @@
-"""Import real camera calibrations as a :class:`~occlu.cameras.Rig`.
+"""Import real camera calibrations as a :class:`~occlu.cameras.rig.Rig`.
 
 * Anipose / Pose2Sim TOML: one table per camera (``[cam_0]`` ...) with ``name``, ``size = [w, h]``,
   ``matrix`` (3x3 K), ``distortions``, ``rotation`` (Rodrigues vector, world->camera) and ``translation``
@@ -21,8 +21,8 @@ import numpy as np
 import yaml
 from scipy.spatial.transform import Rotation
 
-from occlu.cameras import DEFAULT_FAR, DEFAULT_NEAR, Camera, Rig
-from occlu.errors import InputError
+from occlu.cameras.rig import DEFAULT_FAR, DEFAULT_NEAR, Camera, Rig
+from occlu.core.errors import InputError
 
 
 def _camera(path, field, name, K, dist, R, t, size, world_to_zup, scale, near, far, min_px) -> Camera:

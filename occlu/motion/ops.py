@@ -6,7 +6,7 @@ from dataclasses import replace
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from occlu.skeleton import Motion
+from occlu.core.skeleton import Motion
 
 
 def resample(motion: Motion, fps: float) -> Motion:

@@ -1,0 +1,1 @@
+"""Camera rigs: YAML rigs and their cameras, calibration-file importers, triangulation."""

@@ -1,0 +1,1 @@
+"""The generator: plan per-sequence work, run one sequence through every stage, write resumable parts, merge, export."""
