@@ -20,8 +20,9 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from occlu.formats.capture import load_capture  # noqa: E402
-from solver.capture import solve as pl  # noqa: E402
+from occlu.formats import load_capture# noqa: E402
+from solver.capture.matching import match_markers  # noqa: E402
+from solver.capture.solve import DEFAULT_MODEL, default_model_path, solve_capture, summarise  # noqa: E402
 from solver.checkpoint import load_checkpoint  # noqa: E402
 
 DATA = REPO.parent / "shared" / "data"
@@ -45,16 +46,16 @@ def hide_runs(visible: np.ndarray, columns: np.ndarray, fraction: float, rng: np
 
 def run_file(path: Path, model, ck, fraction: float, seed: int) -> dict:
     cap = load_capture(path)
-    match = pl.match_markers(cap, ck["marker_names"])
+    match = match_markers(cap, ck["marker_names"])
     cols = match.column[match.column >= 0]
-    full = pl.solve_capture(model, ck, cap, match)
-    s_full = pl.summarise(full)
+    full = solve_capture(model, ck, cap, match)
+    s_full = summarise(full)
     rng = np.random.default_rng(seed)
     hidden = hide_runs(cap.visible, cols, fraction, rng)
     pos = cap.positions.copy()
     pos[hidden] = np.nan
     cap_h = replace(cap, positions=pos, visible=cap.visible & ~hidden)
-    solved = pl.solve_capture(model, ck, cap_h, match)
+    solved = solve_capture(model, ck, cap_h, match)
     model_of_col = {int(c): i for i, c in enumerate(match.column) if c >= 0}
     errs = []
     for c in cols:
@@ -77,11 +78,11 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--device", default="cpu")
     a = ap.parse_args(argv)
-    model, ck = load_checkpoint(a.model or pl.default_model_path(), a.device)
+    model, ck = load_checkpoint(a.model or default_model_path(), a.device)
     files = a.files or DEFAULT_FILES
     t0 = time.perf_counter()
     rows = [run_file(f, model, ck, a.fraction, a.seed) for f in files]
-    print(f"model: {a.model or pl.DEFAULT_MODEL}; hidden: {100 * a.fraction:.0f} % of visible samples in runs of "
+    print(f"model: {a.model or DEFAULT_MODEL}; hidden: {100 * a.fraction:.0f} % of visible samples in runs of "
           f"10-60 frames (seed {a.seed}); {time.perf_counter() - t0:.0f} s\n")
     print("| file | frames | matched | input gaps % | hidden samples | visible residual mm | hold-out mean mm "
           "| median mm | p95 mm |")

@@ -6,7 +6,7 @@ from pathlib import Path
 import click
 
 from cli.common import force_option, quiet_option, refuse_overwrite, user_errors
-from occlu.formats.text import atomic_path, write_json
+from occlu.core.atomic import atomic_path, write_json
 
 
 @click.command("stats")

@@ -12,7 +12,7 @@ import sys
 import click
 
 from cli.common import LazyGroup, force_option, quiet_option, refuse_overwrite, user_errors
-from occlu.formats.text import write_json
+from occlu.core.atomic import write_json
 
 # subcommand name -> "module:attribute" of a click.Command; a later issue adds "solve"
 COMMANDS = {
@@ -133,14 +133,16 @@ def solve_cmd(input_path, output, model_path, filled, npz_path, marker_map, up, 
               bvh_units, batch_size, device, force, quiet):
     """Solve a capture (C3D, SFU txt, TRC, OpenMoCap npz, HDF5): skeleton animation to OUTPUT.bvh."""
     from occlu.core.errors import InputError
-    from occlu.formats.capture import load_capture
-    from solver.capture import solve as pl
+    from occlu.formats import load_capture
+    from solver.capture.matching import load_marker_map, match_markers
+    from solver.capture.outputs import check_output_path, write_outputs
+    from solver.capture.solve import default_model_path, format_summary, solve_capture, summarise
     from solver.checkpoint import load_checkpoint
     from solver.infer import pick_device
 
     for path, field in ((output, "OUTPUT"), (filled, "--filled"), (npz_path, "--npz")):
         if path:
-            pl.check_output_path(path, field)
+            check_output_path(path, field)
             refuse_overwrite(force, path, option=field)
     if sequence is not None and sequence.isdigit():
         sequence = int(sequence)
@@ -150,24 +152,24 @@ def solve_cmd(input_path, output, model_path, filled, npz_path, marker_map, up, 
         if err.field == "sequences" and sequence is None:
             raise InputError(input_path, "sequences", f"{err.message}: pick one with --sequence NAME|INDEX") from None
         raise
-    mmap = pl.load_marker_map(marker_map) if marker_map else None
+    mmap = load_marker_map(marker_map) if marker_map else None
     dev = pick_device(device)
     if dev.type == "cuda":
         import torch
         if not torch.cuda.is_available():
             raise InputError(None, "--device", f"{device}: CUDA is not available here (use --device cpu)")
-    model, ck = load_checkpoint(model_path or pl.default_model_path(), dev)
-    match = pl.match_markers(cap, ck["marker_names"], mmap, map_path=marker_map)
+    model, ck = load_checkpoint(model_path or default_model_path(), dev)
+    match = match_markers(cap, ck["marker_names"], mmap, map_path=marker_map)
     if match.unknown:
         click.echo(f"warning: ignored {len(match.unknown)} label(s) the model does not know: "
                    f"{', '.join(match.unknown)}", err=True)
     if match.duplicates:
         click.echo(f"warning: ignored duplicate label(s): {', '.join(match.duplicates)}", err=True)
     kw = {} if smooth_sigma is None else {"smooth_sigma_s": smooth_sigma}
-    solved = pl.solve_capture(model, ck, cap, match, device=dev, batch_size=batch_size, progress=not quiet,
+    solved = solve_capture(model, ck, cap, match, device=dev, batch_size=batch_size, progress=not quiet,
                               smooth=smooth, **kw)
-    written = pl.write_outputs(solved, output, npz=npz_path, filled=filled, bvh_units=bvh_units)
-    click.echo(pl.format_summary(pl.summarise(solved)))
+    written = write_outputs(solved, output, npz=npz_path, filled=filled, bvh_units=bvh_units)
+    click.echo(format_summary(summarise(solved)))
     click.echo("wrote " + ", ".join(str(p) for p in written.values()))
 
 

@@ -16,7 +16,7 @@ import click
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from occlu.formats.text import write_json  # noqa: E402
+from occlu.core.atomic import write_json# noqa: E402
 from occlu.analysis.reference import reference_dir  # noqa: E402
 from occlu.analysis.stats import stats_from_files  # noqa: E402
 

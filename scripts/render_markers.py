@@ -88,7 +88,7 @@ def presets_figure(path: Path, body_name: str = "neutral_m") -> None:
 
 
 def pose_figure(path: Path, motion_path: Path, frames: list[int], title: str, body_name: str = "neutral_f") -> None:
-    from occlu.formats.motion_io import load_motion
+    from occlu.formats import load_motion
     from occlu.motion.retarget import retarget
 
     body = load_body(body_name)

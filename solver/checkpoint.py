@@ -18,7 +18,7 @@ import torch
 from occlu.core.errors import InputError
 
 from .model import OpenMoCapSolver, SolverConfig
-from occlu.formats.text import atomic_path
+from occlu.core.atomic import atomic_path
 
 FORMAT = "mocap-solve-checkpoint"
 VERSION = 1

@@ -13,7 +13,8 @@ from scipy.spatial.transform import Rotation
 from occlu.core.errors import InputError
 from occlu.formats.asf import read_amc, read_asf
 from occlu.formats.bvh import Y_UP_TO_Z_UP, read_bvh, write_bvh
-from occlu.formats.motion_io import find_asf, load_motion
+from occlu.formats.asf import find_asf
+from occlu.formats import load_motion
 
 SHARED_DATA = Path(os.environ.get("OCCLU_SHARED_DATA", Path(__file__).resolve().parents[1].parent / "shared" / "data"))
 

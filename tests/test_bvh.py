@@ -12,9 +12,9 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from occlu.core.errors import InputError
-from occlu.formats.text import atomic_write
+from occlu.core.atomic import atomic_write
 from occlu.formats.bvh import CMU_UNIT, Y_UP_TO_Z_UP, read_bvh, write_bvh
-from occlu.formats.motion_io import load_motion
+from occlu.formats import load_motion
 
 SHARED_DATA = Path(os.environ.get("OCCLU_SHARED_DATA", Path(__file__).resolve().parents[1].parent / "shared" / "data"))
 

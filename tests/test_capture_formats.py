@@ -9,7 +9,9 @@ import numpy as np
 import pytest
 
 from occlu.core.errors import InputError
-from occlu.formats.capture import Capture, detect_up_axis, load_capture, load_captures, to_z_up
+from occlu.core.capture import Capture, detect_up_axis
+from occlu.formats import load_capture, load_captures
+from occlu.core.units import to_z_up
 from occlu.core.marker_names import (CMU41, OTHER_REGION, PLUG_IN_GAIT39, PRODUCTION53, PRODUCTION56, REGIONS,
                                 body_region, normalise_label)
 from occlu.analysis.stats import capture_summary, marker_table
@@ -262,11 +264,7 @@ def _write_tiny_h5(path, names, vis, seqs):
     write_dataset(path, header, recs)
 
 
-@pytest.mark.parametrize("with_reader", [True, False])
-def test_hdf5_sequences(tmp_path, monkeypatch, with_reader):
-    if not with_reader:   # the schema fallback used when occlu.formats.hdf5 is not importable
-        import sys
-        monkeypatch.setitem(sys.modules, "occlu.formats.hdf5", None)
+def test_hdf5_sequences(tmp_path):
     names = ["LFHD", "RFHD", "LTOE"]
     vis = np.ones((30, 3), bool)
     vis[3:5, 0] = False

@@ -173,7 +173,7 @@ def real_motion_files(root):
 def test_every_real_motion_retargets_onto_the_body(shared_data):
     from occlu.body.bank import load_body
     from occlu.body.skinning import skin
-    from occlu.formats.motion_io import load_motion
+    from occlu.formats import load_motion
 
     body = load_body(0)
     files = real_motion_files(shared_data)

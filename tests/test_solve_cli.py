@@ -21,7 +21,8 @@ from cli.solve_cli import main
 from occlu.body.bank import load_body
 from occlu.formats.bvh import read_bvh
 from occlu.core.marker_names import PRODUCTION53, PRODUCTION56
-from solver.capture import solve as pl
+from solver.capture.smoothing import smooth_positions, smooth_rotations
+from solver.capture.solve import DEFAULT_MODEL
 from solver.capture.animation import (fit_rotations_to_joints, rest_joint_positions, solved_motion, take_rest_offsets,
                             write_solved_bvh)
 from solver.checkpoint import make_checkpoint, save_checkpoint
@@ -163,7 +164,7 @@ def test_y_up_input_npz_in_input_axes(tmp_path, model_path):
     rr = z["joint_rotations"].astype(np.float64)
     np.testing.assert_allclose(np.linalg.det(rr), 1.0, atol=1e-4)
     # the filled file keeps the input's axes: re-reading it gives the same Z-up capture where measured
-    from occlu.formats.capture import load_capture
+    from occlu.formats import load_capture
     c1, c2 = load_capture(path), load_capture(tmp_path / "f.c3d")
     assert c2.up_axis == "Y" and c2.visible[:, :53].all()
     np.testing.assert_allclose(c2.positions[:, :53][c1.visible], c1.positions[c1.visible], atol=1e-6)
@@ -239,7 +240,8 @@ def test_missing_output_folder_and_model(tmp_path, c3d_in, model_path, monkeypat
     _assert_clean_failure(r, tmp_path, "does not exist")
     r = run([c3d_in, tmp_path / "o.bvh", "--model", model_path, "--filled", tmp_path / "nope" / "f.c3d", "-q"])
     _assert_clean_failure(r, tmp_path, "--filled")
-    monkeypatch.setattr(pl, "DEFAULT_MODEL", tmp_path / "absent.pt")
+    import solver.capture.solve as solve_module
+    monkeypatch.setattr(solve_module, "DEFAULT_MODEL", tmp_path / "absent.pt")
     r = run([c3d_in, tmp_path / "o.bvh", "-q"])
     _assert_clean_failure(r, tmp_path, "--model")
 
@@ -299,17 +301,17 @@ def test_smoothing(skel):
     rng = np.random.default_rng(6)
     noise = Rotation.from_rotvec(rng.normal(0, 0.05, (q.shape[0] * q.shape[1], 3))).as_matrix().reshape(q.shape)
     qn = noise @ q
-    qs = pl.smooth_rotations(qn, 2.0)
+    qs = smooth_rotations(qn, 2.0)
     np.testing.assert_allclose(np.linalg.det(qs), 1.0, atol=1e-9)
 
     def ang(a, b):
         return np.degrees(Rotation.from_matrix((np.swapaxes(a, -1, -2) @ b).reshape(-1, 3, 3)).magnitude()).mean()
     assert ang(qs, q) < 0.6 * ang(qn, q)
     const = np.broadcast_to(q[:1], q.shape)
-    np.testing.assert_allclose(pl.smooth_rotations(const, 3.0), const, atol=1e-9)
+    np.testing.assert_allclose(smooth_rotations(const, 3.0), const, atol=1e-9)
     root = p[:, 0]  # slow root motion
     pn = root + rng.normal(0, 0.005, root.shape)
-    assert np.abs(pl.smooth_positions(pn, 2.0) - root).mean() < 0.6 * np.abs(pn - root).mean()
+    assert np.abs(smooth_positions(pn, 2.0) - root).mean() < 0.6 * np.abs(pn - root).mean()
 
 
 # ------------------------------------------------------------------------------------------------ Blender
@@ -360,8 +362,8 @@ def test_blender_imports_bvh(tmp_path, skel):
 # ------------------------------------------------------------------------------------------------ real data
 
 def test_real_captures_with_default_model(tmp_path, shared_data):
-    if not pl.DEFAULT_MODEL.exists():
-        pytest.skip(f"no packaged default model yet ({pl.DEFAULT_MODEL})")
+    if not DEFAULT_MODEL.exists():
+        pytest.skip(f"no packaged default model yet ({DEFAULT_MODEL})")
     squat = shared_data / "c3d" / "nimblephysics" / "squat.c3d"
     out, filled = tmp_path / "squat.bvh", tmp_path / "squat_filled.c3d"
     r = run([squat, out, "--filled", filled, "--device", "cpu", "-q"])

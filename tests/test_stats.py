@@ -8,7 +8,7 @@ import pytest
 from click.testing import CliRunner
 
 from occlu.core.errors import InputError
-from occlu.formats.capture import Capture
+from occlu.core.capture import Capture
 from occlu.analysis.reference import list_references, load_reference
 from occlu.analysis.stats import STATS_VERSION, compute_stats, default_gap_edges, gap_runs, stats_from_files
 

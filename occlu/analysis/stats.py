@@ -144,7 +144,7 @@ def _file_md5(path: str, cache: dict) -> str | None:
 def compute_stats(captures, gap_edges_s: Sequence[float] | None = None,
                   ratio_edges: Sequence[float] | None = None, progress: bool = False) -> dict:
     """Occlusion statistics of one or several takes (:class:`~occlu.formats.capture.Capture`), as a JSON-able dict."""
-    from occlu.formats.capture import Capture
+    from occlu.core.capture import Capture
 
     if isinstance(captures, Capture):
         captures = [captures]
@@ -301,7 +301,7 @@ def compute_stats(captures, gap_edges_s: Sequence[float] | None = None,
 def stats_from_files(paths: Iterable[str | os.PathLike], fps: float | None = None, progress: bool = False,
                      **kwargs) -> dict:
     """Load every file (any format :func:`~occlu.formats.capture.load_captures` reads) and compute the statistics."""
-    from occlu.formats.capture import load_captures
+    from occlu.formats import load_captures
 
     paths = list(paths)
     if not paths:

@@ -48,7 +48,7 @@ __all__ = ["load_smpl_body", "load_smpl_model", "pose_offsets", "pose_smpl_body"
            "SMPL_JOINT_NAMES", "SMPLH_JOINT_NAMES", "SMPLX_JOINT_NAMES", "Y_UP_TO_Z_UP", "MAX_INFLUENCES"]
 
 #: SMPL model space (Y-up, facing +Z) -> ours (Z-up, facing -Y): +90 degrees about X.
-Y_UP_TO_Z_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+from occlu.core.units import Y_UP_TO_Z_UP  # noqa: E402  (re-exported for the AMASS reader)
 
 #: most bones kept per vertex (the strongest ones, renormalised)
 MAX_INFLUENCES = 8

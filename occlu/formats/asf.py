@@ -22,14 +22,16 @@ conversion.
 from __future__ import annotations
 
 import os
+import re
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from occlu.core.errors import InputError
-from occlu.formats.text import read_text
-from occlu.formats.bvh import Y_UP_TO_Z_UP, _stem
+from occlu.core.units import Y_UP_TO_Z_UP
+from occlu.formats.text import file_stem, read_text
 from occlu.core.skeleton import Motion, Skeleton
 
 __all__ = ["Asf", "AsfBone", "read_asf", "read_amc"]
@@ -379,4 +381,52 @@ def read_amc(path: str | os.PathLike, asf: Asf | str | os.PathLike, fps: float =
     skel = asf.skeleton(s)
     meta = {"format": "amc", "scale": s, "scale_guessed": False, "asf": asf.path, "fps_assumed": True,
             "frame_numbers": (int(frame_ids[0]), int(frame_ids[-1])), "up": "y"}
-    return Motion(skel, rot, root_t, float(fps), None, name=_stem(p), source=p, meta=meta)
+    return Motion(skel, rot, root_t, float(fps), None, name=file_stem(p), source=p, meta=meta)
+
+
+def _amc_stem(path: Path) -> str:
+    name = path.name
+    for suf in (".gz", ".amc"):
+        if name.lower().endswith(suf):
+            name = name[: -len(suf)]
+    return name
+
+
+def find_asf(amc_path: str | os.PathLike) -> Path:
+    """The ASF skeleton that belongs to an AMC file (rules in the module doc); raises InputError if none."""
+    amc = Path(amc_path)
+    folder = amc.parent
+    stem = _amc_stem(amc)
+    asfs = sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() == ".asf") if folder.is_dir() else []
+    for p in asfs:
+        if p.stem == stem:
+            return p
+    if len(asfs) == 1:
+        return asfs[0]
+    prefixed = [p for p in asfs if stem.lower().startswith(p.stem.lower())]
+    if prefixed:
+        best = max(len(p.stem) for p in prefixed)
+        top = [p for p in prefixed if len(p.stem) == best]
+        if len(top) == 1:
+            return top[0]
+    if amc.is_file():
+        head = read_text(amc)[:2000]
+        m = re.search(r"#!OML:ASF\s+(\S+)", head)
+        if m:
+            named = re.split(r"[\\/]", m.group(1))[-1].lower()
+            for p in asfs:
+                if p.name.lower() == named:
+                    return p
+    found = ", ".join(p.name for p in asfs) or "none"
+    raise InputError(amc, "asf", f"cannot tell which ASF skeleton belongs to this AMC (ASF files here: {found}); "
+                                 "pass asf=")
+
+
+def load_amc(path: str | os.PathLike, asf: Asf | str | os.PathLike | None = None, **kw) -> Motion:
+    """An AMC motion with its ASF skeleton: ``asf`` when given, else the one :func:`find_asf` finds beside it."""
+    p = Path(path)
+    if asf is None:
+        if not p.is_file():
+            raise InputError(p, None, "file not found")
+        asf = find_asf(p)
+    return read_amc(p, asf, **kw)

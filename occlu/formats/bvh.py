@@ -34,13 +34,14 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from occlu.core.errors import InputError
-from occlu.formats.text import atomic_write, read_text
+from occlu.core.atomic import atomic_write
+from occlu.core.units import Y_UP_TO_Z_UP
+from occlu.formats.text import file_stem, read_text
 from occlu.core.skeleton import Motion, Skeleton
 
 __all__ = ["read_bvh", "write_bvh", "guess_scale", "Y_UP_TO_Z_UP", "CMU_UNIT", "KNOWN_UNITS"]
 
 #: +90 degrees about X: BVH/ASF Y-up vectors to our Z-up world, (x, y, z) -> (x, -z, y).
-Y_UP_TO_Z_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 #: metres per CMU ASF length unit (mocap.cs.cmu.edu FAQ: (1/0.45) * 2.54 / 100).
 CMU_UNIT = 0.0254 / 0.45
 #: candidate units for the automatic scale guess, metres per file unit.
@@ -383,15 +384,7 @@ def read_bvh(path: str | os.PathLike, scale: float | None = None, up: str = "y")
         local_t = local_t @ a.T * scale
     meta = {"format": "bvh", "scale": scale, "scale_guessed": guessed, "unit": unit, "up": up,
             "frame_time": frame_time, "channels": {j.name: list(j.channels) for j in joints}}
-    return Motion(skel, rot, root_t, 1.0 / frame_time, local_t, name=_stem(path_s), source=path_s, meta=meta)
-
-
-def _stem(path: str) -> str:
-    name = Path(path).name
-    for suf in (".gz", ".bvh", ".amc"):
-        if name.lower().endswith(suf):
-            name = name[: -len(suf)]
-    return name
+    return Motion(skel, rot, root_t, 1.0 / frame_time, local_t, name=file_stem(path_s), source=path_s, meta=meta)
 
 
 # ---------------------------------------------------------------------------------------------- writing

@@ -1,21 +1,32 @@
-"""C3D marker reader (ezc3d).
+"""C3D markers (ezc3d): the reader and the writers.
 
+Reading: 
 Only labelled physical markers are kept: points listed in POINT:ANGLES/FORCES/MOMENTS/POWERS/SCALARS/REACTIONS,
 Plug-in-Gait model outputs (segment frames such as PELO/LFEA, CentreOfMass*) and unlabelled ``*N`` points are
 skipped. A sample is missing when a coordinate is NaN, its residual is negative, or it is exactly (0, 0, 0)
 (Qualisys and some exporters). ezc3d never rescales: POINT:UNITS is applied here. Files with a Y-up world (by
 POINT:Y_SCREEN, or, without it, by the spread of marker heights) are rotated to Z-up.
+
+Writing (:func:`write_c3d`): input in the library's convention (metres, Z-up, NaN = missing); the file gets the
+requested units (``POINT:UNITS``, millimetres by default), missing samples as NaN coordinates with residual -1 (what
+C3D readers treat as "no data"), labels = marker names, ``POINT:RATE`` = the frame rate, and the up axis recorded in
+``POINT:X_SCREEN`` / ``POINT:Y_SCREEN``. :func:`write_c3d_patched` copies an existing C3D (every parameter, analog
+data, unrelated points) and replaces only given samples. Files are written to a temporary name beside the target and
+renamed when complete.
 """
 from __future__ import annotations
 
 import os
 import re
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 
+from occlu.core.atomic import atomic_path
 from occlu.core.errors import InputError
-from occlu.formats.capture import Capture, detect_up_axis, finish, unit_scale
+from occlu.core.capture import Capture, detect_up_axis, finish
+from occlu.core.units import from_z_up, unit_name, unit_scale
 from occlu.core.marker_names import normalise_labels, strip_prefix
 
 NON_MARKER_GROUPS = ("ANGLES", "FORCES", "MOMENTS", "POWERS", "SCALARS", "REACTIONS")
@@ -119,3 +130,119 @@ def read_c3d(path: str | os.PathLike, up_axis: str | None = None) -> Capture:
     kept = [lab for lab, k in zip(labels, keep) if k]
     return Capture(marker_names=normalise_labels(kept), positions=pos, visible=vis, fps=fps, source=str(p),
                    labels=kept, units=units, up_axis=up)
+
+
+# ---------------------------------------------------------------------------------------------- writing
+
+def _screen_axes(up_axis: str) -> tuple[str, str]:
+    """POINT:X_SCREEN / Y_SCREEN for a file whose up axis is ``up_axis``."""
+    up = (up_axis or "Z").upper().lstrip("+")
+    return "+X", ("-Y" if up == "-Y" else "+" + up[-1])
+
+
+def write_c3d(path: str | os.PathLike, points: np.ndarray, labels: Sequence[str], rate: float, *,
+              visible: np.ndarray | None = None, units: str = "mm", up_axis: str = "Z",
+              descriptions: Sequence[str] | None = None) -> Path:
+    """Write ``points`` (T, M, 3) metres, Z-up (NaN or ``~visible`` = missing) to ``path``; the file gets ``units``
+    and ``up_axis`` ('Z', 'Y' or '-Y'). Written atomically. Returns the path."""
+    import ezc3d
+
+    path = Path(path)
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 3 or pts.shape[2] != 3:
+        raise ValueError(f"points must be (T, M, 3), got {pts.shape}")
+    t, m, _ = pts.shape
+    labels = [str(s) for s in labels]
+    if len(labels) != m:
+        raise ValueError(f"{len(labels)} labels for {m} markers")
+    if len(set(labels)) != m:
+        raise InputError(path, "POINT:LABELS", "marker labels must be unique")
+    if not (np.isfinite(rate) and rate > 0):
+        raise InputError(path, "POINT:RATE", f"frame rate must be positive, got {rate}")
+    units = unit_name(units)
+    if units not in ("mm", "cm", "m"):
+        raise InputError(path, "POINT:UNITS", f"unsupported units {units!r} (mm, cm or m)")
+    scale = 1.0 / unit_scale(units, path, "POINT:UNITS")
+    missing = np.isnan(pts).any(axis=2)
+    if visible is not None:
+        missing |= ~np.asarray(visible, dtype=bool)
+    data = np.ones((4, m, t))
+    data[:3] = np.transpose(from_z_up(pts, up_axis) * scale, (2, 1, 0))
+    data[:3, missing.T] = np.nan
+    residuals = np.where(missing.T, -1.0, 0.0)[None]
+
+    c = ezc3d.c3d()
+    c["parameters"]["POINT"]["RATE"]["value"] = [float(rate)]
+    c["parameters"]["POINT"]["LABELS"]["value"] = labels
+    c["parameters"]["POINT"]["DESCRIPTIONS"]["value"] = list(descriptions) if descriptions is not None else [""] * m
+    c["parameters"]["POINT"]["UNITS"]["value"] = [units]
+    x_screen, y_screen = _screen_axes(up_axis)
+    c.add_parameter("POINT", "X_SCREEN", x_screen)
+    c.add_parameter("POINT", "Y_SCREEN", y_screen)
+    c["data"]["points"] = data
+    c["data"]["meta_points"] = {"residuals": residuals}
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path, ".tmp.c3d") as tmp:
+        c.write(tmp)
+    return path
+
+
+def write_c3d_patched(path: str | os.PathLike, source: str | os.PathLike, replace: dict[str, tuple[np.ndarray,
+                      np.ndarray]], append: Sequence[tuple[str, np.ndarray]] = (), *, up_axis: str = "Z",
+                      units: str = "mm", append_description: str = "") -> Path:
+    """Copy the C3D ``source`` to ``path`` and change only some samples.
+
+    replace: ``{file label: (frames (T,) bool, points (T, 3) metres Z-up)}`` -- those frames of that point get the
+    new values (residual 0). append: ``[(label, points (T, 3) metres Z-up)]`` -- new points after the file's own.
+    ``up_axis``/``units`` are the file's (as its reader found them). Every parameter, analog channel and unrelated
+    point is kept. Written atomically.
+    """
+    import ezc3d
+
+    path = Path(path)
+    scale = 1.0 / unit_scale(units, source, "POINT:UNITS")
+    c = ezc3d.c3d(str(source))
+    raw = np.array(c["data"]["points"], dtype=np.float64)  # (4, N, F)
+    raw_labels = _labels(c["parameters"]["POINT"])
+    where: dict[str, int] = {}
+    for r, lab in enumerate(raw_labels[: raw.shape[1]]):
+        where.setdefault(lab, r)
+    res = c["data"].get("meta_points", {}).get("residuals")
+    res = np.array(res, dtype=np.float64) if res is not None and np.size(res) else \
+        np.zeros((1, raw.shape[1], raw.shape[2]))
+    for label, (frames, pts) in replace.items():
+        if label not in where:
+            raise InputError(source, "POINT:LABELS", f"no point labelled {label!r}")
+        r = where[label]
+        frames = np.asarray(frames, dtype=bool)
+        raw[:3, r, frames] = (from_z_up(np.asarray(pts)[frames], up_axis) * scale).T
+        raw[3, r, frames] = 1.0
+        res[0, r, frames] = 0.0
+    n_new = len(append)
+    if n_new:
+        new = np.ones((4, n_new, raw.shape[2]))
+        new[:3] = np.transpose(from_z_up(np.stack([a[1] for a in append], axis=1), up_axis) * scale, (2, 1, 0))
+        raw = np.concatenate([raw, new], axis=1)
+        res = np.concatenate([res, np.zeros((1, n_new, raw.shape[2]))], axis=1)
+        point = c["parameters"]["POINT"]
+        labels = list(raw_labels[: raw.shape[1] - n_new]) + [a[0] for a in append]
+        descr = list(point.get("DESCRIPTIONS", {}).get("value", []))
+        descr = (descr + [""] * len(labels))[: len(labels) - n_new] + [append_description] * n_new
+        for k in [k for k in point if k.startswith("LABELS") and k != "LABELS"]:
+            del point[k]
+        point["LABELS"]["value"] = labels
+        point["DESCRIPTIONS"]["value"] = descr
+    c["data"]["points"] = raw
+    meta = {"residuals": res}
+    old = c["data"].get("meta_points", {})
+    if "camera_masks" in old and np.size(old["camera_masks"]):
+        cm = np.array(old["camera_masks"], dtype=bool)
+        if n_new:
+            cm = np.concatenate([cm, np.zeros((cm.shape[0], n_new, cm.shape[2]), bool)], axis=1)
+        meta["camera_masks"] = cm
+    c["data"]["meta_points"] = meta
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path, ".tmp.c3d") as tmp:
+        c.write(tmp)
+    return path

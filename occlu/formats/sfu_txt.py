@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from occlu.core.errors import InputError
-from occlu.formats.capture import Capture, finish, missing_mask
+from occlu.core.capture import Capture, finish, missing_mask
 from occlu.core.marker_names import normalise_labels
 
 SFU_FPS = 120.0
@@ -61,7 +61,7 @@ def read_sfu_txt(path: str | os.PathLike, fps: float = SFU_FPS, up_axis: str | N
     xyz = data.reshape(len(rows), len(labels), 3)
     miss = missing_mask(xyz, zero_is_missing=True)
     up = (up_axis or "Y").upper()
-    from occlu.formats.capture import unit_scale
+    from occlu.core.units import unit_scale
     pos, vis = finish(xyz, miss, unit_scale(units, p, "units"), up)
     return Capture(marker_names=normalise_labels(labels), positions=pos, visible=vis, fps=float(fps),
                    source=str(p), labels=labels, units=units, up_axis=up)

@@ -13,7 +13,8 @@ from pathlib import Path
 import numpy as np
 
 from occlu.core.errors import InputError
-from occlu.formats.capture import Capture, detect_up_axis, finish, missing_mask, unit_scale
+from occlu.core.capture import Capture, detect_up_axis, finish, missing_mask
+from occlu.core.units import unit_scale
 from occlu.core.marker_names import normalise_labels
 
 

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from occlu.core.marker_names import OTHER_REGION, REGIONS
-from occlu.formats.text import atomic_path
+from occlu.core.atomic import atomic_path
 
 REGION_COLOURS = {
     "head": "#4e79a7", "torso": "#f28e2b", "arms": "#e15759", "hands": "#76b7b2", "waist": "#59a14f",
