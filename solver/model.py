@@ -28,9 +28,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .rotations import procrustes, sixd_to_matrix
-
-REFERENCE_MARKERS = ("STRN", "L4", "RMWT", "LMWT", "RBWT", "RFWT", "LBWT", "LFWT")
+from occlu.core.marker_names import REFERENCE_MARKERS
+from solver.rotations import procrustes, sixd_to_matrix
 
 
 @dataclass

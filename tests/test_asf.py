@@ -169,7 +169,7 @@ def test_amc_radians_and_fps(pair, tmp_path: Path):
 def test_amc_to_bvh_round_trip(pair, tmp_path: Path):
     a = read_amc(pair[1], pair[0])
     out = tmp_path / "from_amc.bvh"
-    write_bvh(out, a)
+    write_bvh(out, a, scale=a.meta["scale"])
     b = read_bvh(out)
     assert np.isclose(b.meta["scale"], U)
     np.testing.assert_allclose(a.joint_positions(), b.joint_positions(), atol=1e-6)

@@ -13,7 +13,7 @@ from scipy.spatial.transform import Rotation
 
 from occlu.core.errors import InputError
 from occlu.core.atomic import atomic_write
-from occlu.formats.bvh import CMU_UNIT, Y_UP_TO_Z_UP, read_bvh, write_bvh
+from occlu.formats.bvh import CMU_UNIT, Y_UP_TO_Z_UP, read_bvh, write_bvh, source_options
 from occlu.formats import load_motion
 
 SHARED_DATA = Path(os.environ.get("OCCLU_SHARED_DATA", Path(__file__).resolve().parents[1].parent / "shared" / "data"))
@@ -175,7 +175,7 @@ def _assert_same_motion(a, b, atol_pos=1e-6, atol_rot=1e-7):
 def test_synthetic_round_trip(synth: Path, tmp_path: Path, order: str):
     a = read_bvh(synth)
     out = tmp_path / f"rt_{order}.bvh"
-    write_bvh(out, a, channel_order=order)
+    write_bvh(out, a, channel_order=order, **source_options(a))
     text = out.read_text()
     assert "Frame Time: 0.03333330" in text
     assert "CHANNELS 6 Xposition Yposition Zposition" in text
@@ -318,7 +318,7 @@ def test_real_round_trip(shared_data: Path, tmp_path: Path):
             continue
         a = read_bvh(f)
         out = tmp_path / ("rt_" + f.name)
-        write_bvh(out, a)
+        write_bvh(out, a, **source_options(a))
         b = read_bvh(out)
         assert b.meta["unit"] == a.meta["unit"]
         _assert_same_motion(a, b, atol_pos=1e-6, atol_rot=1e-6)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import re
 from typing import Iterable
 
-# The 56-marker set of MoCap-Solver / OpenMoCap, in their (alphabetical) order (design.md section 5).
+# The 56-marker set of MoCap-Solver / OpenMoCap, in their (alphabetical) order (docs/markers.md).
 PRODUCTION56: tuple[str, ...] = (
     "ARIEL", "C7", "CLAV", "L4", "LANK", "LBHD", "LBSH", "LBWT", "LELB", "LFHD", "LFSH", "LFWT", "LHEL", "LHIP",
     "LIEL", "LIHAND", "LIWR", "LKNE", "LKNI", "LMT1", "LMT5", "LMWT", "LOHAND", "LOWR", "LSHN", "LTOE", "LTSH",
@@ -21,6 +21,10 @@ PRODUCTION56: tuple[str, ...] = (
 )
 # The Vicon production set of 53 (SFU database, squat.c3d) = production56 without L4, LTSH, RTSH.
 PRODUCTION53: tuple[str, ...] = tuple(n for n in PRODUCTION56 if n not in ("L4", "LTSH", "RTSH"))
+
+#: MoCap-Solver's waist reference markers (production56 names): kept uncorrupted by the random corruption, and the
+#: markers the solver aligns on (Procrustes onto their T-pose positions).
+REFERENCE_MARKERS: tuple[str, ...] = ("STRN", "L4", "RMWT", "LMWT", "RBWT", "RFWT", "LBWT", "LFWT")
 
 
 def _lr(*names: str) -> tuple[str, ...]:

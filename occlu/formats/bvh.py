@@ -29,6 +29,7 @@ import re
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -39,7 +40,7 @@ from occlu.core.units import Y_UP_TO_Z_UP
 from occlu.formats.text import file_stem, read_text
 from occlu.core.skeleton import Motion, Skeleton
 
-__all__ = ["read_bvh", "write_bvh", "guess_scale", "Y_UP_TO_Z_UP", "CMU_UNIT", "KNOWN_UNITS"]
+__all__ = ["read_bvh", "write_bvh", "source_options", "guess_scale", "Y_UP_TO_Z_UP", "CMU_UNIT", "KNOWN_UNITS"]
 
 #: +90 degrees about X: BVH/ASF Y-up vectors to our Z-up world, (x, y, z) -> (x, -z, y).
 #: metres per CMU ASF length unit (mocap.cs.cmu.edu FAQ: (1/0.45) * 2.54 / 100).
@@ -389,39 +390,48 @@ def read_bvh(path: str | os.PathLike, scale: float | None = None, up: str = "y")
 
 # ---------------------------------------------------------------------------------------------- writing
 
-def _position_joints(motion: Motion) -> list[int]:
-    """Non-root joints that get position channels: those that had them in the source file, or whose
-    local translation ever differs from the rest offset."""
+def _position_joints(motion: Motion, position_channels) -> list[int]:
+    """Non-root joints that get position channels: those named in ``position_channels``, and those whose local
+    translation ever differs from the rest offset."""
     sk = motion.skeleton
     if motion.local_translations is None:
         return []
-    listed = motion.meta.get("channels", {}) if isinstance(motion.meta, dict) else {}
+    named = set(position_channels or ())
     out = []
     for j in range(1, sk.num_joints):
-        had = any(c.lower() in _POS for c in listed.get(sk.names[j], []))
         moved = not np.allclose(motion.local_translations[:, j], sk.offsets[j], rtol=0.0, atol=1e-12)
-        if had or moved:
+        if sk.names[j] in named or moved:
             out.append(j)
     return out
 
 
+def source_options(motion: Motion) -> dict:
+    """Writer options that reproduce the BVH file ``motion`` was read from: its unit (``scale``) and the joints that
+    had position channels. ``write_bvh(path, m, **source_options(m))`` round-trips a file."""
+    meta = motion.meta if isinstance(motion.meta, dict) else {}
+    channels = meta.get("channels", {})
+    return {"scale": float(meta.get("scale", 1.0)),
+            "position_channels": [n for n, ch in channels.items() if any(c.lower() in _POS for c in ch)]}
+
+
 def write_bvh(path: str | os.PathLike, motion: Motion, channel_order: str = "ZXY", up: str = "y",
-              scale: float | None = None, decimals: int = 6) -> None:
+              scale: float = 1.0, decimals: int = 6, position_channels: Sequence[str] = ()) -> None:
     """Write ``motion`` as BVH: ROOT/JOINT/End Site, root ``Xposition Yposition Zposition`` + 3 rotations, other
     joints 3 rotations in ``channel_order`` (plus ``X/Y/Zposition`` where the motion has local translations),
     ``Frame Time`` with 8 decimals.
 
-    ``up="y"`` converts our Z-up back to BVH Y-up; ``scale`` is metres per written unit (default: the scale the
-    motion was read with, ``motion.meta["scale"]``, else 1 = metres). The file is written to a temporary name and
-    renamed when complete. Joint names must not contain whitespace or braces.
+    ``up="y"`` converts our Z-up back to BVH Y-up; ``scale`` is metres per written unit (1 = metres; a file's own
+    unit: :func:`source_options`); ``position_channels``: non-root joints that get position channels even where
+    they never move off their rest offset. The file is written to a temporary name and renamed when complete.
+    Joint names must not contain whitespace or braces.
     """
     order = channel_order.upper()
     if sorted(order) != ["X", "Y", "Z"]:
         raise ValueError(f"channel_order must be a permutation of XYZ, got {channel_order!r}")
     if up not in ("y", "z"):
         raise ValueError("up must be 'y' or 'z'")
-    if scale is None:
-        scale = float(motion.meta.get("scale", 1.0)) if isinstance(motion.meta, dict) else 1.0
+    if not (np.isfinite(scale) and scale > 0):
+        raise ValueError(f"scale must be positive, got {scale}")
     sk = motion.skeleton
     for n in sk.names:
         if not n or any(ch.isspace() or ch in "{}" for ch in n):
@@ -434,7 +444,7 @@ def write_bvh(path: str | os.PathLike, motion: Motion, channel_order: str = "ZXY
         rot = rest[None] @ rot  # BVH has no rest rotations: fold them into the channels
     rot_f = a @ rot @ a.T
     t, nj = rot.shape[:2]
-    pos_joints = _position_joints(motion)
+    pos_joints = _position_joints(motion, position_channels)
     rot_names = [f"{c}rotation" for c in order]
     cols: list[np.ndarray] = []
     offsets_f = sk.offsets @ a.T * inv
