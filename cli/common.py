@@ -72,3 +72,29 @@ class LazyGroup(click.Group):
                 and self.default_command in self.lazy_commands):
             args = [self.default_command, *args]
         return super().resolve_command(ctx, args)
+
+
+class ListOption(click.Option):
+    """A repeatable option that also takes every following word up to the next option, so a shell-expanded glob
+    works: ``--motions data/*.bvh`` is ``--motions data/a.bvh --motions data/b.bvh ...``."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs["multiple"] = True
+        super().__init__(*args, **kwargs)
+
+    def add_to_parser(self, parser, ctx):
+        super().add_to_parser(parser, ctx)
+        for name in self.opts:
+            table = parser._long_opt if name.startswith("--") else parser._short_opt
+            opt = table.get(name)
+            if opt is None or getattr(opt, "_takes_list", False):
+                continue
+            single = opt.process
+
+            def process(value, state, single=single):
+                single(value, state)
+                while state.rargs and not state.rargs[0].startswith("-"):
+                    single(state.rargs.pop(0), state)
+
+            opt.process = process
+            opt._takes_list = True

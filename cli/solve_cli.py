@@ -1,4 +1,4 @@
-"""`mocap-solve`: train, evaluate (and later run) the OpenMoCap solver. Thin front end over ``solver``.
+"""`mocap-solve`: train, evaluate and run the OpenMoCap solver. Thin front end over ``solver``.
 
 The group routes a first argument that is not a subcommand name to the default command ``solve`` once it is
 registered (``mocap-solve in.c3d out.bvh`` == ``mocap-solve solve in.c3d out.bvh``). Subcommands import torch
@@ -14,7 +14,7 @@ import click
 from cli.common import LazyGroup, force_option, quiet_option, refuse_overwrite, user_errors
 from occlu.core.atomic import write_json
 
-# subcommand name -> "module:attribute" of a click.Command; a later issue adds "solve"
+# subcommand name -> "module:attribute" of a click.Command
 COMMANDS = {
     "train": "cli.solve_cli:train_cmd",
     "eval": "cli.solve_cli:eval_cmd",
@@ -55,7 +55,7 @@ def main():
 @user_errors
 def train_cmd(data, out, val, val_fraction, epochs, batch_size, lr, weight_decay, seed, workers, device, resume,
               d_model, heads, pos_layers, rot_layers, no_chain, no_decouple, no_augment, max_steps, force, quiet):
-    """Train the solver on DATA (HDF5, design.md §8) and write a checkpoint."""
+    """Train the solver on DATA (an HDF5 dataset from `cmu-occlu generate`) and write a checkpoint."""
     from solver.model import SolverConfig
     from solver.train import TrainConfig, train
 
@@ -78,7 +78,8 @@ def train_cmd(data, out, val, val_fraction, epochs, batch_size, lr, weight_decay
 
 @click.command("eval")
 @click.argument("data", type=click.Path(dir_okay=False))
-@click.option("--model", "-m", "model_path", required=True, type=click.Path(dir_okay=False), help="Checkpoint (.pt).")
+@click.option("--model", "-m", "model_path", type=click.Path(dir_okay=False),
+              help="Checkpoint (.pt); default: the packaged model (solver/default_model.pt).")
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), help="Also write the metrics as JSON here.")
 @click.option("--batch-size", default=2048, show_default=True)
 @click.option("--device", default=None, help="cpu, cuda ... (default: CUDA when available).")
@@ -87,6 +88,7 @@ def train_cmd(data, out, val, val_fraction, epochs, batch_size, lr, weight_decay
 @user_errors
 def eval_cmd(data, model_path, json_path, batch_size, device, force, quiet):
     """Evaluate a checkpoint on DATA: JPE, JOE, occluded/shifted marker errors, by occlusion severity."""
+    from solver.capture.solve import default_model_path
     from solver.checkpoint import load_checkpoint
     from solver.evaluate import check_compatible, evaluate, format_table
     from solver.infer import pick_device
@@ -94,6 +96,7 @@ def eval_cmd(data, model_path, json_path, batch_size, device, force, quiet):
     _exists(data)
     refuse_overwrite(force, json_path, option="--json")
     dev = pick_device(device)
+    model_path = model_path or str(default_model_path())
     model, ck = load_checkpoint(model_path, dev)
     check_compatible(ck, data)
     result = evaluate(model, data, batch_size=batch_size, device=dev, progress=not quiet)

@@ -225,6 +225,17 @@ def test_corrupt_and_empty_c3d(tmp_path, model_path):
     _assert_clean_failure(r, out, "empty.c3d")
 
 
+def test_no_visible_marker_is_refused(tmp_path, model_path):
+    pts = _capture_points(t=8)
+    path = tmp_path / "blind.c3d"
+    write_test_c3d(path, list(PRODUCTION53), pts, np.ones((8, 53), bool), analog=False)
+    out = tmp_path / "out"
+    out.mkdir()
+    r = run([path, out / "o.bvh", "--model", model_path, "--npz", out / "o.npz", "-q"])
+    _assert_clean_failure(r, out, "blind.c3d", "no matched marker is visible")
+    assert list(out.iterdir()) == []
+
+
 def test_no_matching_labels(tmp_path, model_path):
     pts = _capture_points(t=5, m=12)
     path = tmp_path / "other.c3d"

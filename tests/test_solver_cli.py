@@ -45,6 +45,23 @@ def test_train_eval_resume_end_to_end(tmp_path):
     assert m["by_severity"]["over_5pct"]["sequences"] <= m["sequences"]
 
 
+def test_eval_without_model_uses_the_packaged_one(tmp_path, monkeypatch):
+    import solver.capture.solve as solve_module
+
+    data = tmp_path / "d.h5"
+    solver_synth.write_h5(data, n_seq=2, frames=10)
+    monkeypatch.setattr(solve_module, "DEFAULT_MODEL", tmp_path / "packaged.pt")
+    res = CliRunner().invoke(solve_cli.main, ["eval", str(data), "--quiet"])
+    assert res.exit_code == 2 and "packaged.pt" in res.output and "--model" in res.output, res.output
+    out = tmp_path / "m.pt"
+    r = CliRunner().invoke(solve_cli.main, ["train", str(data), "--out", str(out), "--epochs", "1", "--d-model", "16",
+                                           "--pos-layers", "1", "--rot-layers", "1", "--workers", "0", "--quiet"])
+    assert r.exit_code == 0, r.output
+    monkeypatch.setattr(solve_module, "DEFAULT_MODEL", out)
+    res = CliRunner().invoke(solve_cli.main, ["eval", str(data), "--quiet"])
+    assert res.exit_code == 0 and "JPE cm" in res.output, res.output
+
+
 def test_user_errors_exit_2(tmp_path):
     r = CliRunner()
     res = r.invoke(solve_cli.main, ["eval", str(tmp_path / "none.h5"), "--model", str(tmp_path / "m.pt")])

@@ -57,6 +57,8 @@ def solve_capture(model, checkpoint: dict, capture: Capture, match: MarkerMatch,
     from solver.infer import solve
 
     obs, vis = model_layout(capture, match)
+    if not vis.any():
+        raise InputError(capture.source, "markers", "no matched marker is visible in any frame: nothing to solve")
     t = len(obs)
     j = model.n_joints
     joints = np.empty((t, j, 3), np.float32)
