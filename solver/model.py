@@ -1,4 +1,4 @@
-"""The OpenMoCap solver, CPU-sized (design.md §9).
+"""The OpenMoCap solver, CPU-sized (docs/solver.md).
 
 Per frame, no temporal window:
 
