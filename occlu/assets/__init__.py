@@ -1,0 +1,1 @@
+"""Embedded data shipped with the package: the anny body bank (NOTICE), marker layouts, reference statistics."""
