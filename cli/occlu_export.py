@@ -25,7 +25,8 @@ def export(path, fmt, out_dir, sequences, which, force, quiet):
     """Export the sequences of an HDF5 dataset as OpenMoCap npz or C3D files."""
     from tqdm import tqdm
 
-    from occlu.formats.hdf5 import export_c3d, export_openmocap, open_dataset
+    from occlu.formats.hdf5 import open_dataset
+    from occlu.pipeline.export import export_c3d, export_openmocap
 
     refuse_nonempty_dir(force, out_dir)
     with open_dataset(path) as ds:

@@ -118,9 +118,6 @@ def info(path):
     ds = open_dataset(path)
     s = dataset_summary(path)
     click.echo(format_summary(path, s))
-    seqs = ds.file["sequences"]
     click.echo(f"\n{'sequence':<32} {'frames':>7} {'fps':>6}  layout    source")
-    for name, length, fps, layout, source in zip(seqs["name"][:], seqs["length"][:], seqs["fps"][:],
-                                                 seqs["layout"][:], seqs["source"][:]):
-        dec = lambda v: v.decode() if isinstance(v, bytes) else str(v)
-        click.echo(f"{dec(name):<32} {int(length):>7} {float(fps):>6.1f}  {dec(layout):<9} {dec(source)}")
+    for seq in ds:
+        click.echo(f"{seq.name:<32} {seq.length:>7} {seq.fps:>6.1f}  {seq.layout:<9} {seq.source}")

@@ -1,8 +1,11 @@
-"""Reading the generator's HDF5 schema (design.md §8) for training and evaluation.
+"""Training and evaluation data from the generator's HDF5 files (schema: docs/generate.md, "The HDF5 file").
 
-The solver knows the generator only through this schema: it never imports ``occlu``'s generation modules.
+The solver knows the generator only through that schema, which it reads with the helpers of
+:mod:`occlu.formats.hdf5` (the one module defining it); it never imports ``occlu``'s generation modules. What is
+solver-specific lives here:
 
-* :func:`read_info` opens a file once, checks the schema and returns names, parents and the sequence table.
+* :func:`read_info` opens a file once, checks what the solver needs (metres, Z-up, the per-frame fields it reads;
+  ``shifted`` and the sequences table are optional) and returns names, parents and the sequence table.
 * :func:`split_sequences` splits by *sequence group* (never by frame): sequences that share a ``source`` motion
   (the same take rendered with other bodies/rigs) always land on the same side.
 * :class:`FrameStream` is a torch ``IterableDataset`` that opens the file lazily inside each DataLoader worker
@@ -11,7 +14,6 @@ The solver knows the generator only through this schema: it never imports ``occl
 """
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
 
@@ -21,33 +23,15 @@ import torch
 from torch.utils.data import IterableDataset, get_worker_info
 
 from occlu.core.errors import InputError
+from occlu.formats import hdf5 as schema
 
 from .rotations import rotation_about_z
 
-FRAME_FIELDS = ("markers", "observed", "visible", "shifted", "joints", "joint_rotations")
-REQUIRED = ("markers", "observed", "visible", "joints", "joint_rotations")
-
-
-def _strings(value) -> list[str]:
-    """An attribute holding a list of names: an array of (byte) strings, or JSON/whitespace text."""
-    if isinstance(value, bytes):
-        value = value.decode("utf-8")
-    if isinstance(value, str):
-        text = value.strip()
-        if text.startswith("["):
-            return [str(v) for v in json.loads(text)]
-        return text.split()
-    return [v.decode("utf-8") if isinstance(v, bytes) else str(v) for v in np.asarray(value).ravel()]
-
-
-def _text(value, default: str = "") -> str:
-    if value is None:
-        return default
-    if isinstance(value, bytes):
-        return value.decode("utf-8")
-    if isinstance(value, np.ndarray):
-        return "\n".join(_strings(value))
-    return str(value)
+#: the per-frame fields the solver reads (``camera_count`` is the generator's own diagnostic)
+SOLVER_FIELDS = (schema.MARKERS, schema.OBSERVED, schema.VISIBLE, schema.SHIFTED, schema.JOINTS,
+                 schema.JOINT_ROTATIONS)
+#: the ones a file must have (``shifted`` is all False when absent)
+REQUIRED_FIELDS = tuple(k for k in SOLVER_FIELDS if k != schema.SHIFTED)
 
 
 @dataclass
@@ -72,80 +56,30 @@ class DatasetInfo:
         return [(int(st[i]), int(st[i] + ln[i])) for i in ids]
 
 
-def _read_sequences(f: h5py.File, path: str, n_frames: int) -> dict[str, np.ndarray]:
-    if "sequences" not in f:  # no table: the whole file is one sequence
-        return {"start": np.array([0]), "length": np.array([n_frames]), "name": np.array(["all"], dtype=object),
-                "source": np.array([""], dtype=object)}
-    node = f["sequences"]
-    cols: dict[str, np.ndarray] = {}
-    if isinstance(node, h5py.Group):
-        for key in node:
-            ds = node[key]
-            if ds.dtype.kind in "OSU":
-                cols[key] = np.array(ds.asstr()[()], dtype=object).reshape(-1)
-            else:
-                cols[key] = np.asarray(ds[()]).reshape(len(ds), *ds.shape[1:]) if ds.ndim else np.asarray([ds[()]])
-    else:  # compound dataset
-        table = node[()]
-        for key in table.dtype.names:
-            col = table[key]
-            if col.dtype.kind in "OS":
-                col = np.array([c.decode("utf-8") if isinstance(c, bytes) else str(c) for c in col], dtype=object)
-            cols[key] = col
-    for key in ("start", "length"):
-        if key not in cols:
-            raise InputError(path, f"sequences/{key}", "missing")
-        cols[key] = cols[key].astype(np.int64)
-    n = len(cols["start"])
-    for key in ("name", "source"):
-        if key not in cols:
-            cols[key] = np.array([f"seq{i}" if key == "name" else "" for i in range(n)], dtype=object)
-    if np.any(cols["length"] < 0) or np.any(cols["start"] < 0) or np.any(cols["start"] + cols["length"] > n_frames):
-        raise InputError(path, "sequences", f"start/length point outside the {n_frames} frames")
-    return cols
-
-
 def read_info(path) -> DatasetInfo:
     """Open ``path``, check the schema, return its :class:`DatasetInfo`. Raises InputError on a bad file."""
     path = str(path)
-    try:
-        f = h5py.File(path, "r")
-    except OSError as err:
-        if isinstance(err, FileNotFoundError):
-            raise
-        raise InputError(path, None, f"not an HDF5 file ({err})") from None
-    with f:
-        for key in REQUIRED:
-            if key not in f:
-                raise InputError(path, key, "dataset missing (see design.md §8)")
-        n, m = f["markers"].shape[:2]
-        j = f["joints"].shape[1]
-        shapes = {"markers": (n, m, 3), "observed": (n, m, 3), "visible": (n, m), "joints": (n, j, 3),
-                  "joint_rotations": (n, j, 3, 3)}
-        if "shifted" in f:
-            shapes["shifted"] = (n, m)
-        for key, shape in shapes.items():
-            if f[key].shape != shape:
-                raise InputError(path, key, f"shape {f[key].shape}, expected {shape}")
+    with schema.open_file(path) as f:
+        n, m, j = schema.check_frame_datasets(f, path, REQUIRED_FIELDS, optional=(schema.SHIFTED,))
         try:
-            marker_names = _strings(f.attrs["marker_names"])
-            joint_names = _strings(f.attrs["joint_names"])
-            parents = np.asarray(f.attrs["joint_parents"], dtype=np.int64).ravel()
+            marker_names = schema.as_names(f.attrs[schema.ATTR_MARKER_NAMES])
+            joint_names = schema.as_names(f.attrs[schema.ATTR_JOINT_NAMES])
+            parents = np.asarray(f.attrs[schema.ATTR_JOINT_PARENTS], dtype=np.int64).ravel()
         except KeyError as err:
             raise InputError(path, str(err.args[0]), "attribute missing") from None
         if len(marker_names) != m:
             raise InputError(path, "marker_names", f"{len(marker_names)} names for {m} markers")
         if len(joint_names) != j or len(parents) != j:
             raise InputError(path, "joint_names", f"{len(joint_names)} names / {len(parents)} parents for {j} joints")
-        units = _text(f.attrs.get("units"), "m")
+        units = schema.as_text(f.attrs.get(schema.ATTR_UNITS), "m")
         if units not in ("m", "metre", "meter", "metres", "meters"):
             raise InputError(path, "units", f"{units!r}: the solver reads metres")
-        up = _text(f.attrs.get("up_axis"), "Z").upper()
+        up = schema.as_text(f.attrs.get(schema.ATTR_UP_AXIS), "Z").upper()
         if up != "Z":
             raise InputError(path, "up_axis", f"{up!r}: the solver expects Z-up data")
-        seqs = _read_sequences(f, path, n)
+        seqs = schema.read_sequence_table(f, path, n)
         return DatasetInfo(path, n, marker_names, joint_names, parents, units, up,
-                           _text(f.attrs.get("generator_version")), seqs)
+                           schema.as_text(f.attrs.get(schema.ATTR_GENERATOR_VERSION)), seqs)
 
 
 def split_sequences(info: DatasetInfo, val_fraction: float = 0.1, seed: int = 0) -> tuple[list[int], list[int]]:
@@ -229,8 +163,9 @@ def _blocks(ranges: list[tuple[int, int]], block: int) -> list[tuple[int, int]]:
 
 
 def read_frames(f: h5py.File, a: int, b: int) -> dict[str, np.ndarray]:
-    """Frames [a, b) of every per-frame field the solver uses (``shifted`` all False when the file lacks it)."""
-    out = {k: f[k][a:b] for k in FRAME_FIELDS if k in f}
+    """Frames [a, b) of every per-frame field the solver uses (``shifted`` all False when the file lacks it), from
+    a handle of :func:`occlu.formats.hdf5.open_file`. ``visible`` is cleared where ``observed`` is not finite."""
+    out = schema.read_frame_range(f, a, b, SOLVER_FIELDS)
     if "shifted" not in out:
         out["shifted"] = np.zeros(out["visible"].shape, dtype=bool)
     out["visible"] = out["visible"].astype(bool) & np.isfinite(out["observed"]).all(-1)
@@ -283,7 +218,7 @@ class FrameStream(IterableDataset):
             blocks = [blocks[i] for i in order]
         blocks = blocks[wid::nw]
         bs = self.batch_size
-        with h5py.File(self.path, "r") as f:
+        with schema.open_file(self.path) as f:  # opened here, inside the worker
             pending: dict[str, np.ndarray] | None = None
             for i in range(0, len(blocks), self.buffer_blocks):
                 parts = [read_frames(f, a, b) for a, b in blocks[i:i + self.buffer_blocks]]
@@ -315,6 +250,6 @@ def sample_frames(path, ranges: list[tuple[int, int]], max_frames: int, rng: np.
         picked.append(blocks[i])
         total += blocks[i][1] - blocks[i][0]
     picked.sort()
-    with h5py.File(str(path), "r") as f:
+    with schema.open_file(str(path)) as f:
         parts = [read_frames(f, a, b) for a, b in picked]
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}

@@ -9,11 +9,11 @@ from __future__ import annotations
 
 import math
 
-import h5py
 import numpy as np
 from tqdm import tqdm
 
 from occlu.core.errors import InputError
+from occlu.formats.hdf5 import open_file
 
 from .data import read_frames, read_info
 from .infer import solve
@@ -60,7 +60,7 @@ def evaluate(model: OpenMoCapSolver, path, batch_size: int = 2048, device=None, 
     ids = list(range(info.n_sequences)) if sequences is None else list(sequences)
     per_seq: list[dict] = []
     frames_all: dict[str, list] = {}
-    with h5py.File(str(path), "r") as f:
+    with open_file(str(path)) as f:
         for i in tqdm(ids, disable=not progress, desc="eval", unit="seq"):
             a, b = info.ranges([i])[0]
             if b <= a:

@@ -1,5 +1,5 @@
-"""A tiny synthetic articulated chain with rigidly attached markers, written to the HDF5 schema of design.md §8
-with plain h5py (the solver tests must not depend on the generator)."""
+"""A tiny synthetic articulated chain with rigidly attached markers, written to the HDF5 schema (docs/generate.md,
+"The HDF5 file") with plain h5py (the solver tests must not depend on the generator)."""
 from __future__ import annotations
 
 import h5py

@@ -7,6 +7,8 @@ import pytest
 
 from occlu.core.errors import InputError
 from occlu.formats import hdf5 as H
+from occlu.pipeline import export as E
+from occlu.pipeline import parts as P
 
 
 M, J = 5, 4
@@ -53,15 +55,44 @@ def test_roundtrip_schema(tmp_path):
         np.testing.assert_array_equal(np.isnan(s.observed).any(-1), ~recs[1].visible)
         np.testing.assert_array_equal(ds[0].read_field("camera_count", slice(10, 20)), recs[0].camera_count[10:20])
         assert ds[-1].length == 0 and ds[-1].markers.shape == (0, M, 3)
-        f = ds.file
+        with pytest.raises(InputError):
+            ds["nope"]
+    with h5py.File(out, "r") as f:  # the on-disk layout itself
         assert f["markers"].dtype == np.float32 and f["camera_count"].dtype == np.uint8
         assert f["visible"].dtype == bool and f["joint_rotations"].shape == (1507, J, 3, 3)
         assert f["markers"].chunks == (1024, M, 3) and f["markers"].compression == "lzf"
         assert f["markers"].maxshape[0] is None and isinstance(f["sequences"], h5py.Group)
         assert f["sequences/start"].dtype == np.int64 and f["sequences/seed"].dtype == np.uint64
         assert json.loads(f["sequences/body"][0].decode()) == {"gender": 0.25, "height": 0.5}
-        with pytest.raises(InputError):
-            ds["nope"]
+        assert list(f["sequences"]) == list(H.SEQUENCE_FIELDS) and list(f)[:-1] == list(H.FRAME_FIELDS)
+        assert all(f[k].dtype == np.dtype(dt) for k, (dt, _) in H.FRAME_FIELDS.items())
+        assert set(H.REQUIRED_ATTRS) | {H.ATTR_SCHEMA_VERSION} <= set(f.attrs)
+
+
+def test_reader_frames_and_table(tmp_path):
+    recs = [_record("walk", 30, 1), _record("run", 12, 2)]
+    out = H.write_dataset(tmp_path / "d.h5", _header(), recs)
+    with H.open_dataset(out) as ds:
+        np.testing.assert_array_equal(ds.read_field("visible"), np.concatenate([r.visible for r in recs]))
+        np.testing.assert_array_equal(ds.read_field("markers", slice(28, 33)),
+                                      np.concatenate([r.markers for r in recs])[28:33].astype(np.float32))
+        with pytest.raises(KeyError):
+            ds.read_field("sequences")
+        t = ds.sequence_table()
+        assert list(t["start"]) == [0, 30] and list(t["length"]) == [30, 12] and t["start"].dtype == np.int64
+        assert list(t["name"]) == ["walk", "run"] and list(t["layout"]) == ["rig8", "rig8"]
+        assert list(t["fps"]) == [120.0, 120.0] and list(t["seed"]) == [1, 2]
+        t["start"][0] = 99  # a copy: the dataset is unchanged
+        assert ds[0].start == 0
+    with H.open_file(out) as f:  # the lenient low-level helpers read the same table and frames
+        cols = H.read_sequence_table(f, out, 42)
+        assert list(cols["start"]) == [0, 30] and list(cols["source"]) == ["/data/walk.bvh", "/data/run.bvh"]
+        assert H.check_frame_datasets(f, out, H.FRAME_FIELDS) == (42, M, J)
+        got = H.read_frame_range(f, 30, 42, ("joints", "no_such_field"))
+        assert list(got) == ["joints"]
+        np.testing.assert_array_equal(got["joints"], recs[1].joints.astype(np.float32))
+    assert H.as_names(np.array([b"a", b"b"])) == ["a", "b"] and H.as_names('["x", "y"]') == ["x", "y"]
+    assert H.as_names("p q") == ["p", "q"] and H.as_text(None, "m") == "m" and H.as_text(b"Z") == "Z"
 
 
 def test_same_inputs_bit_identical(tmp_path):
@@ -88,28 +119,28 @@ def test_exception_leaves_nothing(tmp_path):
 
 def test_parts_resume_and_merge(tmp_path):
     out = tmp_path / "data.h5"
-    parts = H.parts_dir_for(out)
+    parts = tmp_path / "data.h5.parts"
     ids = ["cmu/01_01", "cmu/02_01", "builtin/walk"]
     recs = {i: _record(i.replace("/", "_"), 50 + k, k) for k, i in enumerate(ids)}
     # first run "interrupted" after two sequences
     for i in ids[:2]:
-        H.write_part(parts, i, recs[i])
-    assert [H.part_exists(parts, i) for i in ids] == [True, True, False]
+        P.write_part(parts, i, recs[i])
+    assert [P.part_exists(parts, i) for i in ids] == [True, True, False]
     with pytest.raises(InputError):
-        H.merge_parts(parts, out, _header(), ids)
+        P.merge_parts(parts, out, _header(), ids)
     assert not out.exists()
     # rerun: skip finished ones
-    done = [i for i in ids if not H.part_exists(parts, i)]
+    done = [i for i in ids if not P.part_exists(parts, i)]
     assert done == ["builtin/walk"]
     for i in done:
-        H.write_part(parts, i, recs[i])
+        P.write_part(parts, i, recs[i])
     assert not list(parts.glob("*.tmp"))
-    H.merge_parts(parts, out, _header(), ids)
+    P.merge_parts(parts, out, _header(), ids)
     direct = H.write_dataset(tmp_path / "direct.h5", _header(), [recs[i] for i in ids])
     assert _sha(out) == _sha(direct)
     with H.open_dataset(out) as ds:
         assert ds.sequence_names == [recs[i].name for i in ids]
-    H.merge_parts(parts, tmp_path / "again.h5", _header(), ids, remove_parts=True)
+    P.merge_parts(parts, tmp_path / "again.h5", _header(), ids, remove_parts=True)
     assert not parts.exists()
 
 
@@ -141,7 +172,7 @@ def test_openmocap_export(tmp_path):
     rec = _record("walk", 30, 4)
     p = H.write_dataset(tmp_path / "d.h5", _header(), [rec])
     with H.open_dataset(p) as ds:
-        (f,) = H.export_openmocap(ds, tmp_path / "npz")
+        (f,) = E.export_openmocap(ds, tmp_path / "npz")
     z = np.load(f)
     assert sorted(z.files) == ["J_R", "J_t", "M", "M1"]
     assert z["M"].shape == (30, M, 3) and z["J_R"].shape == (30, J, 3, 3)
@@ -155,7 +186,7 @@ def test_c3d_export(tmp_path):
     rec = _record("walk", 40, 5)
     p = H.write_dataset(tmp_path / "d.h5", _header(), [rec])
     with H.open_dataset(p) as ds:
-        (f,) = H.export_c3d(ds, tmp_path / "c3d")
+        (f,) = E.export_c3d(ds, tmp_path / "c3d")
     assert sorted(x.name for x in (tmp_path / "c3d").iterdir()) == ["walk.c3d"]  # no temp file left
     c = ezc3d.c3d(str(f))
     pt = c["parameters"]["POINT"]
@@ -171,7 +202,7 @@ def test_c3d_export(tmp_path):
 
 def test_c3d_write_rejects_bad_input(tmp_path):
     pytest.importorskip("ezc3d")
-    from occlu.formats.c3d_write import write_c3d
+    from occlu.formats.c3d import write_c3d
     with pytest.raises(InputError, match="POINT:LABELS"):
         write_c3d(tmp_path / "a.c3d", np.zeros((3, 2, 3)), ["A", "A"], 100.0)
     with pytest.raises(InputError, match="POINT:RATE"):

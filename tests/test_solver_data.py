@@ -41,7 +41,7 @@ def test_read_info_compound_sequences_and_errors(h5, tmp_path):
     bad = tmp_path / "bad.h5"
     with h5py.File(bad, "w") as f:
         f["markers"] = np.zeros((3, 2, 3), np.float32)
-    with pytest.raises(InputError, match="observed"):
+    with pytest.raises(InputError, match=r"observed: dataset missing \(see docs/generate.md"):
         read_info(bad)
 
 

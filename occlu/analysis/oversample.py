@@ -138,9 +138,9 @@ def _read(path: Path):
 
     ds = open_dataset(path)
     try:
-        vis = ds.file["visible"][()]
-        starts = ds._rows["start"]
-        lengths = ds._rows["length"]
+        vis = ds.read_field("visible")
+        table = ds.sequence_table()
+        starts, lengths = table["start"], table["length"]
     except BaseException:
         ds.close()
         raise
@@ -231,18 +231,20 @@ def _tmp_name(out: Path) -> Path:
 def _write_weights(src: Path, out: Path, weights: np.ndarray, index: np.ndarray, report: dict) -> None:
     import h5py
 
+    from occlu.formats.hdf5 import ATTR_OVERSAMPLE, FRAME_INDEX, SAMPLE_WEIGHTS
+
     tmp = _tmp_name(out)
     try:
         shutil.copyfile(src, tmp)
         with h5py.File(tmp, "r+") as f:
-            for name in ("sample_weights", "frame_index"):
+            for name in (SAMPLE_WEIGHTS, FRAME_INDEX):
                 if name in f:
                     del f[name]
-            f.create_dataset("sample_weights", data=weights, chunks=(min(len(weights), 65536) or 1,),
+            f.create_dataset(SAMPLE_WEIGHTS, data=weights, chunks=(min(len(weights), 65536) or 1,),
                              compression="lzf", track_times=False)
-            f.create_dataset("frame_index", data=index, chunks=(min(len(index), 65536) or 1,),
+            f.create_dataset(FRAME_INDEX, data=index, chunks=(min(len(index), 65536) or 1,),
                              compression="lzf", track_times=False)
-            f.attrs["oversample"] = json.dumps(report, sort_keys=True)
+            f.attrs[ATTR_OVERSAMPLE] = json.dumps(report, sort_keys=True)
         os.replace(tmp, out)
     finally:
         if tmp.exists():
@@ -253,8 +255,10 @@ def _set_report(out: Path, report: dict) -> None:
     """Store the final report (with the flatness figures) in the output's ``oversample`` attribute."""
     import h5py
 
+    from occlu.formats.hdf5 import ATTR_OVERSAMPLE
+
     with h5py.File(out, "r+") as f:
-        f.attrs["oversample"] = json.dumps(report, sort_keys=True)
+        f.attrs[ATTR_OVERSAMPLE] = json.dumps(report, sort_keys=True)
 
 
 def _recorrupt(rec, rng: np.random.Generator, gen_config: dict, min_cameras: int):
@@ -274,7 +278,7 @@ def _write_copies(ds, out: Path, w_elem, elem_of_frame, config, ratio, edges, pr
     from tqdm import tqdm
 
     from occlu.cameras.rig import rig_from_dict
-    from occlu.formats.hdf5 import DatasetWriter
+    from occlu.formats.hdf5 import ATTR_OVERSAMPLE, DatasetWriter
     from occlu.pipeline.generate import sequence_seed
 
     import yaml
@@ -283,7 +287,8 @@ def _write_copies(ds, out: Path, w_elem, elem_of_frame, config, ratio, edges, pr
         gen_config = json.loads(ds.config) if ds.config else {}
     except json.JSONDecodeError:
         gen_config = {}
-    starts, lengths = ds._rows["start"], ds._rows["length"]
+    table = ds.sequence_table()
+    starts, lengths = table["start"], table["length"]
     seq_w = np.array([w_elem[elem_of_frame[s:s + n]].mean() if n else 0.0 for s, n in zip(starts, lengths)])
     positive = seq_w[seq_w > 0]
     factor = np.minimum(seq_w / positive.min(), config.max_weight) if len(positive) else np.ones(len(seq_w))
@@ -298,7 +303,7 @@ def _write_copies(ds, out: Path, w_elem, elem_of_frame, config, ratio, edges, pr
     after = np.zeros(len(edges) - 1)
     frames = 0
     header = ds.header()
-    header.extra_attrs.pop("oversample", None)
+    header.extra_attrs.pop(ATTR_OVERSAMPLE, None)
     with DatasetWriter(out, header) as w:
         for i, seq in enumerate(tqdm(list(ds), desc="oversample", unit="seq", disable=not progress,
                                      file=sys.stderr)):

@@ -1,6 +1,11 @@
-"""The HDF5 dataset: many sequences concatenated along frames (design.md section 8, the contract with the solver).
+"""The HDF5 dataset schema: the one contract between the generator (which writes it) and every reader, the
+solver included. Names, dtypes and shapes are defined once here, as the constants below; the writer
+(:class:`DatasetWriter`, :func:`write_dataset`), the validating reader (:func:`open_dataset`, :class:`Dataset`,
+:class:`SequenceView`) and the lenient low-level helpers the solver reads with (:func:`open_file`,
+:func:`check_frame_datasets`, :func:`read_sequence_table`, :func:`read_frame_range`, :func:`as_names`,
+:func:`as_text`) all use them. User documentation: docs/generate.md, "The HDF5 file".
 
-Layout of a file::
+A file holds many sequences concatenated along frames (F frames in all, M markers, J joints)::
 
     /markers          (F, M, 3)    f4   clean marker positions, metres, Z-up
     /observed         (F, M, 3)    f4   NaN where not reconstructable / randomly occluded; shifted markers displaced
@@ -8,59 +13,100 @@ Layout of a file::
     /camera_count     (F, M)       u1   cameras that see each marker (0 for purely random corruption)
     /shifted          (F, M)       bool
     /joints           (F, J, 3)    f4   global joint positions
-    /joint_rotations  (F, J, 3, 3) f4   global joint rotations
+    /joint_rotations  (F, J, 3, 3) f4   global joint rotations (relative to the body's rest pose)
     /sequences/       group of parallel datasets, one row per sequence:
         start, length (i8), name, source, layout, body (UTF-8 text; body = JSON of the shape parameters),
         fps (f8), seed (u8)
     attributes: marker_names, joint_names, joint_parents, units ("m"), up_axis ("Z"),
-        rig_yaml (JSON object: layout name -> YAML text), generator_version, config (text), schema_version
+        rig_yaml (JSON object: layout name -> YAML text), generator_version, config (text), schema_version;
+        extensions written by the generator: seed (global seed), marker_layout
+
+Additive extension written by ``cmu-occlu oversample --mode weights`` (docs/kl_select.md; readers that ignore it
+see the same file): datasets ``sample_weights`` (F,) f4 and ``frame_index`` (N,) i8, attribute ``oversample``
+(JSON report).
 
 Per-frame datasets are resizable along frames, chunked (1024, ...), lzf-compressed; no timestamps are stored and
 creation order is tracked, so the same inputs give a byte-identical file.
 
 Writing: :class:`DatasetWriter` writes ``<out>.tmp`` beside the target and renames it on a clean close; on an
-exception the temporary file is removed. For resumable generation each finished sequence is first saved as a
-*part* (``<out>.parts/<sequence-id>.npz``, written atomically, see :func:`write_part`), and :func:`merge_parts`
-builds the final file from the parts in a deterministic order. Reading: :func:`open_dataset`.
+exception the temporary file is removed (resumable generation writes per-sequence parts first:
+:mod:`occlu.pipeline.parts`). Reading: :func:`open_dataset` validates strictly; open it inside each DataLoader
+worker, h5py handles cannot be pickled.
 """
 from __future__ import annotations
 
-import hashlib
 import json
 import os
-import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Iterator, Sequence
+from typing import Any, Iterable, Iterator
 
 import h5py
 import numpy as np
 
 from occlu.core.errors import InputError
-from occlu.formats.text import atomic_path
 
 SCHEMA_VERSION = 1
 CHUNK_FRAMES = 1024
 
-#: per-frame datasets: name -> (dtype, trailing shape given M markers and J joints)
+# ---------------------------------------------------------------------------------------------- the schema
+# per-frame datasets
+MARKERS = "markers"
+OBSERVED = "observed"
+VISIBLE = "visible"
+CAMERA_COUNT = "camera_count"
+SHIFTED = "shifted"
+JOINTS = "joints"
+JOINT_ROTATIONS = "joint_rotations"
+
+#: per-frame datasets: name -> (dtype, trailing shape given M markers and J joints: see :func:`trailing_shape`)
 FRAME_FIELDS: dict[str, tuple[str, str]] = {
-    "markers": ("f4", "M3"),
-    "observed": ("f4", "M3"),
-    "visible": ("bool", "M"),
-    "camera_count": ("u1", "M"),
-    "shifted": ("bool", "M"),
-    "joints": ("f4", "J3"),
-    "joint_rotations": ("f4", "J33"),
+    MARKERS: ("f4", "M3"),
+    OBSERVED: ("f4", "M3"),
+    VISIBLE: ("bool", "M"),
+    CAMERA_COUNT: ("u1", "M"),
+    SHIFTED: ("bool", "M"),
+    JOINTS: ("f4", "J3"),
+    JOINT_ROTATIONS: ("f4", "J33"),
 }
-SEQUENCE_TEXT_FIELDS = ("name", "source", "layout", "body")
-SEQUENCE_FIELDS = {"start": "i8", "length": "i8", "name": "str", "source": "str", "layout": "str", "body": "str",
-                   "fps": "f8", "seed": "u8"}
-REQUIRED_ATTRS = ("marker_names", "joint_names", "joint_parents", "units", "up_axis", "rig_yaml",
-                  "generator_version", "config")
+
+#: the group holding the sequences table
+SEQUENCES = "sequences"
+#: sequences table: column -> dtype ("str" = UTF-8 text); ``body`` holds JSON
+SEQUENCE_FIELDS: dict[str, str] = {"start": "i8", "length": "i8", "name": "str", "source": "str", "layout": "str",
+                                   "body": "str", "fps": "f8", "seed": "u8"}
+SEQUENCE_TEXT_FIELDS = tuple(k for k, v in SEQUENCE_FIELDS.items() if v == "str")
+
+# file attributes
+ATTR_SCHEMA_VERSION = "schema_version"
+ATTR_MARKER_NAMES = "marker_names"
+ATTR_JOINT_NAMES = "joint_names"
+ATTR_JOINT_PARENTS = "joint_parents"
+ATTR_UNITS = "units"
+ATTR_UP_AXIS = "up_axis"
+ATTR_RIG_YAML = "rig_yaml"
+ATTR_GENERATOR_VERSION = "generator_version"
+ATTR_CONFIG = "config"
+REQUIRED_ATTRS = (ATTR_MARKER_NAMES, ATTR_JOINT_NAMES, ATTR_JOINT_PARENTS, ATTR_UNITS, ATTR_UP_AXIS, ATTR_RIG_YAML,
+                  ATTR_GENERATOR_VERSION, ATTR_CONFIG)
+# extension attributes (written through DatasetHeader.extra_attrs)
+ATTR_SEED = "seed"
+ATTR_MARKER_LAYOUT = "marker_layout"
+ATTR_OVERSAMPLE = "oversample"
+
+# oversampling extension datasets
+SAMPLE_WEIGHTS = "sample_weights"
+FRAME_INDEX = "frame_index"
+
+#: where a missing piece of the schema is explained, for error messages
+SCHEMA_DOC = "docs/generate.md, 'The HDF5 file'"
 
 
-def _trailing(kind: str, m: int, j: int) -> tuple[int, ...]:
-    return {"M3": (m, 3), "M": (m,), "J3": (j, 3), "J33": (j, 3, 3)}[kind]
+def trailing_shape(name: str, num_markers: int, num_joints: int) -> tuple[int, ...]:
+    """Shape of one frame of the per-frame dataset ``name`` (everything after the frame axis)."""
+    kind = FRAME_FIELDS[name][1]
+    return {"M3": (num_markers, 3), "M": (num_markers,), "J3": (num_joints, 3),
+            "J33": (num_joints, 3, 3)}[kind]
 
 
 @dataclass
@@ -114,9 +160,9 @@ class SequenceRecord:
 
     def check(self, num_markers: int, num_joints: int) -> None:
         t = self.num_frames
-        for name, (dtype, kind) in FRAME_FIELDS.items():
+        for name in FRAME_FIELDS:
             shape = np.shape(getattr(self, name))
-            want = (t,) + _trailing(kind, num_markers, num_joints)
+            want = (t,) + trailing_shape(name, num_markers, num_joints)
             if shape != want:
                 raise ValueError(f"sequence {self.name!r}: {name} has shape {shape}, expected {want}")
         if not self.fps > 0:
@@ -158,25 +204,25 @@ class DatasetWriter:
 
     def _create(self, chunk_frames: int) -> None:
         f, h = self._f, self.header
-        for name, (dtype, kind) in FRAME_FIELDS.items():
-            tail = _trailing(kind, self._m, self._j)
+        for name, (dtype, _kind) in FRAME_FIELDS.items():
+            tail = trailing_shape(name, self._m, self._j)
             f.create_dataset(name, shape=(0,) + tail, maxshape=(None,) + tail, dtype=dtype,
                              chunks=(chunk_frames,) + tail, compression="lzf", shuffle=False,
                              fillvalue=np.nan if dtype == "f4" else None, track_times=False)
-        g = f.create_group("sequences", track_order=True)
+        g = f.create_group(SEQUENCES, track_order=True)
         for name, dtype in SEQUENCE_FIELDS.items():
             dt = h5py.string_dtype("utf-8") if dtype == "str" else dtype
             g.create_dataset(name, shape=(0,), maxshape=(None,), dtype=dt, chunks=(256,), track_times=False)
         a = f.attrs
-        a["schema_version"] = np.int64(SCHEMA_VERSION)
-        a["marker_names"] = np.array(h.marker_names, dtype=h5py.string_dtype("utf-8"))
-        a["joint_names"] = np.array(h.joint_names, dtype=h5py.string_dtype("utf-8"))
-        a["joint_parents"] = h.joint_parents.astype(np.int64)
-        a["units"] = h.units
-        a["up_axis"] = h.up_axis
-        a["rig_yaml"] = json.dumps(dict(h.rig_yaml), sort_keys=True)
-        a["generator_version"] = h.generator_version
-        a["config"] = h.config
+        a[ATTR_SCHEMA_VERSION] = np.int64(SCHEMA_VERSION)
+        a[ATTR_MARKER_NAMES] = np.array(h.marker_names, dtype=h5py.string_dtype("utf-8"))
+        a[ATTR_JOINT_NAMES] = np.array(h.joint_names, dtype=h5py.string_dtype("utf-8"))
+        a[ATTR_JOINT_PARENTS] = h.joint_parents.astype(np.int64)
+        a[ATTR_UNITS] = h.units
+        a[ATTR_UP_AXIS] = h.up_axis
+        a[ATTR_RIG_YAML] = json.dumps(dict(h.rig_yaml), sort_keys=True)
+        a[ATTR_GENERATOR_VERSION] = h.generator_version
+        a[ATTR_CONFIG] = h.config
         for k, v in sorted(h.extra_attrs.items()):
             if k in a:
                 raise ValueError(f"extra attribute {k!r} clashes with a schema attribute")
@@ -201,7 +247,7 @@ class DatasetWriter:
                 ds[start:start + t] = np.asarray(getattr(rec, name)).astype(dtype, copy=False)
         row = {"start": start, "length": t, "name": rec.name, "source": rec.source, "layout": rec.layout,
                "body": rec.body_json(), "fps": float(rec.fps), "seed": int(rec.seed)}
-        g = f["sequences"]
+        g = f[SEQUENCES]
         n = g["start"].shape[0]
         for name, value in row.items():
             ds = g[name]
@@ -246,87 +292,103 @@ def write_dataset(path: str | os.PathLike, header: DatasetHeader, records: Itera
     return Path(path)
 
 
-# ----------------------------------------------------------------------------------------- parts (resume)
-_SAFE_ID = re.compile(r"[^A-Za-z0-9._-]+")
-
-
-def parts_dir_for(out_path: str | os.PathLike) -> Path:
-    """The work directory of a run writing ``out_path``: ``<out>.parts``."""
-    p = Path(out_path)
-    return p.with_name(p.name + ".parts")
-
-
-def part_path(parts_dir: str | os.PathLike, sequence_id: str) -> Path:
-    """File of one finished sequence: a filesystem-safe form of ``sequence_id`` plus a short hash of the exact id,
-    so that ids differing only in unsafe characters (``a/b`` vs ``a_b``) never share a file."""
-    safe = _SAFE_ID.sub("_", sequence_id).strip("._")[:80] or "_"
-    digest = hashlib.sha1(sequence_id.encode("utf-8")).hexdigest()[:8]
-    return Path(parts_dir) / f"{safe}-{digest}.npz"
-
-
-def part_exists(parts_dir: str | os.PathLike, sequence_id: str) -> bool:
-    return part_path(parts_dir, sequence_id).is_file()
-
-
-def write_part(parts_dir: str | os.PathLike, sequence_id: str, rec: SequenceRecord) -> Path:
-    """Save one finished sequence atomically (temp file + rename): a part is either complete or absent."""
-    target = part_path(parts_dir, sequence_id)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    arrays = {name: np.asarray(getattr(rec, name)).astype(dtype if dtype != "bool" else bool, copy=False)
-              for name, (dtype, _k) in FRAME_FIELDS.items()}
-    meta = {"name": rec.name, "source": rec.source, "layout": rec.layout, "body": rec.body_json(),
-            "fps": float(rec.fps), "seed": int(rec.seed), "sequence_id": sequence_id}
-    with atomic_path(target, ".tmp") as tmp, open(tmp, "wb") as fh:
-        np.savez(fh, meta=np.array(json.dumps(meta, sort_keys=True)), **arrays)
-        fh.flush()
-        os.fsync(fh.fileno())
-    return target
-
-
-def read_part(path: str | os.PathLike) -> SequenceRecord:
-    path = Path(path)
+# ------------------------------------------------------------------------------ reading: low-level helpers
+def open_file(path: str | os.PathLike) -> h5py.File:
+    """The raw read-only h5py handle of a dataset file, unvalidated (open one per process / DataLoader worker:
+    h5py handles do not pickle). A missing file raises FileNotFoundError, anything else h5py cannot open
+    :class:`InputError`."""
     try:
-        with np.load(path, allow_pickle=False) as z:
-            meta = json.loads(str(z["meta"]))
-            arrays = {name: z[name] for name in FRAME_FIELDS}
-    except (OSError, ValueError, KeyError) as err:
-        raise InputError(path, None, f"unreadable sequence part ({err})") from None
-    return SequenceRecord(name=meta["name"], source=meta["source"], layout=meta["layout"], body=meta["body"],
-                          fps=meta["fps"], seed=meta["seed"], **arrays)
+        return h5py.File(path, "r")
+    except FileNotFoundError:
+        raise
+    except OSError as err:
+        raise InputError(path, None, f"not an HDF5 file ({err})") from None
 
 
-def merge_parts(parts_dir: str | os.PathLike, out_path: str | os.PathLike, header: DatasetHeader,
-                sequence_ids: Sequence[str] | None = None, *, remove_parts: bool = False,
-                progress: bool = False) -> Path:
-    """Merge the parts into the final dataset, in the order of ``sequence_ids`` (default: sorted part names).
-
-    A missing part is an error (the run is not finished). With ``remove_parts`` the work directory is deleted
-    after the final file is in place.
-    """
-    parts_dir = Path(parts_dir)
-    if sequence_ids is None:
-        paths = sorted(parts_dir.glob("*.npz"))
-    else:
-        paths = [part_path(parts_dir, s) for s in sequence_ids]
-        missing = [s for s, p in zip(sequence_ids, paths) if not p.is_file()]
-        if missing:
-            raise InputError(parts_dir, None, f"{len(missing)} sequence part(s) missing, e.g. {missing[0]!r}")
-    iterator: Iterable[Path] = paths
-    if progress:
-        from tqdm import tqdm
-        iterator = tqdm(paths, desc="merge", unit="seq")
-    out = write_dataset(out_path, header, (read_part(p) for p in iterator))
-    if remove_parts:
-        for p in paths:
-            p.unlink(missing_ok=True)
-        try:
-            parts_dir.rmdir()
-        except OSError:
-            pass
-    return out
+def as_names(value: Any) -> list[str]:
+    """An attribute holding a list of names: an array of (byte) strings, or JSON/whitespace text."""
+    if isinstance(value, bytes):
+        value = value.decode("utf-8")
+    if isinstance(value, str):
+        text = value.strip()
+        if text.startswith("["):
+            return [str(v) for v in json.loads(text)]
+        return text.split()
+    return [v.decode("utf-8") if isinstance(v, bytes) else str(v) for v in np.asarray(value).ravel()]
 
 
-# --------------------------------------------------------------------------------------------------- reading
+def as_text(value: Any, default: str = "") -> str:
+    """An attribute or table cell as text (``default`` for None; an array of strings joined by newlines)."""
+    if value is None:
+        return default
+    if isinstance(value, bytes):
+        return value.decode("utf-8")
+    if isinstance(value, np.ndarray):
+        return "\n".join(as_names(value))
+    return str(value)
+
+
+def check_frame_datasets(f: h5py.File, path: str | os.PathLike, required: Iterable[str],
+                         optional: Iterable[str] = ()) -> tuple[int, int, int]:
+    """Check that the ``required`` per-frame datasets (which must include markers and joints) exist and that they
+    and the ``optional`` ones present have the schema's shapes; returns (frames, markers, joints)."""
+    required = tuple(required)
+    for key in required:
+        if key not in f:
+            raise InputError(path, key, f"dataset missing (see {SCHEMA_DOC})")
+    n, m = f[MARKERS].shape[:2]
+    j = f[JOINTS].shape[1]
+    for key in required + tuple(k for k in optional if k in f):
+        shape = (n,) + trailing_shape(key, m, j)
+        if f[key].shape != shape:
+            raise InputError(path, key, f"shape {f[key].shape}, expected {shape}")
+    return int(n), int(m), int(j)
+
+
+def read_sequence_table(f: h5py.File, path: str | os.PathLike, n_frames: int) -> dict[str, np.ndarray]:
+    """The sequences table as parallel columns (text as object arrays), read leniently: the schema's group of
+    datasets, a compound dataset, or no table at all (the whole file is one sequence ``all``). ``start`` and
+    ``length`` are required in a table and become i8; missing ``name`` / ``source`` are filled in. Raises
+    :class:`InputError` when a range falls outside the ``n_frames`` frames."""
+    if SEQUENCES not in f:  # no table: the whole file is one sequence
+        return {"start": np.array([0]), "length": np.array([n_frames]), "name": np.array(["all"], dtype=object),
+                "source": np.array([""], dtype=object)}
+    node = f[SEQUENCES]
+    cols: dict[str, np.ndarray] = {}
+    if isinstance(node, h5py.Group):
+        for key in node:
+            ds = node[key]
+            if ds.dtype.kind in "OSU":
+                cols[key] = np.array(ds.asstr()[()], dtype=object).reshape(-1)
+            else:
+                cols[key] = np.asarray(ds[()]).reshape(len(ds), *ds.shape[1:]) if ds.ndim else np.asarray([ds[()]])
+    else:  # compound dataset
+        table = node[()]
+        for key in table.dtype.names:
+            col = table[key]
+            if col.dtype.kind in "OS":
+                col = np.array([c.decode("utf-8") if isinstance(c, bytes) else str(c) for c in col], dtype=object)
+            cols[key] = col
+    for key in ("start", "length"):
+        if key not in cols:
+            raise InputError(path, f"{SEQUENCES}/{key}", "missing")
+        cols[key] = cols[key].astype(np.int64)
+    n = len(cols["start"])
+    for key in ("name", "source"):
+        if key not in cols:
+            cols[key] = np.array([f"seq{i}" if key == "name" else "" for i in range(n)], dtype=object)
+    if np.any(cols["length"] < 0) or np.any(cols["start"] < 0) or np.any(cols["start"] + cols["length"] > n_frames):
+        raise InputError(path, SEQUENCES, f"start/length point outside the {n_frames} frames")
+    return cols
+
+
+def read_frame_range(f: h5py.File, start: int, stop: int, names: Iterable[str] = tuple(FRAME_FIELDS)
+                     ) -> dict[str, np.ndarray]:
+    """Frames [start, stop) of each per-frame dataset in ``names`` that the file has (absent ones are left out)."""
+    return {k: f[k][start:stop] for k in names if k in f}
+
+
+# --------------------------------------------------------------------------------- reading: the validated view
 @dataclass
 class SequenceView:
     """Lazy view of one sequence: metadata now, arrays read on access."""
@@ -351,6 +413,7 @@ class SequenceView:
         return self.start + self.length
 
     def read_field(self, name: str, frames: slice | None = None) -> np.ndarray:
+        """Per-frame dataset ``name`` over this sequence, or over ``frames`` (a slice relative to its start)."""
         if name not in FRAME_FIELDS:
             raise KeyError(name)
         s = slice(self.start, self.stop) if frames is None else _sub(frames, self.start, self.length)
@@ -372,16 +435,20 @@ def _sub(frames: slice, start: int, length: int) -> slice:
 
 
 class Dataset:
-    """An open dataset file (read-only). Open one per process / DataLoader worker: h5py handles do not pickle."""
+    """An open dataset file (read-only), validated against the schema. Open one per process / DataLoader worker:
+    h5py handles do not pickle.
+
+    Metadata: ``marker_names``, ``joint_names``, ``joint_parents``, ``num_frames``, ``units``, ``up_axis``,
+    ``rig_yaml``, ``generator_version``, ``config``, :attr:`attrs`, :meth:`header`. Sequences: ``len(ds)``,
+    :attr:`sequence_names`, ``ds[i]`` / ``ds["name"]`` / iteration (:class:`SequenceView`), :meth:`sequence_table`
+    (all rows as columns). Frames of the whole file: :meth:`read_field`.
+    """
 
     def __init__(self, path: str | os.PathLike):
         self.path = Path(path)
         if not self.path.is_file():
             raise InputError(self.path, None, "no such dataset file")
-        try:
-            self._f = h5py.File(self.path, "r")
-        except OSError as err:
-            raise InputError(self.path, None, f"not an HDF5 file ({err})") from None
+        self._f = open_file(self.path)
         try:
             self._validate()
         except BaseException:
@@ -396,18 +463,19 @@ class Dataset:
         for a in REQUIRED_ATTRS:
             if a not in f.attrs:
                 self._fail(a, "missing attribute")
-        self.marker_names = [_text(s) for s in f.attrs["marker_names"]]
-        self.joint_names = [_text(s) for s in f.attrs["joint_names"]]
-        self.joint_parents = np.asarray(f.attrs["joint_parents"], dtype=np.int64)
+        self.marker_names = [as_text(s) for s in f.attrs[ATTR_MARKER_NAMES]]
+        self.joint_names = [as_text(s) for s in f.attrs[ATTR_JOINT_NAMES]]
+        self.joint_parents = np.asarray(f.attrs[ATTR_JOINT_PARENTS], dtype=np.int64)
         if self.joint_parents.shape != (len(self.joint_names),):
-            self._fail("joint_parents", f"{self.joint_parents.shape[0]} entries for {len(self.joint_names)} joints")
+            self._fail(ATTR_JOINT_PARENTS,
+                       f"{self.joint_parents.shape[0]} entries for {len(self.joint_names)} joints")
         m, j = len(self.marker_names), len(self.joint_names)
         frames = None
-        for name, (dtype, kind) in FRAME_FIELDS.items():
+        for name in FRAME_FIELDS:
             if name not in f or not isinstance(f[name], h5py.Dataset):
                 self._fail(name, "missing dataset")
             ds = f[name]
-            tail = _trailing(kind, m, j)
+            tail = trailing_shape(name, m, j)
             if ds.shape[1:] != tail:
                 self._fail(name, f"shape {ds.shape} does not match {m} markers / {j} joints (expected (F,)+{tail})")
             if frames is None:
@@ -415,38 +483,38 @@ class Dataset:
             elif ds.shape[0] != frames:
                 self._fail(name, f"{ds.shape[0]} frames, but markers has {frames}")
         self.num_frames = int(frames or 0)
-        if "sequences" not in f or not isinstance(f["sequences"], h5py.Group):
-            self._fail("sequences", "missing group")
-        g = f["sequences"]
+        if SEQUENCES not in f or not isinstance(f[SEQUENCES], h5py.Group):
+            self._fail(SEQUENCES, "missing group")
+        g = f[SEQUENCES]
         n = None
         for name in SEQUENCE_FIELDS:
             if name not in g:
-                self._fail(f"sequences/{name}", "missing dataset")
+                self._fail(f"{SEQUENCES}/{name}", "missing dataset")
             if n is None:
                 n = g[name].shape[0]
             elif g[name].shape[0] != n:
-                self._fail(f"sequences/{name}", f"{g[name].shape[0]} rows, but sequences/start has {n}")
+                self._fail(f"{SEQUENCES}/{name}", f"{g[name].shape[0]} rows, but {SEQUENCES}/start has {n}")
         starts = g["start"][()].astype(np.int64)
         lengths = g["length"][()].astype(np.int64)
         if np.any(lengths < 0) or np.any(starts < 0) or np.any(starts + lengths > self.num_frames):
-            self._fail("sequences/start", "sequence frame ranges fall outside the per-frame datasets")
+            self._fail(f"{SEQUENCES}/start", "sequence frame ranges fall outside the per-frame datasets")
         self._rows = {
             "start": starts, "length": lengths, "fps": g["fps"][()].astype(np.float64),
             "seed": g["seed"][()].astype(np.uint64),
-            **{k: [_text(s) for s in g[k][()]] for k in SEQUENCE_TEXT_FIELDS},
+            **{k: [as_text(s) for s in g[k][()]] for k in SEQUENCE_TEXT_FIELDS},
         }
         names = self._rows["name"]
         if len(set(names)) != len(names):
-            self._fail("sequences/name", "duplicate sequence names")
+            self._fail(f"{SEQUENCES}/name", "duplicate sequence names")
         self._by_name = {s: i for i, s in enumerate(names)}
         try:
-            self.rig_yaml: dict[str, str] = json.loads(_text(f.attrs["rig_yaml"]) or "{}")
+            self.rig_yaml: dict[str, str] = json.loads(as_text(f.attrs[ATTR_RIG_YAML]) or "{}")
         except json.JSONDecodeError as err:
-            self._fail("rig_yaml", f"not a JSON object ({err})")
-        self.units = _text(f.attrs["units"])
-        self.up_axis = _text(f.attrs["up_axis"])
-        self.generator_version = _text(f.attrs["generator_version"])
-        self.config = _text(f.attrs["config"])
+            self._fail(ATTR_RIG_YAML, f"not a JSON object ({err})")
+        self.units = as_text(f.attrs[ATTR_UNITS])
+        self.up_axis = as_text(f.attrs[ATTR_UP_AXIS])
+        self.generator_version = as_text(f.attrs[ATTR_GENERATOR_VERSION])
+        self.config = as_text(f.attrs[ATTR_CONFIG])
 
     # --- access
     @property
@@ -455,11 +523,26 @@ class Dataset:
 
     @property
     def file(self) -> h5py.File:
+        """The raw h5py handle. Prefer :meth:`read_field` and :meth:`sequence_table`, which keep callers on the
+        schema."""
         return self._f
 
     @property
     def sequence_names(self) -> list[str]:
         return list(self._rows["name"])
+
+    def sequence_table(self) -> dict[str, np.ndarray]:
+        """Every row of the sequences table as parallel columns (copies): ``start``, ``length`` (i8), ``fps``
+        (f8), ``seed`` (u8) and the text columns ``name``, ``source``, ``layout``, ``body`` (object arrays of str)."""
+        return {k: np.array(v, dtype=object) if k in SEQUENCE_TEXT_FIELDS else v.copy()
+                for k, v in self._rows.items()}
+
+    def read_field(self, name: str, frames: slice | None = None) -> np.ndarray:
+        """Per-frame dataset ``name`` (one of :data:`FRAME_FIELDS`) over all frames of the file, or over
+        ``frames`` (a slice of file frame numbers)."""
+        if name not in FRAME_FIELDS:
+            raise KeyError(name)
+        return self._f[name][() if frames is None else frames]
 
     def __len__(self) -> int:
         return len(self._rows["name"])
@@ -485,7 +568,7 @@ class Dataset:
             yield self.sequence(i)
 
     def header(self) -> DatasetHeader:
-        known = set(REQUIRED_ATTRS) | {"schema_version"}
+        known = set(REQUIRED_ATTRS) | {ATTR_SCHEMA_VERSION}
         extra = {k: v for k, v in self._f.attrs.items() if k not in known}
         return DatasetHeader(self.marker_names, self.joint_names, self.joint_parents, dict(self.rig_yaml),
                              self.generator_version, self.config, self.units, self.up_axis, extra)
@@ -500,62 +583,6 @@ class Dataset:
         self.close()
 
 
-def _text(v: Any) -> str:
-    if isinstance(v, bytes):
-        return v.decode("utf-8")
-    if isinstance(v, np.ndarray) and v.shape == ():
-        return _text(v[()])
-    return str(v)
-
-
 def open_dataset(path: str | os.PathLike) -> Dataset:
     """Open and validate a dataset; :class:`InputError` names the file and the missing/mismatched piece."""
     return Dataset(path)
-
-
-# --------------------------------------------------------------------------------------------------- exports
-def openmocap_arrays(rec: SequenceRecord | SequenceView) -> dict[str, np.ndarray]:
-    """OpenMoCap npz arrays of one sequence: ``M`` clean (T,M,3), ``M1`` input with 0 where occluded (the official
-    format's convention), ``J_t`` (T,J,3), ``J_R`` (T,J,3,3) global rotations. All float32."""
-    obs = np.asarray(rec.observed, dtype=np.float32)
-    vis = np.asarray(rec.visible, dtype=bool)
-    m1 = np.where(vis[..., None] & ~np.isnan(obs), obs, np.float32(0.0)).astype(np.float32)
-    return {"M": np.asarray(rec.markers, dtype=np.float32), "M1": m1,
-            "J_t": np.asarray(rec.joints, dtype=np.float32), "J_R": np.asarray(rec.joint_rotations, dtype=np.float32)}
-
-
-def write_openmocap_npz(path: str | os.PathLike, rec: SequenceRecord | SequenceView) -> Path:
-    """Write one sequence as an OpenMoCap input npz, atomically."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(path, ".tmp") as tmp, open(tmp, "wb") as fh:
-        np.savez(fh, **openmocap_arrays(rec))
-    return path
-
-
-def export_openmocap(dataset: Dataset, out_dir: str | os.PathLike, names: Sequence[str] | None = None) -> list[Path]:
-    """One ``<sequence>.npz`` per sequence (names made filesystem-safe) under ``out_dir``."""
-    out = []
-    for key in (names if names is not None else dataset.sequence_names):
-        seq = dataset.sequence(key)
-        safe = _SAFE_ID.sub("_", seq.name).strip("._") or f"sequence{seq.index:05d}"
-        out.append(write_openmocap_npz(Path(out_dir) / f"{safe}.npz", seq))
-    return out
-
-
-def export_c3d(dataset: Dataset, out_dir: str | os.PathLike, names: Sequence[str] | None = None, *,
-               which: str = "observed") -> list[Path]:
-    """One ``<sequence>.c3d`` per sequence: ``which="observed"`` (gaps as missing samples, shifts kept: a synthetic
-    capture) or ``"markers"`` (the clean ground truth)."""
-    from occlu.formats.c3d_write import write_c3d
-
-    if which not in ("observed", "markers"):
-        raise ValueError("which must be 'observed' or 'markers'")
-    out = []
-    for key in (names if names is not None else dataset.sequence_names):
-        seq = dataset.sequence(key)
-        pts = seq.read_field(which)
-        vis = seq.read_field("visible") if which == "observed" else None
-        safe = _SAFE_ID.sub("_", seq.name).strip("._") or f"sequence{seq.index:05d}"
-        out.append(write_c3d(Path(out_dir) / f"{safe}.c3d", pts, dataset.marker_names, seq.fps, visible=vis))
-    return out

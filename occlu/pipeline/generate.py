@@ -353,7 +353,7 @@ def run_job(res: _Resources, job: Job, parts_dir: Path, progress=None,
             timings: dict | None = None) -> list[SequenceStats]:
     """Every not-yet-finished sequence of a job, each saved as a part. Returns their statistics.
     ``timings`` (optional dict) collects seconds per stage: read, the stages of :func:`run_sequence`, write."""
-    from occlu.formats.hdf5 import part_exists, write_part
+    from occlu.pipeline.parts import part_exists, write_part
 
     todo = [s for s in job.sequences if not part_exists(parts_dir, s[0])]
     if not todo:
@@ -414,8 +414,9 @@ def generate(config: GenerateConfig, out: str | os.PathLike, *, resume: bool = F
     from tqdm import tqdm
 
     from occlu.cameras.rig import load_rig, resolve_layout
-    from occlu.formats.hdf5 import DatasetHeader, merge_parts, part_exists
+    from occlu.formats.hdf5 import DatasetHeader
     from occlu.markers.layout import load_layout
+    from occlu.pipeline.parts import merge_parts, part_exists
 
     config.validate()
     out = Path(out)

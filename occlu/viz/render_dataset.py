@@ -116,12 +116,10 @@ def load_scene(path: str | os.PathLike, sequence: str, frames) -> FrameScene:
             raise InputError(path, "--frame", f"frame {int(bad[0])} outside sequence {seq.name!r} "
                              f"(0..{seq.length - 1})")
         rows = seq.start + idx
-        f = ds.file
-
         lo, hi = int(rows.min()), int(rows.max()) + 1
 
         def take(name):  # one contiguous read, then the wanted rows
-            return f[name][lo:hi][rows - lo]
+            return ds.read_field(name, slice(lo, hi))[rows - lo]
 
         body = sequence_body(ds, seq)
         rig = sequence_rig(ds, seq)
