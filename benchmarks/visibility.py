@@ -17,11 +17,11 @@ from pathlib import Path
 import numpy as np
 
 from occlu.body.bank import load_body
-from occlu.body.skinning import pose_body
+from occlu.body.posing import pose_body
 from occlu.cameras.rig import load_rig
-from occlu.formats.motion_io import load_motion
+from occlu.formats import load_motion
 from occlu.motion.retarget import retarget
-from occlu.visibility import Visibility, numba_bvh
+from occlu.visibility import make_visibility, numba_bvh
 from occlu.markers.layout import bind_layout, load_layout, place_markers
 
 DEFAULT_BVH = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "bvh" / "cmu" / "131_02.bvh"
@@ -72,7 +72,7 @@ def main():
     for name in ("rig4", "rig8", "rig16"):
         rig = load_rig(name)
         C = rig.num_cameras
-        vis = Visibility(rig, body.rest_vertices, body.faces, leaf_size=a.leaf)
+        vis = make_visibility("numba", rig, body.rest_vertices, body.faces, leaf_size=a.leaf)
         vis.flags(markers[:4], verts[:4])
         flags = None
 
@@ -88,7 +88,7 @@ def main():
         lost = (counts < rig.min_cameras).mean() * 100
         print(f"| {C} | numba | {dt / T * 1e3:.3f} | {T / dt:,.0f} | {T * M * C / dt:,.0f} | {dr / T * 1e3:.3f} | "
               f"{counts.mean():.2f} | {lost:.1f} |")
-        ev = Visibility(rig, body.rest_vertices, body.faces, backend="embree")
+        ev = make_visibility("embree", rig, body.rest_vertices, body.faces)
         te = min(a.embree_frames, T)
         ef = None
 

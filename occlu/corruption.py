@@ -5,7 +5,7 @@ reconstructable by the camera rig) and a boolean ``visible`` mask ``(T, M)``, an
 are never modified. Every random draw comes from the ``numpy.random.Generator`` passed in, so the same seed gives
 the same corruption.
 
-Pieces (design.md section 7):
+Pieces (docs/generate.md, corruption):
 
 * :func:`random_occlusion_and_shift` -- Holden 2018 as re-implemented by MoCap-Solver: per frame draw
   ``a_o ~ N(0, s_o)`` and ``a_s ~ N(0, s_s)``, take ``p = min(|a|, 2 s)``; every marker of that frame is occluded with
@@ -28,9 +28,8 @@ from typing import Any, Iterable, Sequence
 import numpy as np
 
 from occlu.core.errors import InputError
-
-#: MoCap-Solver's waist reference markers (production56 names), the usual choice for ``exempt``.
-REFERENCE_MARKERS = ("STRN", "L4", "RMWT", "LMWT", "RBWT", "RFWT", "LBWT", "LFWT")
+from occlu.core.marker_names import REFERENCE_MARKERS  # the usual choice for ``exempt``
+from occlu.core.units import DEFAULT_FPS
 
 
 @dataclass(frozen=True)
@@ -212,7 +211,7 @@ def jitter(markers: np.ndarray, rng: np.random.Generator, sigma: float, *,
 
 
 def corrupt(markers: np.ndarray, rng: np.random.Generator, config: CorruptionConfig | None = None, *,
-            visible: np.ndarray | None = None, fps: float = 120.0, marker_names: Sequence[str] | None = None,
+            visible: np.ndarray | None = None, fps: float = DEFAULT_FPS, marker_names: Sequence[str] | None = None,
             shifted: np.ndarray | None = None) -> CorruptionResult:
     """Apply the whole random corruption of ``config`` on top of ``visible`` (e.g. the ray-traced mask).
 

@@ -20,7 +20,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from occlu.body.bank import load_body  # noqa: E402
-from occlu.body.skinning import pose_body  # noqa: E402
+from occlu.body.posing import pose_body  # noqa: E402
 from occlu.markers.layout import bind_layout, list_layouts, load_layout, place_markers  # noqa: E402
 from occlu.viz.render import VIEWS, draw_body, draw_floor, project  # noqa: E402
 

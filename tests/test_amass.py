@@ -172,9 +172,9 @@ def test_bytes_gender_and_not_an_npz(tmp_path):
         load_amass(tmp_path / "ok.npz", fps=0)
 
 
-def test_pose_body_from_skinning_agrees(tmp_path, smpl_model):
-    """The package's numba LBS (occlu.body.skinning) on an SMPL body agrees with the reference LBS."""
-    skinning = pytest.importorskip("occlu.body.skinning")
+def test_pose_body_agrees_with_the_reference_lbs(tmp_path, smpl_model):
+    """occlu.body.posing.pose_body (the package's numba LBS) on an SMPL body agrees with the reference LBS."""
+    posing = pytest.importorskip("occlu.body.posing")
     from dataclasses import replace
 
     rng = np.random.default_rng(6)
@@ -183,17 +183,17 @@ def test_pose_body_from_skinning_agrees(tmp_path, smpl_model):
     body = load_smpl_body(write_npz(tmp_path / "model.npz", smpl_model), betas=rng.normal(size=10))
     motion = load_amass(write_amass(tmp_path / "t.npz", poses, trans, np.zeros(10)), body=body)
     plain = replace(body, posedirs=None)  # linear blend skinning alone
-    verts, _ = skinning.pose_body(plain, motion)
+    verts, _ = posing.pose_body(plain, motion)
     np.testing.assert_allclose(verts, lbs_reference(plain, motion), atol=2e-5)
-    verts, _ = skinning.pose_body(body, motion)  # with the pose blend shapes
+    verts, _ = posing.pose_body(body, motion)  # with the pose blend shapes
     np.testing.assert_allclose(verts, lbs_reference(body, motion), atol=2e-5)
     assert not np.allclose(verts, lbs_reference(plain, motion), atol=2e-5)  # the blend shapes do move vertices
 
 
-def test_pose_smpl_body_applies_blend_shapes(tmp_path, smpl_model):
-    """pose_smpl_body (pose blend shapes + the numba LBS) equals the textbook SMPL formula."""
+def test_pose_body_applies_blend_shapes(tmp_path, smpl_model):
+    """pose_body on an SMPL body (pose blend shapes + the numba LBS) equals the textbook SMPL formula."""
     pytest.importorskip("occlu.body.skinning")
-    from occlu.body.smpl import pose_smpl_body
+    from occlu.body.posing import pose_body
 
     rng = np.random.default_rng(7)
     poses = random_poses(rng, 5, 24)
@@ -202,7 +202,7 @@ def test_pose_smpl_body_applies_blend_shapes(tmp_path, smpl_model):
     model_path = write_npz(tmp_path / "model.npz", smpl_model)
     motion = load_amass(write_amass(tmp_path / "t.npz", poses, trans, betas), model=model_path)
     body = load_smpl_body(model_path, betas=betas)
-    verts, g = pose_smpl_body(body, motion)
+    verts, g = pose_body(body, motion)
     want_v, want_j, _ = smpl_reference(smpl_model, betas, poses, trans)
     np.testing.assert_allclose(verts, want_v, atol=2e-5)
     np.testing.assert_allclose(g[..., :3, 3], want_j, atol=1e-9)

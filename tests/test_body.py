@@ -9,7 +9,9 @@ from scipy.spatial.transform import Rotation
 
 from occlu.body import bank
 from occlu.body.anny_live import anny_pose_from_motion, motion_from_anny_pose
-from occlu.body.skinning import lbs, pose_body, skin, skinning_matrices, vertex_normals
+from occlu.body.normals import vertex_normals
+from occlu.body.posing import pose_body
+from occlu.body.skinning import lbs, skin, skinning_matrices
 from occlu.core.errors import InputError
 from occlu.core.skeleton import Motion
 
@@ -102,6 +104,23 @@ def test_identity_motion_gives_rest_vertices():
     assert verts.shape == (t, body.num_vertices, 3) and verts.dtype == np.float32
     np.testing.assert_allclose(verts, np.broadcast_to(body.rest_vertices, verts.shape), atol=2e-6)
     np.testing.assert_allclose(g[0], sk.rest_global(), atol=1e-12)
+
+
+def test_pose_body_is_the_one_dispatch_and_checks_the_skeleton():
+    from occlu.body.posing import pose_vertices
+
+    body = bank.load_body(0)
+    sk = body.skeleton
+    motion = Motion(sk, np.tile(np.eye(3), (2, sk.num_joints, 1, 1)), np.tile(sk.offsets[0], (2, 1)), 30.0)
+    verts, g = pose_body(body, motion)
+    np.testing.assert_array_equal(pose_vertices(body, g), verts)  # a bank body needs no local rotations
+    np.testing.assert_array_equal(skin(body, g), verts)
+    out = np.empty_like(verts)
+    assert pose_body(body, motion, out=out)[0] is out
+    other = Motion(type(sk)(["root", "tip"], np.array([-1, 0]), np.zeros((2, 3))), np.tile(np.eye(3), (2, 2, 1, 1)),
+                   np.zeros((2, 3)), 30.0)
+    with pytest.raises(ValueError, match="retarget it first"):
+        pose_body(body, other)
 
 
 def test_skinning_matches_anny_reference_poses():

@@ -1,4 +1,4 @@
-"""Camera model, rig YAML validation, preset resolution, candidate rigs, calibration import, triangulation."""
+"""Camera model, rig YAML validation, preset resolution, candidate rigs, calibration import, 2D marker merging."""
 from __future__ import annotations
 
 import math
@@ -13,7 +13,7 @@ from occlu.cameras.rig import Camera, LAYOUT_DIR, fx_from_fov, list_layouts, loa
     rig_from_dict, save_rig
 from occlu.core.errors import InputError
 from occlu.analysis.rig_sampling import RigRanges, ring_rig, write_candidate_rigs
-from occlu.cameras.triangulation import merge_2d, triangulate_with_noise
+from occlu.cameras.triangulation import merge_2d
 
 
 def base_rig(n=4):
@@ -225,23 +225,8 @@ def test_easymocap_yaml(tmp_path):
     assert load_calibration(tmp_path / "extri.yml").num_cameras == 2
 
 
-def test_triangulation_noise_and_merge():
+def test_merge_2d():
     rig = load_rig("rig8")
-    rng = np.random.default_rng(0)
-    pts = rng.uniform([-1, -1, 0.2], [1, 1, 1.8], (20, 10, 3))
-    flags = np.ones((20, 10, 8), bool)
-    exact = triangulate_with_noise(rig, pts, flags, np.random.default_rng(1), sigma_px=0.0)
-    np.testing.assert_allclose(exact, pts, atol=1e-6)
-    noisy8 = triangulate_with_noise(rig, pts, flags, np.random.default_rng(1), sigma_px=0.5)
-    two = flags.copy()
-    two[..., 2:] = False
-    noisy2 = triangulate_with_noise(rig, pts, two, np.random.default_rng(1), sigma_px=0.5)
-    e8 = np.linalg.norm(noisy8 - pts, axis=-1).mean()
-    e2 = np.linalg.norm(noisy2 - pts, axis=-1).mean()
-    assert 0 < e8 < e2 < 0.01  # fewer cameras -> larger error, still millimetric
-    one = flags.copy()
-    one[..., 1:] = False
-    assert np.isnan(triangulate_with_noise(rig, pts, one, rng)).all()
     # two markers 3 mm apart merge in every camera at 3 px; a far one stays
     m = np.array([[[0, 0, 1.0], [0.003, 0, 1.0], [0.5, 0.5, 1.0]]])
     f = np.ones((1, 3, 8), bool)

@@ -125,9 +125,10 @@ def test_two_workers_give_the_same_bytes_as_one(tmp_path):
 
 def test_fast_place_markers_matches_the_float64_reference_to_a_micrometre():
     from occlu.body.bank import load_body
-    from occlu.body.skinning import skin, vertex_normals
+    from occlu.body.normals import vertex_normals
+    from occlu.body.skinning import skin
     from occlu.motion.builtin import builtin_motion
-    from occlu.markers.layout import _interp_normals, bind_layout, jitter_layout, load_layout, place_markers
+    from occlu.markers.layout import bind_layout, jitter_layout, load_layout, place_markers
     from occlu.motion.retarget import retarget
 
     body = load_body(5)
@@ -141,7 +142,7 @@ def test_fast_place_markers_matches_the_float64_reference_to_a_micrometre():
         v = verts.astype(np.float64)
         corner = np.asarray(body.faces, np.int64)[placed.triangles]
         base = np.einsum("tmkc,mk->tmc", v[:, corner], placed.barycentric)
-        ref = base + _interp_normals(placed, v, body.faces) * placed.offsets[None, :, None]
+        ref = base + placed.normals(v, body.faces) * placed.offsets[None, :, None]
         assert fast.dtype == np.float32 and fast.shape == ref.shape
         assert np.abs(fast - ref).max() < 1e-6
         # the same as with whole-mesh vertex normals given explicitly, and for a single mesh

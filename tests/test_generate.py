@@ -9,7 +9,9 @@ from click.testing import CliRunner
 
 from cli.occlu_cli import main
 from occlu.core.errors import InputError
-from occlu.pipeline.generate import GenerateConfig, generate, plan_jobs, run_job, _Resources, sequence_seed
+from occlu.pipeline.generate import GenerateConfig, generate, run_job
+from occlu.pipeline.plan import load_source, plan_jobs, sequence_seed, source_stem, unique_name
+from occlu.pipeline.resources import Resources
 
 SMALL = dict(layouts=["rig8"], motions=["builtin:walk", "builtin:squat"], fps=30, window=45, seed=7)
 
@@ -70,18 +72,27 @@ def test_resume_keeps_finished_sequences_and_gives_the_same_file(tmp_path):
     generate(cfg, tmp_path / "full.h5", quiet=True)
     # an interrupted run: only the first job finished, its parts are on disk
     out = tmp_path / "resumed.h5"
-    from occlu.pipeline.generate import load_source
     sources = SMALL["motions"]
     counts = {s: load_source(s, cfg.fps).num_frames for s in sources}
     jobs = plan_jobs(cfg, sources, counts, ["rig8"])
     from occlu.cameras.rig import resolve_layout
     parts = out.with_name(f"{out.name}.parts-{cfg.digest()}")
     parts.mkdir()
-    run_job(_Resources(cfg, {"rig8": str(resolve_layout("rig8"))}), jobs[0], parts)
+    run_job(Resources(cfg, {"rig8": str(resolve_layout("rig8"))}), jobs[0], parts)
     summary = generate(GenerateConfig(**SMALL), out, resume=True, quiet=True)
     assert summary["resumed_sequences"] == len(jobs[0].sequences)
     assert summary["frames_generated"] == sum(b - a for _, a, b, _ in jobs[1].sequences)
     assert sha(out) == sha(tmp_path / "full.h5")
+
+
+def test_stems_and_the_one_de_duplication(tmp_path):
+    assert [source_stem(s) for s in ("builtin:walk", "a/01_02.amc", "b/walk.bvh.gz", "c/take.npz", "d/x.BVH")] == \
+        ["walk", "01_02", "walk", "take", "x"]
+    used: set[str] = set()
+    assert [unique_name(n, used) for n in ("walk", "walk", "run", "walk")] == ["walk", "walk~2", "run", "walk~3"]
+    cfg = GenerateConfig(**SMALL)
+    jobs = plan_jobs(cfg, ["x/walk.bvh", "y/walk.bvh"], {"x/walk.bvh": 40, "y/walk.bvh": 40}, ["rig8"])
+    assert [j.sequences[0][0] for j in jobs] == ["walk", "walk~2"]
 
 
 def test_sequence_seed_depends_on_seed_and_id_only():

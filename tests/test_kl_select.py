@@ -8,7 +8,7 @@ from click.testing import CliRunner
 
 from cli.occlu_cli import main
 from occlu.core.errors import InputError
-from occlu.formats.capture import Capture
+from occlu.core.capture import Capture
 from occlu.analysis.kl_select import (BASELINE_NAME, SelectConfig, compare_stats, js_distance, kl_divergence,
                              rank_candidates, run_selection, smooth_distribution, stats_like)
 from occlu.analysis.stats import compute_stats

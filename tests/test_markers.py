@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 
 from occlu.body.bank import list_bodies, load_body
-from occlu.body.skinning import pose_body
+from occlu.body.posing import pose_body
 from occlu.core.errors import InputError
 from occlu.core.marker_names import PRODUCTION53, PRODUCTION56
-from occlu.markers.layout import (DEFAULT_OFFSET, MarkerLayout, _Surface, bind_layout, jitter_layout, landmark_rules,
+from occlu.markers.layout import (DEFAULT_OFFSET, MarkerLayout, Surface, bind_layout, jitter_layout, landmark_rules,
                            list_layouts, load_layout, place_markers)
 
 PRESETS = ["production56", "production53", "plugin-gait39", "cmu41"]
@@ -20,7 +20,7 @@ def all_landmarks() -> MarkerLayout:
 
 
 def skin_distance(body_vertices, faces, points) -> np.ndarray:
-    _, q = _Surface(body_vertices, faces).closest(points)
+    _, q = Surface(body_vertices, faces).closest(points)
     return np.linalg.norm(points - q, axis=1)
 
 
@@ -148,7 +148,7 @@ def test_markers_follow_the_skin_over_a_posed_clip(walk_on_body):
     assert np.all(step <= 1.2 * skin_step + 0.002)
     assert step.max() < 0.1  # no jumps at 60 fps
     # the same result with precomputed full-mesh normals
-    from occlu.body.skinning import vertex_normals
+    from occlu.body.normals import vertex_normals
 
     alt = place_markers(placed, verts[:5], body.faces, normals=vertex_normals(verts[:5], body.faces))
     assert np.allclose(alt, traj[:5], atol=1e-5)

@@ -7,7 +7,8 @@ import pytest
 import trimesh
 
 from occlu.cameras.rig import Camera, Obstacle, Rig, load_rig, rig_from_dict
-from occlu.visibility import Visibility, in_view, reconstructable, visibility
+from occlu.visibility import (BACKENDS as REGISTRY, Visibility, VisibilityBackend, backend_class, in_view,
+                              make_visibility, reconstructable, visibility)
 
 BACKENDS = ["numba", "embree"]
 
@@ -53,6 +54,46 @@ def test_body_occludes_and_start_offset_ignores_own_skin(backend):
     rig_up = Rig([Camera.look_at("top", [0, 0.01, 4], [0, 0, 1], up=[0, 1, 0])])
     assert visibility(rig_up, m, v[None], s.faces, backend=backend)[0, 0] == 1
     assert visibility(rig_up, m, v[None], s.faces, backend=backend, start_offset=0.0)[0, 0] in (0, 1)
+
+
+def test_backends_share_one_class_shape():
+    from occlu.visibility.embree import EmbreeVisibility
+    from occlu.visibility.numba_bvh import NumbaVisibility
+
+    assert list(REGISTRY) == BACKENDS
+    assert backend_class("numba") is NumbaVisibility and backend_class("embree") is EmbreeVisibility
+    rig = two_camera_rig([box([1.5, 0, 1], [0.4, 0.4, 0.4])])
+    v, f = far_sphere()
+    m = np.array([[[0.0, 0, 1], [0.0, 1.2, 1]]])
+    got = []
+    for name in BACKENDS:
+        vis = make_visibility(name, rig, v, f)
+        assert isinstance(vis, VisibilityBackend) and vis.name == vis.backend == name
+        flags = vis.flags(m, v)  # one mesh (V, 3) for every frame
+        assert flags.dtype == np.uint8 and flags.shape == (1, 2, 2)
+        np.testing.assert_array_equal(vis(m, v), flags.sum(-1))
+        np.testing.assert_array_equal(Visibility(rig, v, f, backend=name)(m, v), flags.sum(-1))
+        with pytest.raises(ValueError, match="points, the mesh has"):
+            vis.flags(m, v[:-1])
+        got.append(flags)
+    np.testing.assert_array_equal(got[0], got[1])
+    with pytest.raises(ValueError, match="choose from numba, embree"):
+        make_visibility("optix", rig, v, f)
+
+
+def test_rig_arrays_are_named_and_importing_needs_no_backend():
+    import subprocess
+    import sys
+
+    rig = load_rig("rig8")
+    arr = rig.packed()
+    assert arr.R.shape == (8, 3, 3) and arr.intrinsics.shape == (8, 4) and arr.size.shape == (8, 2)
+    for k, c in enumerate(rig.cameras):
+        assert (arr.near[k], arr.far[k], arr.min_marker_px[k]) == (c.near, c.far, c.min_marker_px)
+        np.testing.assert_allclose(arr.position[k], c.position)
+        assert arr.intrinsics[k].tolist() == [c.fx, c.fy, c.cx, c.cy]
+    code = "import sys, occlu.visibility; assert 'embreex' not in sys.modules and 'numba' not in sys.modules"
+    subprocess.run([sys.executable, "-c", code], check=True)
 
 
 def test_frustum_range_pixel_size_and_nan():
@@ -159,8 +200,8 @@ def _edge_margin(o, d, tmax, tri):
 
 def test_numba_matches_embree_on_real_body_walk(shared_data):
     bank = pytest.importorskip("occlu.body.bank")
-    from occlu.body.skinning import pose_body
-    from occlu.formats.motion_io import load_motion
+    from occlu.body.posing import pose_body
+    from occlu.formats import load_motion
     from occlu.motion.retarget import retarget
     from occlu.markers.layout import bind_layout, load_layout, place_markers
 

@@ -2,7 +2,7 @@
 
 Every candidate rig is simulated on the same *motion sample* (the same windows of the same motions, posed on the
 same bodies with the same headings and marker placements: the per-sequence seed depends on the sequence id only,
-see :func:`occlu.pipeline.generate.run_sequence`), with ray-traced occlusion only (optionally plus a small fixed Holden random
+see :func:`occlu.pipeline.sequence.run_sequence`), with ray-traced occlusion only (optionally plus a small fixed Holden random
 part). The simulated takes' statistics (:func:`occlu.analysis.stats.compute_stats`, restricted to the markers the reference
 has) are compared with the reference statistics:
 
@@ -34,6 +34,7 @@ from scipy.spatial.distance import jensenshannon
 from scipy.special import rel_entr
 
 from occlu.core.errors import InputError
+from occlu.core.units import DEFAULT_FPS
 
 SELECTION_KIND = "cmu-occlu kl-select"
 SELECTION_VERSION = 1
@@ -163,7 +164,7 @@ def rank_candidates(rows: list[dict], rank_by: str = "total", top: int = 4, wors
 
 def restrict_captures(captures, names) -> list:
     """The captures with only the markers named in ``names`` (by normalised name), in the captures' order."""
-    from occlu.formats.capture import Capture
+    from occlu.core.capture import Capture
 
     keep = set(names)
     out = []
@@ -230,6 +231,7 @@ class SelectConfig:
 def expand_candidates(specs: list[str]) -> list[tuple[str, Path]]:
     """(unique name, rig path) for every candidate: files, folders (their *.yaml / *.yml), globs, preset names."""
     from occlu.cameras.rig import list_layouts, resolve_layout
+    from occlu.pipeline.plan import unique_name
 
     if not specs:
         specs = list_layouts()
@@ -248,15 +250,8 @@ def expand_candidates(specs: list[str]) -> list[tuple[str, Path]]:
             h = Path(h).resolve()
             if h not in paths:
                 paths.append(h)
-    out, used = [], set()
-    for h in paths:
-        name, k = h.stem, 2
-        while name in used:
-            name = f"{h.stem}~{k}"
-            k += 1
-        used.add(name)
-        out.append((name, h))
-    return out
+    used: set[str] = set()
+    return [(unique_name(h.stem, used), h) for h in paths]
 
 
 def layout_spec(path: Path) -> str:
@@ -269,7 +264,7 @@ def layout_spec(path: Path) -> str:
 
 def plan_sample(config: SelectConfig, sources: list[str], rng: np.random.Generator):
     """Load the motions and choose the windows: [(sequence id, motion, start, stop)]."""
-    from occlu.pipeline.generate import _stem, load_source
+    from occlu.pipeline.plan import load_source, source_stem, unique_name
 
     if config.max_motions is not None and len(sources) > config.max_motions:
         pick = np.sort(rng.choice(len(sources), size=config.max_motions, replace=False))
@@ -279,10 +274,7 @@ def plan_sample(config: SelectConfig, sources: list[str], rng: np.random.Generat
         motion = load_source(src, config.fps)
         if not motion.source:
             motion.source = src
-        stem = _stem(src)
-        while stem in used:
-            stem += "~"
-        used.add(stem)
+        stem = unique_name(source_stem(src), used)
         n = motion.num_frames
         if n <= config.window:
             starts = [0]
@@ -295,7 +287,7 @@ def plan_sample(config: SelectConfig, sources: list[str], rng: np.random.Generat
 
 
 def _captures_of(rec, names) -> "object":
-    from occlu.formats.capture import Capture
+    from occlu.core.capture import Capture
 
     return Capture(marker_names=names, positions=np.where(rec.visible[..., None], rec.markers, np.nan),
                    visible=rec.visible, fps=rec.fps, source="", name=rec.name)
@@ -310,7 +302,9 @@ def run_selection(config: SelectConfig, progress: bool = False) -> dict:
 
     from occlu.body.bank import list_bodies
     from occlu.cameras.rig import load_rig
-    from occlu.pipeline.generate import BUILTIN_PREFIX, GenerateConfig, _Resources, expand_motions, sequence_seed
+    from occlu.pipeline.plan import BUILTIN_PREFIX, GenerateConfig, expand_motions, sequence_seed
+    from occlu.pipeline.resources import Resources
+    from occlu.pipeline.sequence import run_sequence
     from occlu.core.marker_names import normalise_labels
     from occlu.analysis.reference import load_reference
 
@@ -319,7 +313,7 @@ def run_selection(config: SelectConfig, progress: bool = False) -> dict:
     reference = load_reference(config.reference)
     if config.fps is None:
         rates = sorted({float(i.get("fps", 0)) for i in reference.get("inputs", []) if i.get("fps")})
-        config = SelectConfig(**{**asdict(config), "fps": rates[-1] if rates else 120.0})
+        config = SelectConfig(**{**asdict(config), "fps": rates[-1] if rates else DEFAULT_FPS})
     cands = expand_candidates(list(config.candidates))
     for name, path in cands:
         load_rig(path)  # validate before any work
@@ -342,8 +336,8 @@ def run_selection(config: SelectConfig, progress: bool = False) -> dict:
         ray_cfg = GenerateConfig(layouts=[n for n, _ in cands], occlusion="raytrace", **common)
     rand_cfg = GenerateConfig(layouts=[cands[0][0]], occlusion="random", **common,
                               corruption={"occlusion_sigma": config.baseline_sigma, "shift_sigma": 0.0})
-    ray_res = _Resources(ray_cfg, {n: str(p) for n, p in cands})
-    rand_res = _Resources(rand_cfg, {cands[0][0]: str(cands[0][1])})
+    ray_res = Resources(ray_cfg, {n: str(p) for n, p in cands})
+    rand_res = Resources(rand_cfg, {cands[0][0]: str(cands[0][1])})
     names = normalise_labels(ray_res.layout.names)
 
     caps: dict[str, list] = {n: [] for n, _ in cands}
@@ -351,7 +345,6 @@ def run_selection(config: SelectConfig, progress: bool = False) -> dict:
     frames = sum(b - a for _, _, a, b in plan)
     bar = tqdm(total=frames * (len(cands) + 1), desc="kl-select", unit="frame", disable=not progress,
                file=sys.stderr, smoothing=0.1)
-    from occlu.pipeline.generate import run_sequence
     for sid, motion, a, b in plan:  # sequence outer: one body at a time keeps the visibility cache small
         for name, _ in cands:
             rec, _st = run_sequence(ray_res, motion, sid, a, b, name)
@@ -449,7 +442,7 @@ def selection_table(result: dict) -> str:
 
 
 def write_json_atomic(obj, path: str | os.PathLike) -> Path:
-    from occlu.formats.text import write_json
+    from occlu.core.atomic import write_json
 
     return write_json(path, obj)
 

@@ -279,7 +279,7 @@ def _write_copies(ds, out: Path, w_elem, elem_of_frame, config, ratio, edges, pr
 
     from occlu.cameras.rig import rig_from_dict
     from occlu.formats.hdf5 import ATTR_OVERSAMPLE, DatasetWriter
-    from occlu.pipeline.generate import sequence_seed
+    from occlu.pipeline.plan import sequence_seed
 
     import yaml
 

@@ -1,4 +1,4 @@
-"""Linear blend skinning and vertex normals (numba, float32, parallel over frames and vertex blocks).
+"""Linear blend skinning (numba, float32, parallel over frames and vertex blocks).
 
 A body's vertex ``v`` with bone influences ``(j_k, w_k)`` is posed at frame ``t`` as::
 
@@ -13,8 +13,9 @@ Functions:
 * :func:`lbs` – the array kernel (no Body, no Skeleton).
 * :func:`skinning_matrices` – ``S_j(t)`` from world transforms and rest transforms.
 * :func:`skin` – a Body and world transforms ``(T, J, 4, 4)`` → vertices.
-* :func:`pose_body` – a Body and a Motion on ``body.skeleton`` → ``(vertices, world transforms)``.
-* :func:`vertex_normals` – area-weighted unit vertex normals of one or many meshes.
+
+Posing a Body by a Motion (with SMPL pose blend shapes when the body has them) is :mod:`occlu.body.posing`;
+normals are :mod:`occlu.body.normals`.
 """
 from __future__ import annotations
 
@@ -22,7 +23,6 @@ import numba
 import numpy as np
 
 from occlu.body.model import Body
-from occlu.core.skeleton import Motion
 
 _BLOCK = 2048  # vertices per parallel work item
 
@@ -115,71 +115,3 @@ def skin(body: Body, global_transforms: np.ndarray, out: np.ndarray | None = Non
         raise ValueError(f"global_transforms must be (T, {j}, 4, 4) for body {body.name!r}, got {g.shape}")
     mats = skinning_matrices(g, body.skeleton.rest_global())
     return lbs(body.rest_vertices, body.skin_indices, body.skin_weights, mats, out=out)
-
-
-def pose_body(body: Body, motion: Motion) -> tuple[np.ndarray, np.ndarray]:
-    """Skin ``body`` with ``motion`` (a Motion on ``body.skeleton``, same joint names and order).
-
-    Returns ``(vertices (T,V,3) float32, global_transforms (T,J,4,4) float64)``.
-    """
-    if list(motion.skeleton.names) != list(body.skeleton.names):
-        raise ValueError(f"motion {motion.name!r} is not on the skeleton of body {body.name!r}: retarget it first")
-    if body.posedirs is not None:  # SMPL-style pose blend shapes need the local rotations, not just the globals
-        from occlu.body.smpl import pose_smpl_body
-        return pose_smpl_body(body, motion)
-    g = motion.global_transforms()
-    return skin(body, g), g
-
-
-@numba.njit(cache=True, inline="always")
-def face_normal(verts, t, i0, i1, i2):  # pragma: no cover - compiled
-    """Cross product of two edges of triangle (i0, i1, i2) in frame t: twice the face area times its unit
-    normal, so summing these over a vertex's faces gives the area-weighted vertex normal."""
-    ax = verts[t, i1, 0] - verts[t, i0, 0]
-    ay = verts[t, i1, 1] - verts[t, i0, 1]
-    az = verts[t, i1, 2] - verts[t, i0, 2]
-    bx = verts[t, i2, 0] - verts[t, i0, 0]
-    by = verts[t, i2, 1] - verts[t, i0, 1]
-    bz = verts[t, i2, 2] - verts[t, i0, 2]
-    return ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
-
-
-@numba.njit(parallel=True, fastmath=True, cache=True)
-def _normals_kernel(verts, faces, out):  # pragma: no cover - compiled
-    t_count, v_count = verts.shape[0], verts.shape[1]
-    for t in numba.prange(t_count):
-        acc = np.zeros((v_count, 3), dtype=np.float64)
-        for f in range(faces.shape[0]):
-            i0, i1, i2 = faces[f, 0], faces[f, 1], faces[f, 2]
-            nx, ny, nz = face_normal(verts, t, i0, i1, i2)
-            for i in (i0, i1, i2):
-                acc[i, 0] += nx
-                acc[i, 1] += ny
-                acc[i, 2] += nz
-        for v in range(v_count):
-            n = np.sqrt(acc[v, 0] ** 2 + acc[v, 1] ** 2 + acc[v, 2] ** 2)
-            if n > 0.0:
-                out[t, v, 0] = acc[v, 0] / n
-                out[t, v, 1] = acc[v, 1] / n
-                out[t, v, 2] = acc[v, 2] / n
-            else:
-                out[t, v, 0] = 0.0
-                out[t, v, 1] = 0.0
-                out[t, v, 2] = 0.0
-
-
-def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals (outward for counter-clockwise faces) of (V,3) or (T,V,3) vertices.
-
-    Returns float32 of the same shape; a vertex used by no face gets a zero normal.
-    """
-    v = np.asarray(vertices, dtype=np.float32)
-    single = v.ndim == 2
-    if single:
-        v = v[None]
-    if v.ndim != 3 or v.shape[-1] != 3:
-        raise ValueError(f"vertices must be (V,3) or (T,V,3), got {np.shape(vertices)}")
-    f = np.ascontiguousarray(faces, dtype=np.int64)
-    out = np.empty(v.shape, dtype=np.float32)
-    _normals_kernel(np.ascontiguousarray(v), f, out)
-    return out[0] if single else out

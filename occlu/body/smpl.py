@@ -44,8 +44,8 @@ from occlu.body.model import Body
 from occlu.core.errors import InputError
 from occlu.core.skeleton import Skeleton
 
-__all__ = ["load_smpl_body", "load_smpl_model", "pose_offsets", "pose_smpl_body", "pose_feature", "joint_names_for",
-           "SMPL_JOINT_NAMES", "SMPLH_JOINT_NAMES", "SMPLX_JOINT_NAMES", "Y_UP_TO_Z_UP", "MAX_INFLUENCES"]
+__all__ = ["load_smpl_body", "load_smpl_model", "pose_offsets", "skin_with_pose_blend_shapes", "pose_feature",
+           "joint_names_for", "SMPL_JOINT_NAMES", "SMPLH_JOINT_NAMES", "SMPLX_JOINT_NAMES", "Y_UP_TO_Z_UP", "MAX_INFLUENCES"]
 
 #: SMPL model space (Y-up, facing +Z) -> ours (Z-up, facing -Y): +90 degrees about X.
 from occlu.core.units import Y_UP_TO_Z_UP  # noqa: E402  (re-exported for the AMASS reader)
@@ -332,23 +332,29 @@ def pose_offsets(body: Body, local_rotations: np.ndarray) -> np.ndarray | None:
     return off.reshape(feat.shape[0], body.num_vertices, 3).astype(np.float32)
 
 
-def pose_smpl_body(body: Body, motion) -> tuple[np.ndarray, np.ndarray]:
-    """Pose a body *with* its pose blend shapes: ``(vertices (T,V,3) float32, global transforms (T,J,4,4))``.
+def skin_with_pose_blend_shapes(body: Body, global_transforms: np.ndarray, local_rotations: np.ndarray,
+                                out: np.ndarray | None = None) -> np.ndarray:
+    """Vertices (T, V, 3) float32 of a body *with* pose blend shapes, for world bone transforms (T, J, 4, 4) and the
+    local rotations (T, J, 3, 3) they came from (a Motion's ``global_transforms()`` and ``rotations``).
 
     Adds :func:`pose_offsets` to the rest vertices frame by frame, then runs the package's numba linear blend
-    skinning (:mod:`occlu.body.skinning`). Bodies without ``posedirs`` go straight to ``skinning.pose_body``.
+    skinning (:mod:`occlu.body.skinning`). :func:`occlu.body.posing.pose_body` chooses between this and plain
+    skinning; here ``body.posedirs`` must be set. ``out``: a C-contiguous float32 (T, V, 3) array to write into.
     """
-    from occlu.body import skinning  # lazy: numba compile only when posing
+    from occlu.body.skinning import lbs, skinning_matrices  # lazy: numba only when posing
 
     if body.posedirs is None:
-        return skinning.pose_body(body, motion)
-    if list(motion.skeleton.names) != list(body.skeleton.names):
-        raise ValueError(f"motion {motion.name!r} is not on the skeleton of body {body.name!r}")
-    g = motion.global_transforms()
-    mats = skinning.skinning_matrices(g, body.skeleton.rest_global())
-    offsets = pose_offsets(body, motion.rotations)
-    out = np.empty((motion.num_frames, body.num_vertices, 3), dtype=np.float32)
-    for t in range(motion.num_frames):
-        skinning.lbs(body.rest_vertices + offsets[t], body.skin_indices, body.skin_weights, mats[t:t + 1],
-                     out=out[t:t + 1])
-    return out, g
+        raise ValueError(f"body {body.name!r} has no pose blend shapes (posedirs)")
+    g = np.asarray(global_transforms, dtype=np.float64)
+    if g.ndim == 3:
+        g = g[None]
+    mats = skinning_matrices(g, body.skeleton.rest_global())
+    offsets = pose_offsets(body, local_rotations)
+    t_count = g.shape[0]
+    if offsets.shape[0] != t_count:
+        raise ValueError(f"{offsets.shape[0]} frames of local rotations for {t_count} frames of transforms")
+    if out is None:
+        out = np.empty((t_count, body.num_vertices, 3), dtype=np.float32)
+    for t in range(t_count):
+        lbs(body.rest_vertices + offsets[t], body.skin_indices, body.skin_weights, mats[t:t + 1], out=out[t:t + 1])
+    return out

@@ -6,7 +6,7 @@ optional OpenCV distortion ``(k1, k2, p1, p2[, k3])`` (used by :meth:`Camera.pro
 uses the undistorted pinhole, which is what decides whether a marker is in view to well under a pixel for
 the small distortions of mocap lenses).
 
-Rig YAML (``version: 1``; see design.md section 6 and docs/visibility.md)::
+Rig YAML (``version: 1``; see docs/visibility.md)::
 
     version: 1
     units: m
@@ -36,7 +36,7 @@ import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import yaml
@@ -168,6 +168,19 @@ class Obstacle:
     spec: dict = field(default_factory=dict)  # the YAML entry it came from (for writing back)
 
 
+class RigArrays(NamedTuple):
+    """A rig's cameras packed for the visibility kernels (:meth:`Rig.packed`): float64, one row per camera."""
+
+    R: np.ndarray  # (C, 3, 3) world -> camera
+    t: np.ndarray  # (C, 3) x_cam = R @ X + t
+    position: np.ndarray  # (C, 3) camera centre, world
+    intrinsics: np.ndarray  # (C, 4) fx, fy, cx, cy (pixels)
+    size: np.ndarray  # (C, 2) width, height (pixels)
+    near: np.ndarray  # (C,) nearest depth z_cam seen (m)
+    far: np.ndarray  # (C,) farthest depth z_cam seen (m)
+    min_marker_px: np.ndarray  # (C,) smallest projected marker diameter seen (pixels)
+
+
 @dataclass
 class Rig:
     cameras: list[Camera]
@@ -192,17 +205,18 @@ class Rig:
             return np.zeros((0, 3)), np.zeros((0, 3), np.int32)
         return np.concatenate(verts), np.concatenate(faces).astype(np.int32)
 
-    # packed arrays for the visibility kernels
-    def packed(self) -> dict[str, np.ndarray]:
+    def packed(self) -> RigArrays:
+        """The cameras as the flat, C-contiguous float64 arrays the visibility kernels read."""
         c = self.cameras
-        return dict(
-            R=np.stack([k.R for k in c]).astype(np.float64),
-            t=np.stack([k.t for k in c]).astype(np.float64),
-            pos=np.stack([k.position for k in c]).astype(np.float64),
-            intr=np.array([[k.fx, k.fy, k.cx, k.cy] for k in c], np.float64),
-            size=np.array([[k.width, k.height] for k in c], np.float64),
-            range=np.array([[k.near, k.far, k.min_marker_px] for k in c], np.float64),
-        )
+
+        def arr(rows) -> np.ndarray:
+            return np.ascontiguousarray(np.array(rows, np.float64))
+
+        return RigArrays(
+            R=arr([k.R for k in c]), t=arr([k.t for k in c]), position=arr([k.position for k in c]),
+            intrinsics=arr([[k.fx, k.fy, k.cx, k.cy] for k in c]), size=arr([[k.width, k.height] for k in c]),
+            near=arr([k.near for k in c]), far=arr([k.far for k in c]),
+            min_marker_px=arr([k.min_marker_px for k in c]))
 
     def to_dict(self) -> dict:
         cams = []
@@ -229,7 +243,7 @@ def save_rig(rig: Rig, path: str | os.PathLike, header: str = "") -> None:
 
 def save_rig_dict(d: dict, path: str | os.PathLike, header: str = "") -> None:
     """Write a rig document (the YAML schema as a dict) atomically, with ``header`` as leading comment lines."""
-    from occlu.formats.text import atomic_write
+    from occlu.core.atomic import atomic_write
 
     text = yaml.safe_dump(d, sort_keys=False, default_flow_style=None, width=120)
     if header:

@@ -36,7 +36,6 @@ from pathlib import Path
 
 import numpy as np
 import yaml
-from scipy import sparse
 from scipy.spatial import cKDTree
 
 from occlu.body.model import Body
@@ -44,8 +43,8 @@ from occlu.core.errors import InputError
 from occlu.motion.retarget_maps import CANONICAL, CHAIN_CHILD, resolve_map
 
 __all__ = ["MarkerRule", "MarkerLayout", "PlacedMarkers", "load_layout", "list_layouts", "landmark_rules",
-           "bind_layout", "jitter_layout", "place_markers", "bone_frames", "DEFAULT_OFFSET", "DEFAULT_SIGMA",
-           "LAYOUT_DIR"]
+           "bind_layout", "jitter_layout", "place_markers", "bone_frames", "Surface", "DEFAULT_OFFSET",
+           "DEFAULT_SIGMA", "LAYOUT_DIR"]
 
 LAYOUT_DIR = Path(__file__).resolve().parents[1] / "assets" / "marker_layouts"
 DEFAULT_OFFSET = 0.0095  # m, marker centre above the skin (marker radius 7 mm + base 2.5 mm)
@@ -149,6 +148,14 @@ class PlacedMarkers:
         """Marker bases on the skin (no offset): (..., M, 3) for vertices (..., V, 3)."""
         v = np.asarray(vertices, dtype=np.float64)
         return np.einsum("...mkc,mk->...mc", v[..., self.vertex_ids(faces), :], self.barycentric)
+
+    def normals(self, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+        """Unit skin normals at the marker bases, (T, M, 3) for vertices (T, V, 3): the area-weighted vertex
+        normals of each triangle's corners, interpolated (:func:`occlu.body.normals.interpolated_normals`, in
+        the vertices' precision)."""
+        from occlu.body.normals import interpolated_normals  # lazy: numba only when posing
+
+        return interpolated_normals(self.triangles, self.barycentric, vertices, faces)
 
     def rest_positions(self, body: Body) -> np.ndarray:
         """(M, 3) marker centres on the body at rest."""
@@ -515,7 +522,7 @@ def _barycentric(p: np.ndarray, tri: np.ndarray) -> np.ndarray:
     return w / w.sum(axis=1, keepdims=True)
 
 
-class _Surface:
+class Surface:
     """Closest-point queries on one rest mesh (candidate triangles by centroid k-d tree)."""
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray):
@@ -549,34 +556,6 @@ class _Surface:
             out_t[i] = c[k]
             out_p[i] = q[k]
         return out_t, out_p
-
-
-def _interp_normals(placed: PlacedMarkers, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted vertex normals of the markers' triangle corners, interpolated: (T, M, 3) unit."""
-    faces = np.asarray(faces)
-    corner = faces[placed.triangles]  # (M,3)
-    used = np.unique(corner)
-    vmap = np.full(vertices.shape[1], -1, dtype=np.int64)
-    vmap[used] = np.arange(len(used))
-    touching = np.nonzero(np.any(vmap[faces] >= 0, axis=1))[0]
-    sub = faces[touching]
-    e1 = vertices[:, sub[:, 1]] - vertices[:, sub[:, 0]]
-    e2 = vertices[:, sub[:, 2]] - vertices[:, sub[:, 0]]
-    fn = np.cross(e1, e2)  # (T, Fs, 3): twice the area times the unit normal
-    rows, cols = [], []
-    for k in range(3):
-        m = vmap[sub[:, k]]
-        keep = m >= 0
-        rows.append(m[keep])
-        cols.append(np.nonzero(keep)[0])
-    rows = np.concatenate(rows)
-    cols = np.concatenate(cols)
-    adj = sparse.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(len(used), len(sub)))
-    t = vertices.shape[0]
-    vn = (adj @ fn.transpose(1, 0, 2).reshape(len(sub), t * 3)).reshape(len(used), t, 3).transpose(1, 0, 2)
-    vn /= np.maximum(np.linalg.norm(vn, axis=2, keepdims=True), 1e-20)
-    n = np.einsum("tmkc,mk->tmc", vn[:, vmap[corner]], placed.barycentric)
-    return n / np.maximum(np.linalg.norm(n, axis=2, keepdims=True), 1e-20)
 
 
 # --------------------------------------------------------------------------------------------------- binding
@@ -617,7 +596,7 @@ def bind_layout(layout: MarkerLayout, body: Body, cache: bool = True) -> PlacedM
     points = origins + dirs * np.where(np.isfinite(dist), dist, 0.0)[:, None]
     miss = face < 0
     if miss.any():  # no crossing (open mesh, origin outside): the surface point closest to the ray's near part
-        surf = _Surface(verts, faces)
+        surf = Surface(verts, faces)
         probe = origins[miss] + dirs[miss] * 0.05
         face[miss], points[miss] = surf.closest(probe)
     bary = _barycentric(points, tri[face])
@@ -647,7 +626,7 @@ def jitter_layout(placed: PlacedMarkers, body: Body, rng: np.random.Generator, s
     verts = np.asarray(body.rest_vertices, dtype=np.float64)
     faces = np.asarray(body.faces, dtype=np.int64)
     base = placed.surface_points(verts, faces)
-    n = _interp_normals(placed, verts[None], faces)[0]
+    n = placed.normals(verts[None], faces)[0]
     helper = np.where(np.abs(n[:, 2:3]) < 0.9, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
     u = np.cross(n, helper)
     u /= np.linalg.norm(u, axis=1, keepdims=True)
@@ -658,7 +637,7 @@ def jitter_layout(placed: PlacedMarkers, body: Body, rng: np.random.Generator, s
     cap = max_sigmas * s[:, None]
     step = np.where(length > cap, step * cap / np.maximum(length, 1e-20), step)
     moved = base + step[:, :1] * u + step[:, 1:] * w
-    face, points = _Surface(verts, faces).closest(moved)
+    face, points = Surface(verts, faces).closest(moved)
     bary = _barycentric(points, verts[faces[face]])
     return replace(_copy(placed), triangles=face, barycentric=bary)
 
@@ -669,7 +648,7 @@ def place_markers(placed: PlacedMarkers, vertices: np.ndarray, faces: np.ndarray
     """Marker centres on posed meshes: (T,M,3) float32 for vertices (T,V,3) (or (M,3) for one mesh (V,3)).
 
     Each marker is the barycentric point of its triangle plus ``offset`` along the interpolated, area-weighted
-    vertex normal (``normals`` (T,V,3) may be given, e.g. from ``occlu.body.skinning.vertex_normals``).
+    vertex normal (``normals`` (T,V,3) may be given, e.g. from ``occlu.body.normals.vertex_normals``).
     """
     v = np.asarray(vertices)
     single = v.ndim == 2
@@ -687,7 +666,7 @@ def place_markers(placed: PlacedMarkers, vertices: np.ndarray, faces: np.ndarray
     corner = faces[placed.triangles]
     base = np.einsum("tmkc,mk->tmc", v[:, corner], placed.barycentric)
     if normals is None:
-        n = _interp_normals(placed, v, faces)
+        n = placed.normals(v, faces)
     else:
         nv = np.asarray(normals, dtype=np.float64)
         nv = nv[None] if nv.ndim == 2 else nv

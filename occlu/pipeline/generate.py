@@ -6,350 +6,34 @@ placement, corruption) from its own seed, derived from the global seed and the s
 same result whichever process or machine runs it, and in whatever order. Each finished sequence is saved as a part
 file (``<out>.parts-<config hash>/``); the final HDF5 is merged from the parts in the planned order and renamed into
 place, so an interrupted run resumes (``--resume``) without redoing or losing anything.
+
+This module is the orchestration (worker pool, resume, merge, summary). The pieces live beside it:
+:mod:`occlu.pipeline.plan` (the config, the motion sources, the jobs and their seeds),
+:mod:`occlu.pipeline.resources` (what a worker loads once) and :mod:`occlu.pipeline.sequence` (one sequence
+through the stages). ``GenerateConfig`` and ``expand_motions`` are importable from here too.
 """
 from __future__ import annotations
 
-import glob
-import hashlib
 import json
 import os
 import shutil
 import time
-import zlib
-from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from occlu import __version__
 from occlu.core.errors import InputError
+from occlu.pipeline.plan import BUILTIN_PREFIX, GenerateConfig, Job, expand_motions, load_source, plan_jobs
+from occlu.pipeline.resources import Resources
+from occlu.pipeline.sequence import SequenceStats, Stopwatch, run_sequence
 
-ON_ERROR = ("skip", "stop")
-OCCLUSION = ("raytrace", "random", "both")
-LAYOUT_MODES = ("random", "all")
-BUILTIN_PREFIX = "builtin:"
-CHUNK = 512  # frames posed and traced at a time (bounds memory: 512 x 13k vertices x 12 B = 80 MB)
+__all__ = ["generate", "run_job", "dataset_summary", "GenerateConfig", "expand_motions"]
+
 KEEP_MOTION_FRAMES = 200_000  # one worker: motions read while planning are kept for the run up to this many frames
 
 
-@dataclass
-class GenerateConfig:
-    layouts: list[str]  # rig YAML paths or preset names
-    motions: list[str] = field(default_factory=list)  # files / globs; empty = the built-in library
-    marker_layout: str = "production56"
-    bodies: list[str] = field(default_factory=list)  # bank names/indices to draw from; empty = whole bank
-    body_categories: list[str] = field(default_factory=list)
-    placement_jitter: float | None = None  # metres; None = the layout's per-marker default; 0 = none
-    fps: float | None = None
-    window: int | None = None  # frames per sequence (after resampling); None = whole takes
-    stride: int | None = None
-    seed: int = 0
-    backend: str = "numba"
-    occlusion: str = "both"
-    layout_mode: str = "random"
-    random_heading: bool = True  # rotate each sequence about the up axis by a random angle
-    centre: bool = True  # move each sequence's mean root position to the volume centre
-    min_cameras: int | None = None  # override the rigs' visibility.min_cameras
-    merge_px: float | None = None
-    corruption: dict = field(default_factory=dict)  # occlu.corruption.CorruptionConfig fields
-    retarget_map: str | None = None
-    on_error: str = "skip"
-    smpl_model: str | None = None  # a user's SMPL/SMPL-H model file or folder: bodies from it instead of the bank
-    smpl_betas_sigma: float = 1.0  # each sequence draws betas ~ N(0, sigma^2) (10 coefficients)
-    smpl_gender: str = "neutral"
-
-    def validate(self) -> None:
-        if not self.layouts:
-            raise InputError(None, "--layout", "at least one camera layout is needed")
-        for name, value, allowed in (("--backend", self.backend, ("numba", "embree")),
-                                     ("--occlusion", self.occlusion, OCCLUSION),
-                                     ("--layout-mode", self.layout_mode, LAYOUT_MODES),
-                                     ("--on-error", self.on_error, ON_ERROR)):
-            if value not in allowed:
-                raise InputError(None, name, f"must be one of {', '.join(allowed)}, got {value!r}")
-        if self.fps is not None and not self.fps > 0:
-            raise InputError(None, "--fps", f"must be positive, got {self.fps}")
-        if self.window is not None and self.window < 2:
-            raise InputError(None, "--window", f"must be at least 2 frames, got {self.window}")
-        if self.stride is not None and self.stride < 1:
-            raise InputError(None, "--stride", f"must be at least 1, got {self.stride}")
-        if self.placement_jitter is not None and self.placement_jitter < 0:
-            raise InputError(None, "--placement-jitter", "must not be negative")
-        if self.min_cameras is not None and self.min_cameras < 1:
-            raise InputError(None, "--min-cameras", "must be at least 1")
-        if self.smpl_model is not None and (self.bodies or self.body_categories):
-            raise InputError(None, "--smpl-model", "cannot be combined with --body / --body-category (bank bodies)")
-        if self.smpl_betas_sigma < 0:
-            raise InputError(None, "--smpl-betas-sigma", "must not be negative")
-
-    def to_json(self) -> str:
-        return json.dumps(asdict(self), sort_keys=True)
-
-    def digest(self) -> str:
-        return hashlib.sha1(self.to_json().encode()).hexdigest()[:10]
-
-
-@dataclass
-class Job:
-    source: str  # a file path or "builtin:<name>"
-    sequences: list[tuple[str, int, int, str]]  # (sequence id, start, stop, layout name)
-
-
-@dataclass
-class SequenceStats:
-    name: str
-    frames: int
-    occluded: float  # fraction of marker-frames not visible
-    raytrace_occluded: float  # fraction not reconstructable by the cameras alone
-    mean_cameras: float
-    shifted: float
-
-
-# --------------------------------------------------------------------------------------------------- planning
-def expand_motions(patterns: list[str]) -> list[str]:
-    """Files named or matched by globs (sorted, de-duplicated, in argument order); directories are searched for
-    motion files. An entry that matches nothing is an error."""
-    from occlu.formats.motion_io import MOTION_SUFFIXES
-
-    out: list[str] = []
-    for pat in patterns:
-        if pat.startswith(BUILTIN_PREFIX):
-            out.append(pat)
-            continue
-        p = Path(pat)
-        if p.is_dir():
-            hits = sorted(str(f) for f in p.rglob("*") if f.is_file() and _is_motion(f, MOTION_SUFFIXES))
-        elif any(ch in pat for ch in "*?["):
-            hits = sorted(f for f in glob.glob(pat, recursive=True) if _is_motion(Path(f), MOTION_SUFFIXES))
-        else:
-            hits = [pat] if p.exists() else []
-        if not hits:
-            raise InputError(pat, "--motions", "no motion file found")
-        out.extend(h for h in hits if h not in out)
-    return out
-
-
-def _is_motion(p: Path, suffixes) -> bool:
-    name = p.name.lower()
-    return any(name.endswith(s) for s in suffixes)
-
-
-def sequence_seed(global_seed: int, sequence_id: str) -> int:
-    """A 63-bit seed from the global seed and the sequence id only (stable across runs and machines)."""
-    ss = np.random.SeedSequence([int(global_seed) & 0xFFFFFFFF, zlib.crc32(sequence_id.encode("utf-8"))])
-    return int(ss.generate_state(2, np.uint64)[0] >> np.uint64(1))
-
-
-def _stem(source: str) -> str:
-    if source.startswith(BUILTIN_PREFIX):
-        return source[len(BUILTIN_PREFIX):]
-    name = Path(source).name
-    for suf in (".gz", ".bvh", ".amc", ".npz"):
-        if name.lower().endswith(suf):
-            name = name[: -len(suf)]
-    return name
-
-
-def plan_jobs(config: GenerateConfig, sources: list[str], frame_counts: dict[str, int],
-              layout_names: list[str]) -> list[Job]:
-    """Sequence ids are ``<stem>[#k][@layout]``; with ``layout_mode='random'`` a sequence's layout is drawn from a
-    generator seeded by the sequence id, so the plan itself is deterministic."""
-    from occlu.motion.ops import windows
-
-    jobs, used = [], set()
-    for src in sources:
-        stem = _stem(src)
-        base = stem
-        k = 2
-        while base in used:  # two files with the same stem in different folders
-            base = f"{stem}~{k}"
-            k += 1
-        used.add(base)
-        wins = windows(frame_counts[src], config.window, config.stride)
-        seqs = []
-        for w, (a, b) in enumerate(wins):
-            sid = base if len(wins) == 1 else f"{base}#{w}"
-            if config.layout_mode == "all":
-                seqs += [(f"{sid}@{lay}", a, b, lay) for lay in layout_names]
-            else:
-                rng = np.random.default_rng(sequence_seed(config.seed, "layout:" + sid))
-                seqs.append((sid, a, b, layout_names[int(rng.integers(len(layout_names)))]))
-        jobs.append(Job(src, seqs))
-    return jobs
-
-
-# --------------------------------------------------------------------------------------------------- one job
-class _Resources:
-    """What a worker loads once: rigs, marker layout, bodies (+ their BVHs, marker bindings)."""
-
-    def __init__(self, config: GenerateConfig, rig_paths: dict[str, str]):
-        from occlu.cameras.rig import load_rig
-        from occlu.corruption import CorruptionConfig
-        from occlu.markers.layout import load_layout
-
-        self.config = config
-        self.rigs = {name: load_rig(path) for name, path in rig_paths.items()}
-        if config.min_cameras is not None:
-            for rig in self.rigs.values():
-                rig.min_cameras = config.min_cameras
-        self.layout = load_layout(config.marker_layout)
-        self.corruption = CorruptionConfig.from_dict(config.corruption, "--corruption")
-        self._vis = {}
-        self._buffer = np.empty((0, 0, 3), np.float32)
-        self.motions: dict[str, object] = {}  # source -> Motion already read while planning (one process only)
-
-    def vertex_buffer(self, frames: int, vertices: int) -> np.ndarray:
-        """A reused (frames, vertices, 3) float32 array for the skinned chunk: allocating ~80 MB afresh for every
-        chunk costs more in page faults than the skinning itself."""
-        if self._buffer.shape[0] < frames or self._buffer.shape[1] != vertices:
-            self._buffer = np.empty((max(frames, CHUNK), vertices, 3), np.float32)
-        return self._buffer[:frames]
-
-    def body(self, rng: np.random.Generator):
-        from occlu.body.bank import list_bodies, load_body, sample_body
-
-        c = self.config
-        if c.smpl_model:
-            from occlu.body.smpl import load_smpl_body
-            betas = np.round(rng.normal(0.0, c.smpl_betas_sigma, 10), 6)
-            body = load_smpl_body(c.smpl_model, betas=betas, gender=c.smpl_gender)
-            body.name = "smpl-" + hashlib.sha1(betas.tobytes()).hexdigest()[:8]
-            return body
-        if c.bodies:
-            choice = c.bodies[int(rng.integers(len(c.bodies)))]
-            return load_body(int(choice) if str(choice).isdigit() else choice)
-        if c.body_categories:
-            return sample_body(rng, categories=list(c.body_categories))
-        return load_body(int(rng.integers(len(list_bodies()))))
-
-    def visibility(self, body, layout_name: str):
-        """The visibility tracer of a rig for a body's mesh topology. The numba BVH is refitted to the posed
-        vertices every frame and an any-hit answer does not depend on the tree's shape, so one tree (built on the
-        first body's rest pose) serves every body with the same faces — bank bodies share one topology — and the
-        ~0.2 s build is paid once per (topology, layout) instead of once per sequence."""
-        from occlu.visibility import Visibility
-
-        faces = np.ascontiguousarray(body.faces)
-        key = (body.num_vertices, faces.shape, hashlib.sha1(faces.tobytes()).hexdigest(), layout_name)
-        if key not in self._vis:
-            if len(self._vis) >= 16:  # keep memory bounded (a tree is ~1 MB)
-                self._vis.pop(next(iter(self._vis)))
-            self._vis[key] = Visibility(self.rigs[layout_name], body.rest_vertices, body.faces,
-                                        backend=self.config.backend)
-        return self._vis[key]
-
-
-def load_source(source: str, fps: float | None):
-    from occlu.motion.ops import resample
-
-    if source.startswith(BUILTIN_PREFIX):
-        from occlu.motion.builtin import builtin_motion
-        motion = builtin_motion(source[len(BUILTIN_PREFIX):])
-    else:
-        from occlu.formats.motion_io import load_motion
-        motion = load_motion(source)
-    if fps is not None:
-        motion = resample(motion, fps)
-    if motion.num_frames < 2:
-        raise InputError(source, "frames", f"only {motion.num_frames} frame(s); need at least 2")
-    return motion
-
-
-def run_sequence(res: _Resources, motion, seq_id: str, start: int, stop: int, layout_name: str,
-                 progress=None, timings: dict | None = None):
-    """Generate one sequence → occlu.formats.hdf5.SequenceRecord.
-
-    ``timings``: when a dict is given, the seconds spent in each stage (retarget, skin, markers, visibility,
-    corruption) are added to it (keys created as needed).
-    """
-    from occlu.body.skinning import pose_body, skin
-    from occlu.corruption import corrupt
-    from occlu.formats.hdf5 import SequenceRecord
-    from occlu.markers.layout import bind_layout, jitter_layout, place_markers
-    from occlu.motion.ops import rotate_about_up
-    from occlu.motion.retarget import retarget
-
-    tick = _Stopwatch(timings)
-    c = res.config
-    seed = sequence_seed(c.seed, seq_id)
-    rng = np.random.default_rng(seed)
-    body = res.body(rng)
-    yaw = float(rng.uniform(0, 2 * np.pi)) if c.random_heading else 0.0
-    part = motion.slice(start, stop)
-    target, _info = retarget(part, body.skeleton, source_map=c.retarget_map, path=motion.source or seq_id)
-    if yaw:
-        target = rotate_about_up(target, yaw)
-    if c.centre:
-        target.root_translation[:, :2] -= target.root_translation[:, :2].mean(axis=0)
-    globals_ = target.global_transforms()
-    tick("retarget")
-    placed = bind_layout(res.layout, body)
-    if c.placement_jitter != 0:
-        placed = jitter_layout(placed, body, rng, sigma=c.placement_jitter)
-    tick("markers")
-    rig = res.rigs[layout_name]
-    vis = res.visibility(body, layout_name) if c.occlusion != "random" else None
-    tick("visibility")
-
-    rest_rot = body.skeleton.rest_global()[:, :3, :3]
-    t, m = target.num_frames, placed.num_markers
-    markers = np.empty((t, m, 3), np.float32)
-    counts = np.zeros((t, m), np.uint8)
-    for lo in range(0, t, CHUNK):
-        hi = min(t, lo + CHUNK)
-        if body.posedirs is None:
-            verts = skin(body, globals_[lo:hi], out=res.vertex_buffer(hi - lo, body.num_vertices))
-        else:  # an SMPL body: pose blend shapes too
-            verts = pose_body(body, target.slice(lo, hi))[0]
-        tick("skin")
-        markers[lo:hi] = place_markers(placed, verts, body.faces)  # normals at the markers' triangles only
-        tick("markers")
-        if vis is not None:
-            counts[lo:hi] = vis(markers[lo:hi], verts, merge_px=c.merge_px)
-            tick("visibility")
-        if progress is not None:
-            progress.update(hi - lo)
-    if vis is not None:
-        seen = counts >= rig.min_cameras
-    else:
-        seen = np.ones((t, m), bool)
-    if c.occlusion == "raytrace":
-        observed = np.where(seen[..., None], markers, np.nan).astype(np.float32)
-        visible, shifted = seen, np.zeros_like(seen)
-    else:
-        r = corrupt(markers, rng, res.corruption, visible=seen, fps=target.fps, marker_names=placed.names)
-        observed, visible, shifted = r.observed.astype(np.float32), r.visible, r.shifted
-    # joint rotations relative to the rest pose: identity when the body stands in its rest pose
-    joint_rot = globals_[..., :3, :3] @ np.swapaxes(rest_rot, -1, -2)[None]
-    body_rec = {"name": body.name, **{k: (v if np.isscalar(v) else np.asarray(v).tolist())
-                                      for k, v in body.shape.items()},
-                "placement": placed.layout, "heading_deg": round(float(np.degrees(yaw)), 6)}
-    rec = SequenceRecord(name=seq_id, markers=markers, observed=observed, visible=visible, camera_count=counts,
-                         shifted=shifted, joints=globals_[..., :3, 3].astype(np.float32),
-                         joint_rotations=joint_rot.astype(np.float32), fps=float(target.fps),
-                         source=motion.source or seq_id, layout=layout_name, body=body_rec, seed=seed)
-    stats = SequenceStats(seq_id, t, float(1 - visible.mean()), float(1 - seen.mean()),
-                          float(counts.mean()), float(shifted.mean()))
-    tick("corruption")
-    return rec, stats
-
-
-class _Stopwatch:
-    """``tick(stage)`` adds the seconds since the previous tick to ``timings[stage]`` (no-op without a dict)."""
-
-    def __init__(self, timings: dict | None):
-        self.timings = timings
-        self.t = time.perf_counter()
-
-    def __call__(self, stage: str) -> None:
-        if self.timings is None:
-            return
-        now = time.perf_counter()
-        self.timings[stage] = self.timings.get(stage, 0.0) + (now - self.t)
-        self.t = now
-
-
-def run_job(res: _Resources, job: Job, parts_dir: Path, progress=None,
+def run_job(res: Resources, job: Job, parts_dir: Path, progress=None,
             timings: dict | None = None) -> list[SequenceStats]:
     """Every not-yet-finished sequence of a job, each saved as a part. Returns their statistics.
     ``timings`` (optional dict) collects seconds per stage: read, the stages of :func:`run_sequence`, write."""
@@ -358,7 +42,7 @@ def run_job(res: _Resources, job: Job, parts_dir: Path, progress=None,
     todo = [s for s in job.sequences if not part_exists(parts_dir, s[0])]
     if not todo:
         return []
-    tick = _Stopwatch(timings)
+    tick = Stopwatch(timings)
     motion = res.motions.pop(job.source, None) or load_source(job.source, res.config.fps)
     if not motion.source:
         motion.source = job.source
@@ -379,7 +63,7 @@ def _worker_init(config_json: str, rig_paths: dict[str, str], threads: int):
 
     numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
     global _WORKER
-    _WORKER = _Resources(GenerateConfig(**json.loads(config_json)), rig_paths)
+    _WORKER = Resources(GenerateConfig(**json.loads(config_json)), rig_paths)
 
 
 def _start_pool(config: GenerateConfig, rig_paths: dict[str, str], workers: int):
@@ -453,7 +137,7 @@ def generate(config: GenerateConfig, out: str | os.PathLike, *, resume: bool = F
     pool = _start_pool(config, rig_paths, workers) if workers > 1 else None
     try:
         # frame counts (after resampling) drive the plan; unreadable files are reported here
-        tick = _Stopwatch(timings)
+        tick = Stopwatch(timings)
         counts, failed = {}, []
         kept: dict[str, object] = {}  # with one worker, motions read here are not read again (up to a frame budget)
         kept_frames = 0
@@ -512,7 +196,7 @@ def generate(config: GenerateConfig, out: str | os.PathLike, *, resume: bool = F
             stats.extend(result_or_exc)
 
     if workers == 1:
-        res = _Resources(config, rig_paths)
+        res = Resources(config, rig_paths)
         res.motions = kept
         for job in jobs:
             try:
@@ -544,7 +228,7 @@ def generate(config: GenerateConfig, out: str | os.PathLike, *, resume: bool = F
         raise InputError(None, "--motions", "no sequence could be generated: " + "; ".join(e for _, e in errors[:3]))
     from occlu.body.bank import load_body
     if config.smpl_model:  # the joint set of the user's model (SMPL 24 / SMPL-H 52 ...)
-        skel = _Resources(config, {}).body(np.random.default_rng(0)).skeleton
+        skel = Resources(config, {}).body(np.random.default_rng(0)).skeleton
     else:
         skel = load_body(0).skeleton
     summary = {"frames_generated": int(sum(s.frames for s in stats)),

@@ -13,6 +13,9 @@ Layout (all flat arrays so the kernels stay in nopython mode):
 and then traces every marker->camera segment of that frame. The segment starts ``start_offset`` metres from
 the marker towards the camera (so the marker's own skin patch does not block it) and ends at the camera.
 The frustum/range/pixel-size test runs first, so only rays to cameras that could see the marker are traced.
+
+:class:`NumbaVisibility` is the backend (:class:`occlu.visibility.base.VisibilityBackend`) built on these
+kernels; the cameras come packed as :class:`occlu.cameras.rig.RigArrays`.
 """
 from __future__ import annotations
 
@@ -20,6 +23,9 @@ from dataclasses import dataclass
 
 import numba as nb
 import numpy as np
+
+from occlu.cameras.rig import Rig
+from occlu.visibility.base import DEFAULT_LEAF_SIZE, DEFAULT_START_OFFSET, VisibilityBackend
 
 STACK = 64
 
@@ -207,24 +213,27 @@ def _occluded(ox, oy, oz, dx, dy, dz, tmax, bounds, right, start, count, faces, 
 
 
 @nb.njit(cache=True, nogil=True, inline="always")
-def _in_view(mx, my, mz, c, R, t, intr, size, rng, diam):
+def _in_view(mx, my, mz, c, R, t, intr, size, near, far, min_px, diam):
     xc = R[c, 0, 0] * mx + R[c, 0, 1] * my + R[c, 0, 2] * mz + t[c, 0]
     yc = R[c, 1, 0] * mx + R[c, 1, 1] * my + R[c, 1, 2] * mz + t[c, 1]
     zc = R[c, 2, 0] * mx + R[c, 2, 1] * my + R[c, 2, 2] * mz + t[c, 2]
-    if not (zc >= rng[c, 0] and zc <= rng[c, 1]) or zc <= 0.0:
+    if not (zc >= near[c] and zc <= far[c]) or zc <= 0.0:
         return False
     u = intr[c, 0] * xc / zc + intr[c, 2]
     v = intr[c, 1] * yc / zc + intr[c, 3]
     if not (u >= 0.0 and u < size[c, 0] and v >= 0.0 and v < size[c, 1]):
         return False
-    return intr[c, 0] * diam / zc >= rng[c, 2]
+    return intr[c, 0] * diam / zc >= min_px[c]
 
 
 @nb.njit(parallel=True, cache=True, nogil=True)
 def trace_frames(markers, verts, faces, right, start, count, vptr, vidx,
                  s_bounds, s_faces, s_verts, s_right, s_start, s_count,
-                 R, t, pos, intr, size, rng, diam, start_offset, out):
-    """markers (T, M, 3) f32, verts (T, V, 3) f32 -> out (T, M, C) uint8 (1 = this camera sees it)."""
+                 R, t, pos, intr, size, near, far, min_px, diam, start_offset, out):
+    """markers (T, M, 3) f32, verts (T, V, 3) f32 -> out (T, M, C) uint8 (1 = this camera sees it).
+
+    Cameras as in :class:`occlu.cameras.rig.RigArrays`: ``R`` (C,3,3), ``t`` and ``pos`` (C,3), ``intr`` (C,4)
+    fx fy cx cy, ``size`` (C,2) width height, ``near``/``far``/``min_px`` (C,)."""
     nt = markers.shape[0]
     nm = markers.shape[1]
     nc = R.shape[0]
@@ -241,7 +250,7 @@ def trace_frames(markers, verts, faces, right, start, count, vptr, vidx,
                 out[f, m, c] = 0
                 if not (np.isfinite(mx) and np.isfinite(my) and np.isfinite(mz)):
                     continue
-                if not _in_view(mx, my, mz, c, R, t, intr, size, rng, diam):
+                if not _in_view(mx, my, mz, c, R, t, intr, size, near, far, min_px, diam):
                     continue
                 dx = pos[c, 0] - mx
                 dy = pos[c, 1] - my
@@ -276,3 +285,41 @@ def segment_hits(origins, dirs, tmax, bounds, right, start, count, faces, verts,
     for r in nb.prange(origins.shape[0]):
         out[r] = _occluded(origins[r, 0], origins[r, 1], origins[r, 2], dirs[r, 0], dirs[r, 1], dirs[r, 2], tmax[r],
                            bounds, right, start, count, faces, verts)
+
+
+class NumbaVisibility(VisibilityBackend):
+    """The numba backend: body BVH built once on ``rest_vertices``, refit per frame; obstacles in a static BVH.
+
+    An any-hit answer does not depend on the tree's shape, so the tree built on one body's rest pose serves every
+    body with the same faces. Frames are traced ``chunk`` at a time (the float32 copies of markers and vertices
+    stay bounded).
+    """
+
+    name = "numba"
+    chunk = 512
+
+    def __init__(self, rig: Rig, rest_vertices: np.ndarray, faces: np.ndarray, *,
+                 leaf_size: int = DEFAULT_LEAF_SIZE, start_offset: float = DEFAULT_START_OFFSET):
+        super().__init__(rig, rest_vertices, faces, leaf_size=leaf_size, start_offset=start_offset)
+        self.bvh = build_bvh(rest_vertices, self.faces, self.leaf_size)
+        ov, of = rig.obstacle_mesh()
+        self.static_bvh = build_bvh(ov, of, self.leaf_size)
+        self.static_verts = np.ascontiguousarray(ov, np.float32).reshape(-1, 3)
+        self.static_bounds = self.static_bvh.bounds(self.static_verts) if len(of) else np.zeros((0, 6), np.float32)
+        self.cameras = rig.packed()
+
+    def trace(self, markers: np.ndarray, vertices: np.ndarray, progress=None) -> np.ndarray:
+        T, M = markers.shape[:2]
+        out = np.zeros((T, M, self.rig.num_cameras), np.uint8)
+        b, s, c = self.bvh, self.static_bvh, self.cameras
+        for lo in range(0, T, self.chunk):
+            hi = min(T, lo + self.chunk)
+            trace_frames(
+                np.ascontiguousarray(markers[lo:hi], np.float32), np.ascontiguousarray(vertices[lo:hi], np.float32),
+                b.faces, b.right, b.start, b.count, b.vptr, b.vidx,
+                self.static_bounds, s.faces, self.static_verts, s.right, s.start, s.count,
+                c.R, c.t, c.position, c.intrinsics, c.size, c.near, c.far, c.min_marker_px,
+                float(self.rig.marker_diameter), self.start_offset, out[lo:hi])
+            if progress is not None:
+                progress.update(hi - lo)
+        return out
