@@ -9,7 +9,7 @@ solver-specific lives here:
 * :func:`split_sequences` splits by *sequence group* (never by frame): sequences that share a ``source`` motion
   (the same take rendered with other bodies/rigs) always land on the same side.
 * :class:`FrameStream` is a torch ``IterableDataset`` that opens the file lazily inside each DataLoader worker
-  (h5py handles cannot be pickled), reads whole chunk-aligned blocks of frames (fast with lzf chunks), shuffles
+  (h5py handles cannot be pickled), reads whole chunk-aligned blocks of frames (one decompression per chunk), shuffles
   frames inside a buffer of blocks and yields ready-made batches, optionally augmented by :class:`Augment`.
 """
 from __future__ import annotations

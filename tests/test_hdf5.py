@@ -60,7 +60,7 @@ def test_roundtrip_schema(tmp_path):
     with h5py.File(out, "r") as f:  # the on-disk layout itself
         assert f["markers"].dtype == np.float32 and f["camera_count"].dtype == np.uint8
         assert f["visible"].dtype == bool and f["joint_rotations"].shape == (1507, J, 3, 3)
-        assert f["markers"].chunks == (1024, M, 3) and f["markers"].compression == "lzf"
+        assert f["markers"].chunks == (1024, M, 3) and f["markers"].compression == "gzip" and f["markers"].shuffle
         assert f["markers"].maxshape[0] is None and isinstance(f["sequences"], h5py.Group)
         assert f["sequences/start"].dtype == np.int64 and f["sequences/seed"].dtype == np.uint64
         assert json.loads(f["sequences/body"][0].decode()) == {"gender": 0.25, "height": 0.5}

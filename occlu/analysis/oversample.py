@@ -231,7 +231,7 @@ def _tmp_name(out: Path) -> Path:
 def _write_weights(src: Path, out: Path, weights: np.ndarray, index: np.ndarray, report: dict) -> None:
     import h5py
 
-    from occlu.formats.hdf5 import ATTR_OVERSAMPLE, FRAME_INDEX, SAMPLE_WEIGHTS
+    from occlu.formats.hdf5 import ATTR_OVERSAMPLE, COMPRESSION, FRAME_INDEX, SAMPLE_WEIGHTS
 
     tmp = _tmp_name(out)
     try:
@@ -241,9 +241,9 @@ def _write_weights(src: Path, out: Path, weights: np.ndarray, index: np.ndarray,
                 if name in f:
                     del f[name]
             f.create_dataset(SAMPLE_WEIGHTS, data=weights, chunks=(min(len(weights), 65536) or 1,),
-                             compression="lzf", track_times=False)
+                             **COMPRESSION, track_times=False)
             f.create_dataset(FRAME_INDEX, data=index, chunks=(min(len(index), 65536) or 1,),
-                             compression="lzf", track_times=False)
+                             **COMPRESSION, track_times=False)
             f.attrs[ATTR_OVERSAMPLE] = json.dumps(report, sort_keys=True)
         os.replace(tmp, out)
     finally:

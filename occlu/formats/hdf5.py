@@ -25,8 +25,10 @@ Additive extension written by ``cmu-occlu oversample --mode weights`` (docs/kl_s
 see the same file): datasets ``sample_weights`` (F,) f4 and ``frame_index`` (N,) i8, attribute ``oversample``
 (JSON report).
 
-Per-frame datasets are resizable along frames, chunked (1024, ...), lzf-compressed; no timestamps are stored and
-creation order is tracked, so the same inputs give a byte-identical file.
+Per-frame datasets are resizable along frames, chunked (1024, ...), compressed with byte shuffle + gzip level 1
+(:data:`COMPRESSION`); no timestamps are stored and creation order is tracked, so the same inputs give a
+byte-identical file. (Not lzf: h5py's bundled LZF filter leaves its hash table uninitialised, so the same chunk can
+compress to different bytes from run to run.)
 
 Writing: :class:`DatasetWriter` writes ``<out>.tmp`` beside the target and renames it on a clean close; on an
 exception the temporary file is removed (resumable generation writes per-sequence parts first:
@@ -48,6 +50,8 @@ from occlu.core.errors import InputError
 
 SCHEMA_VERSION = 1
 CHUNK_FRAMES = 1024
+#: the filter every per-frame dataset is written with: deterministic (see the module docstring)
+COMPRESSION = {"compression": "gzip", "compression_opts": 1, "shuffle": True}
 
 # ---------------------------------------------------------------------------------------------- the schema
 # per-frame datasets
@@ -207,7 +211,7 @@ class DatasetWriter:
         for name, (dtype, _kind) in FRAME_FIELDS.items():
             tail = trailing_shape(name, self._m, self._j)
             f.create_dataset(name, shape=(0,) + tail, maxshape=(None,) + tail, dtype=dtype,
-                             chunks=(chunk_frames,) + tail, compression="lzf", shuffle=False,
+                             chunks=(chunk_frames,) + tail, **COMPRESSION,
                              fillvalue=np.nan if dtype == "f4" else None, track_times=False)
         g = f.create_group(SEQUENCES, track_order=True)
         for name, dtype in SEQUENCE_FIELDS.items():
