@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import click
 
-from cli.common import force_option, quiet_option, refuse_nonempty_dir, user_errors
+from cli.common import ListOption, force_option, quiet_option, refuse_nonempty_dir, user_errors
 
 FORMATS = ("openmocap-npz", "c3d")
 
@@ -15,7 +15,7 @@ FORMATS = ("openmocap-npz", "c3d")
                    "(mm, gaps as missing samples).")
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False),
               help="Output folder (created if needed).")
-@click.option("--sequence", "sequences", multiple=True, help="Only this sequence (repeatable; default: all).")
+@click.option("--sequence", "sequences", cls=ListOption, help="Only these sequences (several after one flag or repeated; default: all).")
 @click.option("--which", type=click.Choice(["observed", "markers"]), default="observed", show_default=True,
               help="C3D only: the corrupted observation or the clean markers.")
 @force_option

@@ -5,7 +5,7 @@ import json
 
 import click
 
-from cli.common import quiet_option, user_errors
+from cli.common import ListOption, quiet_option, user_errors
 
 
 def _parse_kv(values: tuple[str, ...]) -> dict:
@@ -23,9 +23,9 @@ def _parse_kv(values: tuple[str, ...]) -> dict:
 
 
 @click.command()
-@click.option("--layout", "layouts", multiple=True, default=("rig8",), show_default=True,
+@click.option("--layout", "layouts", cls=ListOption, default=("rig8",), show_default=True,
               help="Camera rig YAML or preset name (repeatable: sequences draw one each, or see --layout-mode).")
-@click.option("--motions", multiple=True, help="Motion files, folders or globs (BVH, ASF/AMC, AMASS npz; .gz ok). "
+@click.option("--motions", cls=ListOption, help="Motion files, folders or globs (BVH, ASF/AMC, AMASS npz; .gz ok; several after one flag, e.g. a shell-expanded data/*.bvh). "
               "Default: the built-in motion library.")
 @click.option("--out", "out", required=True, type=click.Path(dir_okay=False), help="Output HDF5 file.")
 @click.option("--markers", "marker_layout", default="production56", show_default=True,

@@ -6,17 +6,17 @@ from pathlib import Path
 
 import click
 
-from cli.common import force_option, quiet_option, refuse_nonempty_dir, refuse_overwrite, user_errors
+from cli.common import ListOption, force_option, quiet_option, refuse_nonempty_dir, refuse_overwrite, user_errors
 
 
 @click.command("kl-select")
 @click.option("--reference", default="sfu", show_default=True,
               help="Shipped reference (sfu, squat, rolling) or a stats JSON written by `cmu-occlu stats`.")
-@click.option("--candidates", multiple=True,
+@click.option("--candidates", cls=ListOption,
               help="Rig YAML files, folders of them (e.g. from sample-rigs), globs or preset names (repeatable; "
                    "several paths after one flag are fine). Default: the packaged presets.")
 @click.argument("more_candidates", nargs=-1)
-@click.option("--motions", multiple=True, help="Motion files, folders or globs (default: the built-in motions).")
+@click.option("--motions", cls=ListOption, help="Motion files, folders or globs, several after one flag (default: the built-in motions).")
 @click.option("--max-motions", type=int, default=None, help="Use at most this many motions (drawn with --seed).")
 @click.option("--fps", type=float, default=None, help="Simulation frame rate (default: the reference's, e.g. "
               "120 for sfu; gap durations below one frame cannot be simulated).")
