@@ -97,11 +97,18 @@ class Asf:
         return Skeleton(self.joint_names, np.array(self.parents), offsets @ a.T * s, None, ends)
 
 
-def _floats(words: list[str], path: str, n: int, what: str) -> np.ndarray:
+def _floats(words: list[str], path: str, n: int, what: str, count: int | None = None) -> np.ndarray:
+    """The numbers of ``words`` (exactly ``count`` of them when given); InputError naming the line for a
+    non-numeric or non-finite value."""
     try:
-        return np.array([float(w) for w in words])
+        vals = np.array([float(w) for w in words])
     except ValueError:
         raise InputError(path, f"line {n}", f"{what}: non-numeric value in {' '.join(words)!r}") from None
+    if count is not None and vals.size != count:
+        raise InputError(path, f"line {n}", f"{what}: expected {count} values, got {vals.size}")
+    if not np.isfinite(vals).all():
+        raise InputError(path, f"line {n}", f"{what}: non-finite value in {' '.join(words)!r}")
+    return vals
 
 
 def _axis_order(word: str, path: str, n: int) -> str:
@@ -145,7 +152,7 @@ def read_asf(path: str | os.PathLike) -> Asf:
         key = words[0].lower()
         if section == "units":
             if key in ("mass", "length") and len(words) >= 2:
-                units[key] = float(_floats(words[1:2], p, n, key)[0])
+                units[key] = float(_floats(words[1:2], p, n, key, 1)[0])
             elif key == "angle" and len(words) >= 2:
                 if words[1].lower() not in ("deg", "rad"):
                     raise InputError(p, f"line {n}", f"angle unit must be deg or rad, got {words[1]!r}")
@@ -159,10 +166,7 @@ def read_asf(path: str | os.PathLike) -> Asf:
             elif key == "axis" and len(words) >= 2:
                 root["axis"] = _axis_order(words[1], p, n)
             elif key in ("position", "orientation"):
-                v = _floats(words[1:4], p, n, key)
-                if v.size != 3:
-                    raise InputError(p, f"line {n}", f"root {key}: expected 3 values")
-                root[key] = v
+                root[key] = _floats(words[1:4], p, n, f"root {key}", 3)
         elif section == "bonedata":
             if key == "begin":
                 if cur is not None:
@@ -188,13 +192,15 @@ def read_asf(path: str | os.PathLike) -> Asf:
                 in_limits = False
                 continue
             if key == "name":
+                if len(words) < 2:
+                    raise InputError(p, f"line {n}", "bone name missing")
                 cur["name"] = words[1]
             elif key == "direction":
-                cur["direction"] = _floats(words[1:4], p, n, "direction")
+                cur["direction"] = _floats(words[1:4], p, n, "direction", 3)
             elif key == "length":
-                cur["length"] = float(_floats(words[1:2], p, n, "length")[0])
+                cur["length"] = float(_floats(words[1:2], p, n, "length", 1)[0])
             elif key == "axis":
-                cur["axis"] = _floats(words[1:4], p, n, "axis")
+                cur["axis"] = _floats(words[1:4], p, n, "axis", 3)
                 cur["order"] = _axis_order(words[4], p, n) if len(words) > 4 else "xyz"
             elif key == "dof":
                 dofs = [w.lower() for w in words[1:]]
@@ -207,9 +213,13 @@ def read_asf(path: str | os.PathLike) -> Asf:
                 txt = line[len("limits"):] if key == "limits" else line
                 vals = txt.replace("(", " ").replace(")", " ").split()
                 for k in range(0, len(vals) - 1, 2):
-                    lo, hi = vals[k], vals[k + 1]
-                    conv = [float(v) if v.lower() not in ("inf", "-inf") else float(v.lower()) for v in (lo, hi)]
-                    cur["limits"].append((conv[0], conv[1]))
+                    try:
+                        lo, hi = float(vals[k]), float(vals[k + 1])
+                    except ValueError:
+                        raise InputError(p, f"line {n}", f"limits: non-numeric value in {line!r}") from None
+                    if np.isnan(lo) or np.isnan(hi):
+                        raise InputError(p, f"line {n}", f"limits: NaN in {line!r}")
+                    cur["limits"].append((lo, hi))
             # id, bodymass, cofmass: ignored
         elif section == "hierarchy":
             if key in ("begin", "end"):
@@ -244,6 +254,8 @@ def read_asf(path: str | os.PathLike) -> Asf:
         raise InputError(p, f"line {hier_line}", f"hierarchy: bone {unreached[0]!r} is not connected to root")
     if not units["length"] > 0:
         raise InputError(p, "units", "length must be positive")
+    if not 0.0254 / units["length"] > 0:  # a length unit so large that metres per unit underflow
+        raise InputError(p, "units", f"length {units['length']:g} is not a usable unit")
     return Asf(p, name, units["length"], units["mass"], units["angle"] == "deg", root["order"], root["axis"],
                root["position"], root["orientation"], [bones[b] for b in order], parents)
 
@@ -266,7 +278,7 @@ def _amc_blocks(path: str, lines: list[str]) -> tuple[list[int], list[str], list
             continue
         keep.append(s)
         numbers.append(n)
-    markers = [i for i, s in enumerate(keep) if s.isdigit()]
+    markers = [i for i, s in enumerate(keep) if s.isdecimal()]
     return markers, keep, numbers, degrees
 
 

@@ -48,6 +48,11 @@ CMU_UNIT = 0.0254 / 0.45
 #: candidate units for the automatic scale guess, metres per file unit.
 KNOWN_UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001, "inch": 0.0254, "cmu": CMU_UNIT}
 
+#: the largest magnitude accepted for an OFFSET or a channel value (file units); beyond it the file is corrupt
+MAX_ABS_VALUE = 1.0e9
+#: the Frame Time range accepted (seconds): 1 MHz to one frame a minute
+MIN_FRAME_TIME, MAX_FRAME_TIME = 1.0e-6, 60.0
+
 _POS = {"xposition": 0, "yposition": 1, "zposition": 2}
 _ROT = {"xrotation": "X", "yrotation": "Y", "zrotation": "Z"}
 _CANON = {"xposition": "Xposition", "yposition": "Yposition", "zposition": "Zposition",
@@ -98,9 +103,12 @@ class _Tokens:
     def number(self, what: str) -> float:
         tok, n = self.next(what)
         try:
-            return float(tok)
+            value = float(tok)
         except ValueError:
             raise InputError(self.path, f"line {n}", f"{what}: non-numeric value {tok!r}") from None
+        if not abs(value) <= MAX_ABS_VALUE:
+            raise InputError(self.path, f"line {n}", f"{what}: {tok!r} is not a usable number")
+        return value
 
 
 def _parse_hierarchy(lines: list[str], path: str) -> list[_Joint]:
@@ -146,7 +154,7 @@ def _parse_hierarchy(lines: list[str], path: str) -> list[_Joint]:
                 if end_site:
                     raise InputError(path, f"line {n}", "an End Site has no CHANNELS")
                 cnt_tok, _ = tk.next("channel count")
-                if not cnt_tok.isdigit():
+                if not cnt_tok.isdecimal():
                     raise InputError(path, f"line {n}", f"CHANNELS: expected a count, got {cnt_tok!r}")
                 words = tk.rest_of_line(n)
                 if len(words) != int(cnt_tok):
@@ -215,8 +223,8 @@ def _locate_bad_row(rows: list[str], first_line: int, ncols: int, path: str) -> 
                 v = float(w)
             except ValueError:
                 raise InputError(path, f"line {n}", f"non-numeric value {w!r}") from None
-            if not np.isfinite(v):
-                raise InputError(path, f"line {n}", f"non-finite value {w!r}")
+            if not abs(v) <= MAX_ABS_VALUE:
+                raise InputError(path, f"line {n}", f"value {w!r} is not a usable number")
 
 
 def _parse_motion(text: str, mstart: int, path: str) -> tuple[str, int, float, int]:
@@ -239,6 +247,9 @@ def _parse_motion(text: str, mstart: int, path: str) -> tuple[str, int, float, i
         raise InputError(path, f"line {line0 + 2}", f"Frame Time: non-numeric value {ft_s!r}") from None
     if not (np.isfinite(frame_time) and frame_time > 0):
         raise InputError(path, f"line {line0 + 2}", f"Frame Time must be positive, got {ft_s!r}")
+    if not MIN_FRAME_TIME <= frame_time <= MAX_FRAME_TIME:
+        raise InputError(path, f"line {line0 + 2}", f"Frame Time {ft_s} s is outside {MIN_FRAME_TIME:g} to "
+                                                    f"{MAX_FRAME_TIME:g} s")
     body = rest[3] if len(rest) > 3 else ""
     return body, frames, frame_time, line0 + 3
 
@@ -254,7 +265,7 @@ def _values(body: str, frames: int, ncols: int, first_line: int, path: str) -> n
             data = np.loadtxt(io.StringIO(body), dtype=np.float64, ndmin=2, comments=None)
         except ValueError:
             data = None
-        if data is None or data.shape[1] != ncols or not np.isfinite(data).all():
+        if data is None or data.shape[1] != ncols or not (np.abs(data) <= MAX_ABS_VALUE).all():
             _locate_bad_row(body.split("\n"), first_line, ncols, path)
             raise InputError(path, f"line {first_line}", "malformed MOTION data")  # not reached in practice
     else:
@@ -336,7 +347,10 @@ def read_bvh(path: str | os.PathLike, scale: float | None = None, up: str = "y")
     text = read_text(path)
     m = _MOTION_RE.search(text)
     head = text[: m.start()] if m else text
-    joints = _parse_hierarchy(head.split("\n"), path_s)
+    try:
+        joints = _parse_hierarchy(head.split("\n"), path_s)
+    except RecursionError:
+        raise InputError(path_s, "HIERARCHY", "joints nested too deeply") from None
     if m is None:
         nlines = text.count("\n") + 1
         raise InputError(path_s, f"line {nlines}", "truncated file: no MOTION block after the HIERARCHY")

@@ -1,10 +1,21 @@
 """C3D markers (ezc3d): the reader and the writers.
 
-Reading: 
+Checking (:func:`inspect_c3d`, run by the reader before ezc3d sees the file): ezc3d trusts every count and offset
+of a file, and a few flipped bytes can make it read out of bounds and kill the process (SIGSEGV). So the 512-byte
+header and the parameter section are parsed here first, with plain Python/numpy, and checked against the file's
+real size: the parameter block and processor type (84 Intel, 85 DEC; 86 MIPS is refused), every group/parameter
+entry (name length, group id, type -1/1/2/4, 0-7 dimensions, data and description inside the file, the offset to
+the next entry equal to the entry's size), the values ezc3d indexes without checking (POINT:USED/FRAMES/RATE/SCALE,
+ANALOG:USED/RATE/GEN_SCALE, ANALOG:SCALE/OFFSET for every channel, the ROTATION group) present, numeric and finite,
+and ``(data_start - 1) * 512 + frames * (points * 4 + analog samples) * word`` within the file. Anything
+inconsistent is an :class:`InputError` naming the field (``header:data_start``, ``POINT:USED``, ...).
+
+Reading:
 Only labelled physical markers are kept: points listed in POINT:ANGLES/FORCES/MOMENTS/POWERS/SCALARS/REACTIONS,
 Plug-in-Gait model outputs (segment frames such as PELO/LFEA, CentreOfMass*) and unlabelled ``*N`` points are
-skipped. A sample is missing when a coordinate is NaN, its residual is negative, or it is exactly (0, 0, 0)
-(Qualisys and some exporters). ezc3d never rescales: POINT:UNITS is applied here. Files with a Y-up world (by
+skipped. A sample is missing when a coordinate is NaN, its residual is negative, it is exactly (0, 0, 0)
+(Qualisys and some exporters), or a coordinate is infinite or farther than :data:`MAX_COORD_M` from the origin
+(corrupt data). ezc3d never rescales: POINT:UNITS is applied here. Files with a Y-up world (by
 POINT:Y_SCREEN, or, without it, by the spread of marker heights) are rotated to Z-up.
 
 Writing (:func:`write_c3d`): input in the library's convention (metres, Z-up, NaN = missing); the file gets the
@@ -391,11 +402,12 @@ def _inspect(p: Path, data) -> C3DLayout:
                 raise InputError(p, "ANALOG:RATE", f"{analog_rate:g} Hz is {ratio:g} samples per point frame")
             per_frame = int(ratio)
     channels = analog_used if per_frame else 0
-    if channels and "SHADOW" not in params:
+    if analog_used:  # ezc3d indexes these per channel without checking (only SHADOW files may leave them empty)
         for name in ("SCALE", "OFFSET"):
             have = len(_numbers(data, params, "ANALOG", name))
-            if have < channels:
-                raise InputError(p, f"ANALOG:{name}", f"{have} values for {channels} analog channels (ANALOG:USED)")
+            if have < analog_used and not (have == 0 and "SHADOW" in params):
+                raise InputError(p, f"ANALOG:{name}", f"{have} values for {analog_used} analog channels "
+                                                      "(ANALOG:USED)")
 
     float_data = hdr["scale_factor"] < 0
     word = 4 if float_data else 2
@@ -409,9 +421,11 @@ def _inspect(p: Path, data) -> C3DLayout:
     if frames and point_bytes > room:
         raise InputError(p, "POINT:USED", f"{points} points need {point_bytes} bytes per frame; the file has "
                                           f"{room} bytes of data from block {ds}")
-    if frames and analog_bytes > room:
-        raise InputError(p, "ANALOG:USED", f"{channels} analog channels x {per_frame} samples need {analog_bytes} "
-                                           f"bytes per frame; the file has {room} bytes of data from block {ds}")
+    samples = max(per_frame, hdr["analog_per_frame"])  # one frame must fit by the header's count as well
+    if frames and analog_used * samples * word > room:
+        raise InputError(p, "ANALOG:USED", f"{analog_used} analog channels x {samples} samples need "
+                                           f"{analog_used * samples * word} bytes per frame; the file has {room} "
+                                           f"bytes of data from block {ds}")
     if frames * frame_bytes > room:
         field = "POINT:FRAMES" if frames_param else "header:last_frame"
         raise InputError(p, field, f"{frames} frames x {frame_bytes} bytes ({points} points, {channels} analog "
@@ -577,6 +591,7 @@ def write_c3d_patched(path: str | os.PathLike, source: str | os.PathLike, replac
 
     path = Path(path)
     scale = 1.0 / unit_scale(units, source, "POINT:UNITS")
+    inspect_c3d(source)
     c = ezc3d.c3d(str(source))
     raw = np.array(c["data"]["points"], dtype=np.float64)  # (4, N, F)
     raw_labels = _labels(c["parameters"]["POINT"])

@@ -2,7 +2,7 @@
 
 Layout (tab-separated): line 1 blank; line 2 the header ``Frames<TAB>Subject0005:ARIEL X<TAB>... Y<TAB>... Z<TAB><TAB>...``
 (each marker = X, Y, Z columns + one empty separator column); then one row per frame, frame index first. Millimetres,
-Y-up; gaps are exact ``0 0 0`` triplets. The rate is not in the file: the SFU database records at 120 Hz.
+Y-up; gaps are exact ``0 0 0`` triplets (non-finite or absurd values count as gaps too). The rate is not in the file: the SFU database records at 120 Hz.
 """
 from __future__ import annotations
 
@@ -14,6 +14,8 @@ import numpy as np
 from occlu.core.errors import InputError
 from occlu.core.capture import Capture, finish, missing_mask
 from occlu.core.marker_names import normalise_labels
+from occlu.core.units import unit_scale
+from occlu.formats.c3d import MAX_RATE_HZ, implausible
 
 SFU_FPS = 120.0
 
@@ -21,6 +23,8 @@ SFU_FPS = 120.0
 def read_sfu_txt(path: str | os.PathLike, fps: float = SFU_FPS, up_axis: str | None = None,
                  units: str = "mm") -> Capture:
     p = Path(path)
+    if not (np.isfinite(fps) and 0 < fps <= MAX_RATE_HZ):
+        raise InputError(p, "fps", f"{fps} is not a frame rate")
     try:
         text = p.read_text(encoding="utf-8", errors="replace")
     except OSError as err:
@@ -59,9 +63,9 @@ def read_sfu_txt(path: str | os.PathLike, fps: float = SFU_FPS, up_axis: str | N
         except ValueError:
             raise InputError(p, f"line {hi + 2 + r}", "non-numeric marker coordinate") from None
     xyz = data.reshape(len(rows), len(labels), 3)
-    miss = missing_mask(xyz, zero_is_missing=True)
+    scale = unit_scale(units, p, "units")
+    miss = missing_mask(xyz, zero_is_missing=True) | implausible(xyz, scale)
     up = (up_axis or "Y").upper()
-    from occlu.core.units import unit_scale
-    pos, vis = finish(xyz, miss, unit_scale(units, p, "units"), up)
+    pos, vis = finish(xyz, miss, scale, up)
     return Capture(marker_names=normalise_labels(labels), positions=pos, visible=vis, fps=float(fps),
                    source=str(p), labels=labels, units=units, up_axis=up)

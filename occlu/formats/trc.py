@@ -2,8 +2,8 @@
 
 Header rows: ``PathFileType 4 (X/Y/Z) name``; a row of keys (DataRate, CameraRate, NumFrames, NumMarkers, Units,
 OrigDataRate, ...); a row of their values; the marker-name row (``Frame#  Time  M1 <tab><tab> M2 ...``); the
-``X1 Y1 Z1 X2 ...`` row; then one row per frame. Empty cells are missing samples. OpenSim files are Y-up; the up axis
-is taken from the data's spread of heights, falling back to Y.
+``X1 Y1 Z1 X2 ...`` row; then one row per frame. Empty cells (and non-finite or absurd values) are missing
+samples. OpenSim files are Y-up; the up axis is taken from the data's spread of heights, falling back to Y.
 """
 from __future__ import annotations
 
@@ -16,6 +16,7 @@ from occlu.core.errors import InputError
 from occlu.core.capture import Capture, detect_up_axis, finish, missing_mask
 from occlu.core.units import unit_scale
 from occlu.core.marker_names import normalise_labels
+from occlu.formats.c3d import MAX_RATE_HZ, implausible
 
 
 def read_trc(path: str | os.PathLike, up_axis: str | None = None) -> Capture:
@@ -37,8 +38,8 @@ def read_trc(path: str | os.PathLike, up_axis: str | None = None) -> Capture:
         fps = float(meta.get("DataRate") or meta.get("CameraRate"))
     except (TypeError, ValueError):
         raise InputError(p, "DataRate", f"not a number: {meta.get('DataRate')!r}") from None
-    if not fps > 0:
-        raise InputError(p, "DataRate", "must be positive")
+    if not (np.isfinite(fps) and 0 < fps <= MAX_RATE_HZ):
+        raise InputError(p, "DataRate", f"{fps:g} is not a frame rate")
     units = meta.get("Units", "mm") or "mm"
     scale = unit_scale(units, p, "Units")
     name_cells = lines[3].split("\t")
@@ -63,8 +64,8 @@ def read_trc(path: str | os.PathLike, up_axis: str | None = None) -> Capture:
             raise InputError(p, f"line {6 + r}", "non-numeric coordinate") from None
         data[r, :len(vals_r)] = vals_r
     xyz = data.reshape(len(rows), M, 3)
-    miss = missing_mask(xyz, zero_is_missing=False)
-    up = (up_axis or detect_up_axis(xyz, default="Y")).upper()
+    miss = missing_mask(xyz, zero_is_missing=False) | implausible(xyz, scale)
+    up = (up_axis or detect_up_axis(np.where(miss[..., None], np.nan, xyz), default="Y")).upper()
     pos, vis = finish(xyz, miss, scale, up)
     return Capture(marker_names=normalise_labels(labels), positions=pos, visible=vis, fps=fps, source=str(p),
                    labels=labels, units=units, up_axis=up)

@@ -248,6 +248,8 @@ def _read_yaml(path: Path) -> dict:
         doc = yaml.safe_load(path.read_text())
     except OSError as err:
         raise InputError(path, "file", f"cannot read ({err.strerror or err})") from None
+    except UnicodeDecodeError:
+        raise InputError(path, "file", "not a text file (invalid UTF-8)") from None
     except yaml.YAMLError as err:
         mark = getattr(err, "problem_mark", None)
         where = f" at line {mark.line + 1}" if mark is not None else ""

@@ -13,6 +13,7 @@ import numpy as np
 from occlu.core.capture import Capture
 from occlu.core.errors import InputError
 from occlu.core.marker_names import normalise_label, strip_prefix
+from occlu.formats.c3d import MAX_COORD_M
 
 MIN_MATCHED_FRACTION = 0.5
 MIN_MATCHED_COUNT = 10
@@ -49,6 +50,8 @@ def load_marker_map(path: str | os.PathLike) -> dict[str, str]:
         raise InputError(p, None, "file not found")
     try:
         data = yaml.safe_load(p.read_text())
+    except UnicodeDecodeError:
+        raise InputError(p, None, "not a text file (invalid UTF-8)") from None
     except yaml.YAMLError as err:
         mark = getattr(err, "problem_mark", None)
         where = f"line {mark.line + 1}" if mark is not None else None
@@ -113,5 +116,7 @@ def model_layout(capture: Capture, match: MarkerMatch) -> tuple[np.ndarray, np.n
     have = match.column >= 0
     obs[:, have] = capture.positions[:, match.column[have]]
     vis[:, have] = capture.visible[:, match.column[have]]
+    with np.errstate(invalid="ignore"):  # non-finite or absurd samples (a corrupt file) are gaps, not inputs
+        vis &= (np.abs(obs) <= MAX_COORD_M).all(axis=-1)
     obs[~vis] = np.nan
     return obs, vis
