@@ -236,6 +236,11 @@ def seeds(tmp_path_factory) -> dict:
     out["rig"] = (REPO / "camera_layouts/rig4.yaml").read_text()
     out["layout"] = (REPO / "occlu/assets/marker_layouts/cmu41.yaml").read_text()
     out["asf"] = (SHARED / "motion-extra/cmu-fairmotion-amc/11.asf").read_text()
+    import gzip
+    amc = gzip.decompress((SHARED / "motion-extra/cmu-fairmotion-amc/11_01.amc.gz").read_bytes()).decode()
+    amc = amc.replace("\r\n", "\n")
+    out["amc"] = amc[:amc.index("\n5\n") + 1]  # the header and 4 frames
+    _write(d / "11.asf", out["asf"])
     return out
 
 
@@ -491,6 +496,19 @@ def test_asf_reader(seeds, tmp_path, ops, raw):
         library_ok(asf.skeleton)
 
 
+@needs_data
+@fuzz(150)
+@given(ops=st.lists(TEXT_OPS, min_size=1, max_size=4), raw=st.lists(BYTE_OPS, max_size=1))
+def test_amc_reader(seeds, tmp_path, ops, raw):
+    """AMC motions on their (intact) ASF skeleton, through the motion registry (``load_motion``)."""
+    from occlu.formats import load_motion
+
+    path = _write(_fresh(tmp_path, "amc") / "in.amc", text_blob(seeds["amc"], ops, raw))
+    motion = library_ok(load_motion, path, asf=seeds["dir"] / "11.asf")
+    if motion is not None:
+        assert np.isfinite(motion.root_translation).all() and np.isfinite(motion.rotations).all()
+
+
 # ---------------------------------------------------------------------------------------------- SFU text, TRC
 
 @needs_data
@@ -624,10 +642,15 @@ def _h5_commands(path: Path, d: Path) -> None:
     from cli.occlu_cli import main as occlu
     from cli.solve_cli import main as solve
     from occlu.formats import load_captures
+    from occlu.formats.c3d import read_c3d
 
     library_ok(load_captures, path)
     cli_ok(occlu, ["stats", path, "--out", d / "s.json", "-q"], outputs=[d / "s.json"], folder=d)
     cli_ok(occlu, ["info", path])
+    cli_ok(occlu, ["oversample", path, d / "over.h5"], outputs=[d / "over.h5"], folder=d)
+    if cli_ok(occlu, ["export", path, "--format", "c3d", "--out", d / "c3d", "-q"]) == 0:
+        for c3d in sorted((d / "c3d").glob("*.c3d")):  # what we export, we read back
+            library_ok(read_c3d, c3d)
     cli_ok(solve, ["eval", path, "--json", d / "e.json", "--device", "cpu", "-q", "-m",
                    REPO / "solver/default_model.pt"], outputs=[d / "e.json"], folder=d)
     cli_ok(solve, [path, d / "out.bvh", "--sequence", "0", "--device", "cpu", "-q"], outputs=[d / "out.bvh"],
