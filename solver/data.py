@@ -59,6 +59,15 @@ class DatasetInfo:
 def read_info(path) -> DatasetInfo:
     """Open ``path``, check the schema, return its :class:`DatasetInfo`. Raises InputError on a bad file."""
     path = str(path)
+    try:
+        return _read_info(path)
+    except FileNotFoundError:
+        raise
+    except schema.READ_ERRORS as err:  # metadata h5py cannot read (a damaged file)
+        raise InputError(path, None, f"not a readable dataset ({type(err).__name__}: {err})") from None
+
+
+def _read_info(path: str) -> DatasetInfo:
     with schema.open_file(path) as f:
         n, m, j = schema.check_frame_datasets(f, path, REQUIRED_FIELDS, optional=(schema.SHIFTED,))
         try:
@@ -67,6 +76,8 @@ def read_info(path) -> DatasetInfo:
             parents = np.asarray(f.attrs[schema.ATTR_JOINT_PARENTS], dtype=np.int64).ravel()
         except KeyError as err:
             raise InputError(path, str(err.args[0]), "attribute missing") from None
+        except (TypeError, ValueError):
+            raise InputError(path, schema.ATTR_JOINT_PARENTS, "not a list of joint indices") from None
         if len(marker_names) != m:
             raise InputError(path, "marker_names", f"{len(marker_names)} names for {m} markers")
         if len(joint_names) != j or len(parents) != j:

@@ -162,6 +162,7 @@ def test_header_fields(tmp_path):
     blob[0] = 0  # leading zero padding
     _refused(tmp_path, bytes(blob), "header:parameter_block")
     _refused(tmp_path, tiny_c3d(header={9: 60000}), "header:data_start")
+    _refused(tmp_path, tiny_c3d(params={("POINT", "DATA_START"): _i16(4)}), "POINT:DATA_START")
     _refused(tmp_path, tiny_c3d(header={9: 1}), "header:data_start")
     _refused(tmp_path, tiny_c3d(header={7: float("nan")}), "header:scale_factor")
     _refused(tmp_path, tiny_c3d(header={11: float("inf")}), "header:frame_rate")

@@ -670,11 +670,7 @@ def test_hdf5_sample_values(seeds, h5_seed, tmp_path, edits):
 
 
 @needs_data
-@pytest.mark.xfail(strict=False, reason="the HDF5 readers (occlu/formats/hdf5.py, solver/data.py, solver/evaluate.py) "
-                                        "do not yet check attribute types, table values (fps 0, empty rows) or turn "
-                                        "h5py's errors on a corrupt file into InputError; being reworked by their "
-                                        "owner")
-@settings(parent=fuzz(10), phases=[hypothesis.Phase.explicit, hypothesis.Phase.generate])  # no shrinking: slow
+@fuzz(12)
 @given(edits=st.lists(H5_EDITS, min_size=1, max_size=3), raw=st.lists(BYTE_OPS, max_size=2))
 def test_hdf5_structure(seeds, h5_seed, tmp_path, edits, raw):
     """Damaged datasets: attributes and tables of the wrong type or size, deleted datasets, flipped bytes."""

@@ -377,6 +377,9 @@ def _inspect(p: Path, data) -> C3DLayout:
     num("ANALOG", "GEN_SCALE", 1.0)
     if points:
         num("POINT", "SCALE", -1.0)
+    data_start = int(num("POINT", "DATA_START", ds)) & 0xFFFF  # int16 on file; ezc3d reads the header's
+    if data_start != ds:
+        raise InputError(p, "POINT:DATA_START", f"block {data_start}, but the header says block {ds}")
 
     first, last = hdr["first_frame"], hdr["last_frame"]
     if first:

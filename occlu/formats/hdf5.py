@@ -337,9 +337,15 @@ def check_frame_datasets(f: h5py.File, path: str | os.PathLike, required: Iterab
     """Check that the ``required`` per-frame datasets (which must include markers and joints) exist and that they
     and the ``optional`` ones present have the schema's shapes; returns (frames, markers, joints)."""
     required = tuple(required)
-    for key in required:
-        if key not in f:
-            raise InputError(path, key, f"dataset missing (see {SCHEMA_DOC})")
+    try:
+        missing = [key for key in required if key not in f]
+    except READ_ERRORS as err:  # metadata h5py cannot read
+        raise InputError(path, None, f"not a readable dataset ({type(err).__name__}: {err})") from None
+    for key in missing:
+        raise InputError(path, key, f"dataset missing (see {SCHEMA_DOC})")
+    for key in (MARKERS, JOINTS):
+        if f[key].ndim != 3:
+            raise InputError(path, key, f"shape {f[key].shape}, expected (frames, {key}, 3)")
     n, m = f[MARKERS].shape[:2]
     j = f[JOINTS].shape[1]
     for key in required + tuple(k for k in optional if k in f):
@@ -376,11 +382,17 @@ def read_sequence_table(f: h5py.File, path: str | os.PathLike, n_frames: int) ->
     for key in ("start", "length"):
         if key not in cols:
             raise InputError(path, f"{SEQUENCES}/{key}", "missing")
-        cols[key] = cols[key].astype(np.int64)
+        try:
+            cols[key] = cols[key].astype(np.int64).reshape(-1)
+        except (TypeError, ValueError):
+            raise InputError(path, f"{SEQUENCES}/{key}", "not integers") from None
     n = len(cols["start"])
     for key in ("name", "source"):
         if key not in cols:
             cols[key] = np.array([f"seq{i}" if key == "name" else "" for i in range(n)], dtype=object)
+    for key, col in cols.items():
+        if len(col) != n:
+            raise InputError(path, f"{SEQUENCES}/{key}", f"{len(col)} rows, but start has {n}")
     if np.any(cols["length"] < 0) or np.any(cols["start"] < 0) or np.any(cols["start"] + cols["length"] > n_frames):
         raise InputError(path, SEQUENCES, f"start/length point outside the {n_frames} frames")
     return cols
@@ -389,7 +401,25 @@ def read_sequence_table(f: h5py.File, path: str | os.PathLike, n_frames: int) ->
 def read_frame_range(f: h5py.File, start: int, stop: int, names: Iterable[str] = tuple(FRAME_FIELDS)
                      ) -> dict[str, np.ndarray]:
     """Frames [start, stop) of each per-frame dataset in ``names`` that the file has (absent ones are left out)."""
-    return {k: f[k][start:stop] for k in names if k in f}
+    return {k: _read(f, k, slice(start, stop)) for k in names if k in f}
+
+
+#: what h5py (and numpy on attributes of the wrong type) raise on a damaged file
+READ_ERRORS = (TypeError, ValueError, IndexError, KeyError, OSError, RuntimeError)
+
+
+def _read(f: h5py.File, name: str, sel) -> np.ndarray:
+    """``f[name][sel]``; InputError naming the file and dataset when h5py cannot read it (corrupt chunks)."""
+    try:
+        return f[name][sel]
+    except READ_ERRORS as err:
+        raise InputError(f.filename, name, f"cannot read ({type(err).__name__}: {err})") from None
+
+
+def _positive(ds: "Dataset", fps: np.ndarray) -> np.ndarray:
+    if not (np.isfinite(fps) & (fps > 0)).all():
+        ds._fail(f"{SEQUENCES}/fps", "frame rates must be positive and finite")
+    return fps
 
 
 # --------------------------------------------------------------------------------- reading: the validated view
@@ -421,7 +451,7 @@ class SequenceView:
         if name not in FRAME_FIELDS:
             raise KeyError(name)
         s = slice(self.start, self.stop) if frames is None else _sub(frames, self.start, self.length)
-        return self._file[name][s]
+        return _read(self._file, name, s)
 
     def __getattr__(self, name: str) -> np.ndarray:
         if name in FRAME_FIELDS:
@@ -455,6 +485,12 @@ class Dataset:
         self._f = open_file(self.path)
         try:
             self._validate()
+        except InputError:
+            self._f.close()
+            raise
+        except READ_ERRORS as err:  # attributes/tables of the wrong type, or metadata h5py cannot read
+            self._f.close()
+            raise InputError(self.path, None, f"not a readable dataset ({type(err).__name__}: {err})") from None
         except BaseException:
             self._f.close()
             raise
@@ -503,7 +539,7 @@ class Dataset:
         if np.any(lengths < 0) or np.any(starts < 0) or np.any(starts + lengths > self.num_frames):
             self._fail(f"{SEQUENCES}/start", "sequence frame ranges fall outside the per-frame datasets")
         self._rows = {
-            "start": starts, "length": lengths, "fps": g["fps"][()].astype(np.float64),
+            "start": starts, "length": lengths, "fps": _positive(self, g["fps"][()].astype(np.float64)),
             "seed": g["seed"][()].astype(np.uint64),
             **{k: [as_text(s) for s in g[k][()]] for k in SEQUENCE_TEXT_FIELDS},
         }
@@ -546,7 +582,7 @@ class Dataset:
         ``frames`` (a slice of file frame numbers)."""
         if name not in FRAME_FIELDS:
             raise KeyError(name)
-        return self._f[name][() if frames is None else frames]
+        return _read(self._f, name, () if frames is None else frames)
 
     def __len__(self) -> int:
         return len(self._rows["name"])

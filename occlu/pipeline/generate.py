@@ -250,10 +250,9 @@ def dataset_summary(path: str | os.PathLike) -> dict:
     from occlu.formats.hdf5 import open_dataset
 
     ds = open_dataset(path)
-    f = ds.file
-    vis = f["visible"][:]
-    cams = f["camera_count"][:]
-    shifted = f["shifted"][:]
+    vis = ds.read_field("visible")
+    cams = ds.read_field("camera_count")
+    shifted = ds.read_field("shifted")
     names = list(ds.marker_names)
     per_marker = 1 - vis.mean(axis=0)
     worst = np.argsort(-per_marker)[:5]
