@@ -112,69 +112,96 @@ def _exists(path):
 
 
 @click.command("solve")
-@click.argument("input_path", metavar="INPUT", type=click.Path(dir_okay=False))
-@click.argument("output", metavar="OUTPUT.bvh", type=click.Path(dir_okay=False))
+@click.argument("paths", nargs=-1, required=True, metavar="INPUT [OUTPUT.bvh] | INPUT... --out-dir DIR")
+@click.option("--out-dir", type=click.Path(file_okay=False), default=None,
+              help="Solve every INPUT (files, folders, globs) into this folder: NAME.bvh per take (see --also), "
+                   "summary.csv and summary.json.")
+@click.option("--also", type=click.Choice(["filled", "npz"]), multiple=True,
+              help="With --out-dir: also write NAME_filled.c3d / NAME.npz per take (repeatable).")
 @click.option("--model", "-m", "model_path", type=click.Path(dir_okay=False),
               help="Checkpoint (.pt); default: the packaged model (solver/default_model.pt).")
+@click.option("--fill", "fill", type=click.Choice(["auto", "kinematic", "rigid", "spline", "pattern", "linear",
+                                                   "network"]), default="auto", show_default=True,
+              help="Gap fill: auto = per gap, the method the take's own data says is best (cross-validated).")
+@click.option("--static", "static", type=click.Path(dir_okay=False),
+              help="A static/ROM trial of the same subject and labels to calibrate from.")
 @click.option("--filled", type=click.Path(dir_okay=False), help="Also write the gap-filled markers as C3D.")
 @click.option("--npz", "npz_path", type=click.Path(dir_okay=False),
-              help="Also write joints, rotations, predicted and observed markers (input's axes, metres).")
+              help="Also write markers, fill method per sample, skeleton (input's axes, metres).")
+@click.option("--summary", "summary_path", type=click.Path(dir_okay=False),
+              help="Write the summary (per-marker gap table included) as JSON.")
 @click.option("--marker-map", type=click.Path(dir_okay=False), help="YAML 'file label: model marker' map.")
 @click.option("--up", type=click.Choice(["z", "y"], case_sensitive=False), default=None,
               help="The input's up axis (default: from the file, else detected).")
 @click.option("--sequence", default=None, help="Sequence name or index in an HDF5 input.")
 @click.option("--fps", type=float, default=None, help="Frame rate override (SFU text files have none; 120).")
-@click.option("--smooth", is_flag=True, help="Temporal smoothing of rotations and root position.")
+@click.option("--smooth", is_flag=True, help="Temporal smoothing of the skeleton's rotations and root position.")
 @click.option("--smooth-sigma", type=float, default=None, help="Smoothing sigma in seconds (default 1/60).")
+@click.option("--no-kinematic", is_flag=True, help="No subject calibration / kinematic fit (network + classical).")
 @click.option("--bvh-units", type=click.Choice(["cm", "m", "mm"]), default="cm", show_default=True)
+@click.option("--seed", default=0, show_default=True, help="Seed of the cross-validation holes (--fill auto).")
+@click.option("--workers", default=1, show_default=True, help="With --out-dir: takes solved in parallel.")
+@click.option("--on-error", type=click.Choice(["skip", "stop"]), default="skip", show_default=True,
+              help="With --out-dir: a bad take is reported and skipped, or stops the run.")
 @click.option("--batch-size", default=1024, show_default=True)
 @click.option("--device", default=None, help="cpu, cuda ... (default: CUDA when available).")
 @force_option
 @quiet_option
 @user_errors
-def solve_cmd(input_path, output, model_path, filled, npz_path, marker_map, up, sequence, fps, smooth, smooth_sigma,
-              bvh_units, batch_size, device, force, quiet):
-    """Solve a capture (C3D, SFU txt, TRC, OpenMoCap npz, HDF5): skeleton animation to OUTPUT.bvh."""
+def solve_cmd(paths, out_dir, also, model_path, fill, static, filled, npz_path, summary_path, marker_map, up,
+              sequence, fps, smooth, smooth_sigma, no_kinematic, bvh_units, seed, workers, on_error, batch_size,
+              device, force, quiet):
+    """Solve captures (C3D, SFU txt, TRC, OpenMoCap npz, HDF5): a calibrated skeleton to OUTPUT.bvh and gaps
+    filled per gap by the best of kinematic, rigid-body, spline, pattern and linear fills."""
     from occlu.core.errors import InputError
-    from occlu.formats import load_capture
-    from solver.capture.matching import load_marker_map, match_markers
-    from solver.capture.outputs import check_output_path, write_outputs
-    from solver.capture.solve import default_model_path, format_summary, solve_capture, summarise
-    from solver.checkpoint import load_checkpoint
-    from solver.infer import pick_device
+    from solver.capture.batch import SolveOptions, format_table, solve_file, solve_many
+    from solver.capture.outputs import check_output_path, write_take_outputs
+    from solver.capture.take import format_take_summary
 
-    for path, field in ((output, "OUTPUT"), (filled, "--filled"), (npz_path, "--npz")):
+    options = SolveOptions(model_path=model_path, marker_map=marker_map, fill=fill, static=static, up=up, fps=fps,
+                           sequence=sequence, smooth=smooth, smooth_sigma_s=smooth_sigma, bvh_units=bvh_units,
+                           batch_size=batch_size, device=device, seed=seed, kinematic=not no_kinematic,
+                           progress=not quiet)
+    for path in (marker_map, static):
+        if path:
+            _exists(path)
+    if out_dir is not None:
+        if filled or npz_path or summary_path:
+            raise InputError(None, "--out-dir", "with --out-dir, ask for filled C3D / npz with --also filled/npz "
+                                                "(summary.json is always written)")
+        options.progress = False
+        results = solve_many(paths, out_dir, options, also=tuple(also), workers=workers, on_error=on_error,
+                             force=force, progress=not quiet)
+        click.echo(format_table(results))
+        bad = [r for r in results if r.status == "error"]
+        for r in bad:
+            click.echo(f"error: {r.error}", err=True)
+        click.echo(f"{len(results) - len(bad)} of {len(results)} takes solved or up to date; summary in "
+                   f"{os.path.join(out_dir, 'summary.csv')}")
+        if bad and len(bad) == len(results):
+            sys.exit(2)
+        return
+    if also:
+        raise InputError(None, "--also", "only with --out-dir (for one take use --filled / --npz)")
+    if len(paths) > 2:
+        raise InputError(None, "INPUT", f"{len(paths)} paths: solve one INPUT [OUTPUT.bvh], or many with --out-dir")
+    input_path = paths[0]
+    output = paths[1] if len(paths) == 2 else None
+    if output is None and not (filled or npz_path):
+        raise InputError(input_path, "OUTPUT", "give OUTPUT.bvh, --filled or --npz (nothing to write)")
+    if output is not None and output.lower().endswith((".c3d", ".trc", ".txt")):
+        raise InputError(output, "OUTPUT", "the second path is the BVH to write; solve several takes with --out-dir")
+    for path, field in ((output, "OUTPUT"), (filled, "--filled"), (npz_path, "--npz"), (summary_path, "--summary")):
         if path:
             check_output_path(path, field)
             refuse_overwrite(force, path, option=field)
-    if sequence is not None and sequence.isdigit():
-        sequence = int(sequence)
-    try:
-        cap = load_capture(input_path, fps=fps, up_axis=up.upper() if up else None, sequence=sequence)
-    except InputError as err:
-        if err.field == "sequences" and sequence is None:
-            raise InputError(input_path, "sequences", f"{err.message}: pick one with --sequence NAME|INDEX") from None
-        raise
-    mmap = load_marker_map(marker_map) if marker_map else None
-    dev = pick_device(device)
-    if dev.type == "cuda":
-        import torch
-        if not torch.cuda.is_available():
-            raise InputError(None, "--device", f"{device}: CUDA is not available here (use --device cpu)")
-    model, ck = load_checkpoint(model_path or default_model_path(), dev)
-    match = match_markers(cap, ck["marker_names"], mmap, map_path=marker_map)
-    if match.unknown:
-        click.echo(f"warning: ignored {len(match.unknown)} label(s) the model does not know: "
-                   f"{', '.join(match.unknown)}", err=True)
-    if match.duplicates:
-        click.echo(f"warning: ignored duplicate label(s): {', '.join(match.duplicates)}", err=True)
-    kw = {} if smooth_sigma is None else {"smooth_sigma_s": smooth_sigma}
-    solved = solve_capture(model, ck, cap, match, device=dev, batch_size=batch_size, progress=not quiet,
-                              smooth=smooth, **kw)
-    written = write_outputs(solved, output, npz=npz_path, filled=filled, bvh_units=bvh_units)
-    click.echo(format_summary(summarise(solved)))
+    warns = []
+    sol, summary = solve_file(input_path, options, warn=warns.append, need_skeleton=output is not None)
+    for w in warns:
+        click.echo(f"warning: {w}", err=True)
+    written = write_take_outputs(sol, output, npz=npz_path, filled=filled, bvh_units=bvh_units)
+    if summary_path:
+        write_json(summary_path, summary)
+        written["summary"] = summary_path
+    click.echo(format_take_summary(summary))
     click.echo("wrote " + ", ".join(str(p) for p in written.values()))
-
-
-if __name__ == "__main__":
-    main(sys.argv[1:])

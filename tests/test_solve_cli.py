@@ -111,8 +111,9 @@ def test_c3d_in_bvh_npz_filled(tmp_path, c3d_in, model_path):
     out, npz, filled = tmp_path / "out.bvh", tmp_path / "out.npz", tmp_path / "filled.c3d"
     r = run([c3d_in, out, "--model", model_path, "--npz", npz, "--filled", filled, "-q"])
     assert r.exit_code == 0, r.output
-    assert "FOO" in r.output and "warning" in r.output          # unknown label ignored with a warning
+    assert "FOO" in r.output and "warning" in r.output          # unknown label: no network prior, classical fills
     assert "frames: 60" in r.output and "residual" in r.output and "gaps filled" in r.output
+    assert "filled by" in r.output                                # the per-marker gap table
 
     m = read_bvh(out)
     assert m.num_frames == 60 and m.skeleton.num_joints == 31
@@ -121,12 +122,17 @@ def test_c3d_in_bvh_npz_filled(tmp_path, c3d_in, model_path):
     assert "Frame Time: 0.01666667" in text and "CHANNELS 3 Zrotation Xrotation Yrotation" in text
 
     z = np.load(npz)
-    for key in ("joints", "joint_rotations", "markers", "observed", "joint_names", "marker_names", "fps"):
+    for key in ("joints", "joint_rotations", "markers", "measured", "fill_method", "labels", "joint_names",
+                "marker_names", "fps", "predicted"):
         assert key in z.files
     assert z["joints"].shape == (60, 31, 3) and z["joint_rotations"].shape == (60, 31, 3, 3)
-    assert z["markers"].shape == (60, 56, 3) and list(z["marker_names"]) == list(PRODUCTION56)
-    obs = z["observed"]
-    assert np.isnan(obs[:, PRODUCTION56.index("L4")]).all()  # not in the file: missing
+    # columns: the file's 54 markers, then the network's markers the file lacks
+    assert z["markers"].shape == (60, 57, 3)
+    assert list(z["labels"][54:]) == ["Subject:L4", "Subject:LTSH", "Subject:RTSH"]
+    meas = z["measured"]
+    assert not meas[:, 54:].any()
+    methods = z["fill_method"]
+    assert (methods[meas] == "measured").all() and (methods[~meas] != "measured").all()
 
     src, dst = ezc3d.c3d(str(c3d_in)), ezc3d.c3d(str(filled))
     a, b = src["data"]["points"], dst["data"]["points"]
@@ -134,17 +140,15 @@ def test_c3d_in_bvh_npz_filled(tmp_path, c3d_in, model_path):
     measured = np.isfinite(a[:3]).all(0)
     np.testing.assert_array_equal(b[:3, :54][:, measured], a[:3][:, measured])  # bit-exact
     assert np.isfinite(b[:3, :53]).all()                                       # every model marker filled
-    assert np.isnan(b[:3, 53]).sum() == np.isnan(a[:3, 53]).sum()              # FOO untouched
     labels = dst["parameters"]["POINT"]["LABELS"]["value"]
     assert labels[:54] == src["parameters"]["POINT"]["LABELS"]["value"]
     assert labels[54:] == ["Subject:L4", "Subject:LTSH", "Subject:RTSH"]
     assert dst["parameters"]["POINT"]["UNITS"]["value"] == ["mm"]
     assert dst["header"]["points"]["frame_rate"] == 60.0
     np.testing.assert_array_equal(dst["data"]["analogs"], src["data"]["analogs"])
-    # filled gaps hold the model's predictions (file units: mm)
-    gap = ~measured[0]
-    k = PRODUCTION56.index(PRODUCTION53[0])
-    np.testing.assert_allclose(b[:3, 0, gap].T, z["markers"][gap, k] * 1000.0, atol=1e-2)
+    # the filled C3D holds the npz's markers (file units: mm) wherever something filled them
+    fin = np.isfinite(z["markers"]).all(-1)
+    np.testing.assert_allclose(b[:3].transpose(2, 1, 0)[fin], z["markers"][fin] * 1000.0, atol=1e-2)
 
 
 def test_y_up_input_npz_in_input_axes(tmp_path, model_path):
@@ -158,8 +162,8 @@ def test_y_up_input_npz_in_input_axes(tmp_path, model_path):
     assert r.exit_code == 0, r.output
     z = np.load(tmp_path / "o.npz")
     raw = ezc3d.c3d(str(path))["data"]["points"][:3].transpose(2, 1, 0) / 1000.0  # file axes, metres
-    cols = [PRODUCTION56.index(n) for n in PRODUCTION53]
-    np.testing.assert_allclose(z["observed"][:, cols], raw, atol=1e-6)
+    meas = z["measured"][:, :53]
+    np.testing.assert_allclose(z["markers"][:, :53][meas], raw[meas], atol=1e-6)  # measured samples, file axes
     # rotations are proper rotations in the input's axes too
     rr = z["joint_rotations"].astype(np.float64)
     np.testing.assert_allclose(np.linalg.det(rr), 1.0, atol=1e-4)
@@ -232,7 +236,7 @@ def test_no_visible_marker_is_refused(tmp_path, model_path):
     out = tmp_path / "out"
     out.mkdir()
     r = run([path, out / "o.bvh", "--model", model_path, "--npz", out / "o.npz", "-q"])
-    _assert_clean_failure(r, out, "blind.c3d", "no matched marker is visible")
+    _assert_clean_failure(r, out, "blind.c3d", "no marker is visible")
     assert list(out.iterdir()) == []
 
 

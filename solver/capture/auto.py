@@ -1,0 +1,234 @@
+"""`--fill auto`: per gap, the fill method that the capture's own data says is best.
+
+How it decides (:func:`auto_fill`):
+
+1. Cross-validation holes: runs of *visible* samples are hidden (:func:`cv_holes`; seeded; run lengths spread
+   log-uniformly from a few frames to a few seconds, so every gap length the take has is represented), and every
+   candidate method fills them. Its error on those samples, per marker and per gap-length class
+   (:data:`LENGTH_CLASSES`), is its score.
+2. Each real gap takes the method with the lowest score for its marker and length class; where that marker has too
+   few scored samples in the class, the class's score over all markers decides, then the method's overall score.
+   A method that cannot fill the whole gap hands the frames it leaves to the next best.
+3. Measured samples are never touched; the returned ``method`` array records, per sample, ``measured``, the method
+   that filled it, or ``""`` where nothing could.
+
+Candidates are plain arrays: for each method, its fill of the take with the real gaps only and its fill of the take
+with the CV holes added (NaN where it could not fill). A method whose cost is one whole-take fit (the kinematic fit)
+may give the same array for both, computed once on the holed take: its fills of the real gaps then use slightly fewer
+samples, which this module does not need to know.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from solver.capture.fills import MEASURED, find_gaps
+
+#: gap-length classes in seconds: [0, 0.1), [0.1, 0.5), [0.5, 2), [2, inf)
+LENGTH_CLASSES = (0.1, 0.5, 2.0)
+#: a (marker, class) score needs this many hidden samples, else the class score over all markers is used
+MIN_SAMPLES = 30
+
+
+def length_class(frames: np.ndarray | int, fps: float) -> np.ndarray:
+    """The :data:`LENGTH_CLASSES` index of gaps of ``frames`` frames at ``fps``."""
+    return np.searchsorted(np.asarray(LENGTH_CLASSES), np.asarray(frames) / float(fps), side="right")
+
+
+def cv_holes(visible: np.ndarray, fps: float, rng: np.random.Generator, fraction: float = 0.06,
+             min_frames: int = 3, max_seconds: float = 3.0, max_share: float = 0.25) -> np.ndarray:
+    """(T, N) mask of visible samples to hide for cross-validation: runs of log-uniform length between
+    ``min_frames`` and ``max_seconds`` (at most ``max_share`` of the take), on random markers, whole runs of
+    measured samples only, until ``fraction`` of each marker's visible samples (on average) are hidden."""
+    vis = np.asarray(visible, dtype=bool)
+    t, n = vis.shape
+    hidden = np.zeros_like(vis)
+    cols = np.flatnonzero(vis.sum(0) >= 2 * min_frames)
+    if t < 2 * min_frames or cols.size == 0:
+        return hidden
+    hi = max(min_frames + 1, min(int(max_seconds * fps), int(max_share * t)))
+    target = fraction * vis[:, cols].sum()
+    tries = 0
+    while hidden.sum() < target and tries < 20 * len(cols) + 1000:
+        tries += 1
+        c = int(rng.choice(cols))
+        length = int(np.exp(rng.uniform(np.log(min_frames), np.log(hi))))
+        s = int(rng.integers(0, max(1, t - length)))
+        run = slice(s, s + length)
+        if vis[run, c].all() and not hidden[max(0, s - 1):s + length + 1, c].any():
+            hidden[run, c] = True
+    return hidden
+
+
+@dataclass
+class Scores:
+    """CV error sums (metres) and sample counts per method: ``[method][marker, class]``."""
+
+    methods: list[str]
+    err: np.ndarray  # (K, N, C)
+    count: np.ndarray  # (K, N, C)
+    hole_class: np.ndarray = field(repr=False, default=None)  # (T, N) class of each CV hole sample, -1 elsewhere
+
+    def mean_mm(self) -> dict[str, float]:
+        """Each method's overall CV error (mm) over the samples it filled."""
+        e, c = self.err.sum((1, 2)), self.count.sum((1, 2))
+        return {m: (1000.0 * e[k] / c[k] if c[k] else float("nan")) for k, m in enumerate(self.methods)}
+
+    def coverage(self) -> dict[str, float]:
+        total = (self.hole_class >= 0).sum()
+        c = self.count.sum((1, 2))
+        return {m: float(c[k]) / max(1, total) for k, m in enumerate(self.methods)}
+
+    def method_scores(self, marker: int, cls: int) -> np.ndarray:
+        """(K,) each method's CV error for one marker and length class: the marker's own score in that class when
+        it has :data:`MIN_SAMPLES` scored samples, else the class's over all markers, else the method's overall
+        score; ``inf`` for a method that filled none of the holes."""
+        out = np.full(len(self.methods), np.inf)
+        levels = ((self.err[:, marker, cls], self.count[:, marker, cls]),
+                  (self.err[:, :, cls].sum(1), self.count[:, :, cls].sum(1)),
+                  (self.err.sum((1, 2)), self.count.sum((1, 2))))
+        for k in range(len(self.methods)):
+            for level, (e, c) in enumerate(levels):
+                if c[k] >= MIN_SAMPLES or (level == 2 and c[k] > 0):
+                    out[k] = e[k] / c[k]
+                    break
+        return out
+
+    def ranking(self, marker: int, cls: int) -> list[int]:
+        """Method indices from best to worst for one marker and length class (stable: ties keep the given
+        order of the methods)."""
+        return [int(k) for k in np.argsort(self.method_scores(marker, cls), kind="stable")]
+
+
+def score_methods(candidates_cv: dict[str, np.ndarray], truth: np.ndarray, hidden: np.ndarray,
+                  fps: float) -> Scores:
+    """Score each method's fill of the CV holes against the measured ``truth`` (T, N, 3)."""
+    methods = list(candidates_cv)
+    t, n = hidden.shape
+    hole_class = np.full((t, n), -1, dtype=np.int64)
+    for g in find_gaps(~hidden):
+        hole_class[g.start:g.stop, g.marker] = length_class(g.stop - g.start, fps)
+    n_cls = len(LENGTH_CLASSES) + 1
+    err = np.zeros((len(methods), n, n_cls))
+    cnt = np.zeros((len(methods), n, n_cls), dtype=np.int64)
+    rows, cols = np.nonzero(hidden)
+    cls = hole_class[rows, cols]
+    for k, m in enumerate(methods):
+        e = np.linalg.norm(np.asarray(candidates_cv[m])[rows, cols] - truth[rows, cols], axis=-1)
+        ok = np.isfinite(e)
+        np.add.at(err[k], (cols[ok], cls[ok]), e[ok])
+        np.add.at(cnt[k], (cols[ok], cls[ok]), 1)
+    return Scores(methods, err, cnt, hole_class)
+
+
+@dataclass
+class AutoFill:
+    positions: np.ndarray  # (T, N, 3) measured samples exact, gaps filled, NaN where nothing could fill
+    method: np.ndarray  # (T, N) object: "measured", a method name, or ""
+    scores: Scores
+    per_gap: list[dict]  # marker, start, stop, method (the one that filled most of it)
+
+
+def choose_per_gap(positions: np.ndarray, visible: np.ndarray, candidates: dict[str, np.ndarray], scores: Scores,
+                   fps: float) -> AutoFill:
+    """Fill every real gap of ``positions`` with the best-ranked candidate (see the module docstring)."""
+    pos = np.asarray(positions, dtype=np.float64)
+    vis = np.asarray(visible, dtype=bool)
+    out = np.where(vis[..., None], pos, np.nan)
+    method = np.where(vis, MEASURED, "").astype(object)
+    arrays = [np.asarray(candidates[m], dtype=np.float64) for m in scores.methods]
+    per_gap = []
+    for g in find_gaps(vis):
+        sl = slice(g.start, g.stop)
+        order = scores.ranking(g.marker, int(length_class(g.stop - g.start, fps)))
+        todo = np.ones(g.stop - g.start, dtype=bool)
+        used: dict[str, int] = {}
+        for k in order:
+            vals = arrays[k][sl, g.marker]
+            ok = todo & np.isfinite(vals).all(-1)
+            if ok.any():
+                idx = np.flatnonzero(ok) + g.start
+                out[idx, g.marker] = vals[ok]
+                method[idx, g.marker] = scores.methods[k]
+                used[scores.methods[k]] = int(ok.sum())
+                todo &= ~ok
+            if not todo.any():
+                break
+        per_gap.append({"marker": g.marker, "start": g.start, "stop": g.stop,
+                        "method": max(used, key=used.get) if used else ""})
+    return AutoFill(out, method, scores, per_gap)
+
+
+def anchor_to_edges(predicted: np.ndarray, positions: np.ndarray, visible: np.ndarray) -> np.ndarray:
+    """A model's prediction of each gap moved to join the measured samples at its edges: the prediction's error
+    at the last measured frame before the gap and the first after is removed, blended linearly across the gap
+    (constant where the gap touches the take's start or end). The skeleton's marker offsets and pose are right to
+    a few millimetres; what is left is slow, and the edges measure it. Returns the corrected copy (NaN where the
+    prediction is NaN)."""
+    pred = np.asarray(predicted, dtype=np.float64)
+    pos = np.asarray(positions, dtype=np.float64)
+    vis = np.asarray(visible, dtype=bool)
+    out = pred.copy()
+    t = vis.shape[0]
+    for g in find_gaps(vis[:, : pos.shape[1]]):
+        c = g.marker
+        before = pos[g.start - 1, c] - pred[g.start - 1, c] if g.start > 0 else None
+        after = pos[g.stop, c] - pred[g.stop, c] if g.stop < t else None
+        if before is not None and not np.isfinite(before).all():
+            before = None
+        if after is not None and not np.isfinite(after).all():
+            after = None
+        if before is None and after is None:
+            continue
+        if before is None:
+            corr = np.broadcast_to(after, (g.stop - g.start, 3))
+        elif after is None:
+            corr = np.broadcast_to(before, (g.stop - g.start, 3))
+        else:
+            a = (np.arange(g.start, g.stop) - (g.start - 1)) / float(g.stop - (g.start - 1))
+            corr = (1.0 - a)[:, None] * before + a[:, None] * after
+        out[g.start:g.stop, c] = pred[g.start:g.stop, c] + corr
+    return out
+
+
+def stack_weights(a_cv: np.ndarray, b_cv: np.ndarray, truth: np.ndarray, hidden: np.ndarray, fps: float,
+                  min_samples: int = MIN_SAMPLES) -> np.ndarray:
+    """Per length class, the weight ``w`` of ``a`` in ``w * a + (1 - w) * b`` that minimises the squared error on
+    the CV holes (least squares with the two methods' error covariance: ``w = (s_bb - s_ab) / (s_aa + s_bb -
+    2 s_ab)``, clipped to [0, 1]); 0.5 where a class has fewer than ``min_samples`` holes both methods filled."""
+    rows, cols = np.nonzero(hidden)
+    ea = np.asarray(a_cv)[rows, cols] - truth[rows, cols]
+    eb = np.asarray(b_cv)[rows, cols] - truth[rows, cols]
+    ok = np.isfinite(ea).all(-1) & np.isfinite(eb).all(-1)
+    hole_class = np.full(hidden.shape, -1, dtype=np.int64)
+    for g in find_gaps(~hidden):
+        hole_class[g.start:g.stop, g.marker] = length_class(g.stop - g.start, fps)
+    cls = hole_class[rows, cols]
+    w = np.full(len(LENGTH_CLASSES) + 1, 0.5)
+    for c in range(len(w)):
+        sel = ok & (cls == c)
+        if sel.sum() < min_samples:
+            continue
+        saa = (ea[sel] ** 2).sum()
+        sbb = (eb[sel] ** 2).sum()
+        sab = (ea[sel] * eb[sel]).sum()
+        den = saa + sbb - 2.0 * sab
+        w[c] = float(np.clip((sbb - sab) / den, 0.0, 1.0)) if den > 0 else 0.5
+    return w
+
+
+def blend(a: np.ndarray, b: np.ndarray, visible: np.ndarray, weights: np.ndarray, fps: float) -> np.ndarray:
+    """``w * a + (1 - w) * b`` per gap with ``w`` = ``weights`` of the gap's length class; where only one of the
+    two has a value, that one; NaN where neither does."""
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    out = np.full(a.shape, np.nan)
+    for g in find_gaps(np.asarray(visible, dtype=bool)):
+        sl = (slice(g.start, g.stop), g.marker)
+        w = weights[int(length_class(g.stop - g.start, fps))]
+        va, vb = a[sl], b[sl]
+        both = w * va + (1.0 - w) * vb
+        out[sl] = np.where(np.isfinite(va).all(-1)[:, None], np.where(np.isfinite(vb).all(-1)[:, None], both, va),
+                           vb)
+    return out

@@ -1,0 +1,360 @@
+"""A whole real take solved at the capture level: network prior, subject calibration, kinematic fit, classical fills,
+and the per-gap choice between them (:func:`solve_take` -> :class:`TakeSolution`).
+
+Steps:
+
+1. The capture's labels are matched to the network's markers (:mod:`solver.capture.matching`). When too few match
+   (another marker set), the network prior is not used and the summary says so.
+2. With ``fill="auto"``, cross-validation holes are cut into visible stretches (:func:`solver.capture.auto.cv_holes`);
+   every method below sees the take with those holes, so its error on them can be scored.
+3. The network solves every frame (:func:`solver.capture.solve.solve_capture`): joints, rotations and markers, the
+   initial pose and prior of the fit.
+4. Subject calibration and the kinematic fit (:func:`solver.capture.kinematic.solve_kinematic`): bone lengths and
+   each marker's offset on the bone the layouts bind it to (unknown labels: the bone it is most rigid on), then all
+   frames at once against the visible markers.
+5. Classical fills (:mod:`solver.capture.fills`), on the take and on the holed take.
+6. ``auto``: per gap, the method with the lowest CV error for that marker and gap length
+   (:func:`solver.capture.auto.choose_per_gap`). A named method (``--fill rigid`` ...) fills what it can and the
+   default chain the rest.
+
+Columns of the solution: the capture's own marker columns (measured samples kept bit-exact), then the network's
+markers the file lacks (filled from the fitted skeleton, else the network).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from occlu.core.capture import Capture
+from occlu.core.errors import InputError
+from solver.capture.fills import DEFAULT_CHAIN, MEASURED, METHODS, fill, find_gaps
+
+#: fill methods a user can name (`--fill`); ``auto`` chooses per gap among the others
+FILL_METHODS = ("auto", "kinematic", "network", *METHODS)
+#: fewer visible markers than this in the whole take: no kinematic fit, classical fills only (with a warning)
+MIN_FIT_MARKERS = 6
+
+
+@dataclass
+class TakeSolution:
+    """A solved take (metres, world Z-up)."""
+
+    capture: Capture
+    labels: list[str]  # per column: the file's label, or (prefix +) the model name of an appended marker
+    names: list[str]  # normalised marker name per column
+    positions: np.ndarray  # (T, N, 3): measured samples exact, gaps filled, NaN where nothing could fill
+    measured: np.ndarray  # (T, N) the capture's visible samples (False for appended columns)
+    method: np.ndarray  # (T, N) object: "measured", the fill method, or ""
+    n_file_columns: int
+    joints: np.ndarray | None = None  # (T, J, 3) the skeleton (fitted, else the network's)
+    rotations: np.ndarray | None = None  # (T, J, 3, 3) global, relative to the rest pose
+    joint_names: list[str] = field(default_factory=list)
+    joint_parents: np.ndarray | None = None
+    bone_offsets: np.ndarray | None = None  # (J, 3) calibrated (constant bone lengths), None: measure from joints
+    skeleton_source: str = ""  # "kinematic", "network" or ""
+    predicted: np.ndarray | None = None  # (T, N, 3) the skeleton's markers (residuals), NaN where none
+    scores: object = None  # solver.capture.auto.Scores when fill="auto"
+    warnings: list[str] = field(default_factory=list)
+    info: dict = field(default_factory=dict)
+
+    @property
+    def fps(self) -> float:
+        return float(self.capture.fps)
+
+    def gap_table(self) -> list[dict]:
+        """Per marker with gaps: gaps, longest (frames), missing samples, and samples filled per method."""
+        rows = []
+        gaps = find_gaps(self.measured)
+        by = {}
+        for g in gaps:
+            by.setdefault(g.marker, []).append(g)
+        for c, gs in sorted(by.items()):
+            m = self.method[:, c]
+            miss = ~self.measured[:, c]
+            used = {k: int(((m == k) & miss).sum()) for k in sorted(set(m[miss]))}
+            rows.append({"marker": self.labels[c], "gaps": len(gs), "longest": max(g.stop - g.start for g in gs),
+                         "missing": int(miss.sum()), "filled_by": used})
+        return rows
+
+
+def marker_bones(names: list[str]) -> dict[str, str]:
+    """``{marker name: bone}`` for every landmark of the packaged marker layouts (the bone each one rides on)."""
+    from occlu.markers.layout import list_layouts, load_layout
+
+    out: dict[str, str] = {}
+    for layout in list_layouts():
+        for rule in load_layout(layout).rules:
+            out.setdefault(rule.name.upper(), rule.bone)
+    return {n: out[n.upper()] for n in names if n.upper() in out}
+
+
+def _prefix(labels) -> str:
+    pre = {str(lab).rsplit(":", 1)[0] + ":" if ":" in str(lab) else "" for lab in labels}
+    return pre.pop() if len(pre) == 1 else ""
+
+
+def solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None, match=None, fill_method: str = "auto",
+               seed: int = 0, device=None, batch_size: int = 1024, progress: bool = False,
+               kinematic: bool = True, kinematic_config=None, static: Capture | None = None) -> TakeSolution:
+    """Solve ``capture`` (see the module docstring). ``model``/``checkpoint``: the network (None: classical fills
+    only); ``match``: its :class:`~solver.capture.matching.MarkerMatch` (None: the network is not used)."""
+    from solver.capture.auto import (anchor_to_edges, blend, choose_per_gap, cv_holes, score_methods,
+                                     stack_weights)
+
+    if fill_method not in FILL_METHODS:
+        raise InputError(None, "--fill", f"unknown method {fill_method!r}; choose from {', '.join(FILL_METHODS)}")
+    t0 = time.perf_counter()
+    timings: dict[str, float] = {}
+    pos = np.asarray(capture.positions, dtype=np.float64)
+    vis = np.asarray(capture.visible, dtype=bool) & np.isfinite(pos).all(-1)
+    t, n_file = vis.shape
+    if not vis.any():
+        raise InputError(capture.source, "markers", "no marker is visible in any frame: nothing to solve")
+    warns: list[str] = []
+    use_net = model is not None and match is not None
+    if model is not None and match is None:
+        warns.append("the network prior was not used (the capture's labels do not match its marker set); "
+                     "classical fills only")
+
+    # columns: the file's, then the network's markers the file lacks
+    labels, names = list(capture.labels), list(capture.marker_names)
+    absent = []
+    if use_net:
+        absent = [i for i, c in enumerate(match.column) if c < 0]
+        pre = _prefix(capture.labels)
+        labels += [pre + match.model_names[i] for i in absent]
+        names += [match.model_names[i] for i in absent]
+    n = len(labels)
+
+    rng = np.random.default_rng(seed)
+    hidden = cv_holes(vis, capture.fps, rng) if fill_method == "auto" else np.zeros_like(vis)
+    vis_cv = vis & ~hidden
+    pos_cv = np.where(vis_cv[..., None], pos, np.nan)
+
+    # network
+    net_markers = np.full((t, n, 3), np.nan)
+    joints = rots = None
+    joint_names, parents = [], None
+    if use_net:
+        from solver.capture.solve import solve_capture
+
+        s0 = time.perf_counter()
+        cap_cv = replace(capture, positions=pos_cv, visible=vis_cv)
+        solved = solve_capture(model, checkpoint, cap_cv, match, device=device, batch_size=batch_size,
+                               progress=progress)
+        timings["network_s"] = time.perf_counter() - s0
+        for i, c in enumerate(match.column):
+            if c >= 0:
+                net_markers[:, c] = solved.markers[:, i]
+        for k, i in enumerate(absent):
+            net_markers[:, n_file + k] = solved.markers[:, i]
+        joints, rots = solved.joints, solved.joint_rotations
+        joint_names, parents = list(solved.joint_names), np.asarray(solved.joint_parents)
+
+    # kinematic fit
+    fit = None
+    seen = int((vis_cv.sum(0) > 0).sum())
+    if use_net and kinematic and fill_method in ("auto", "kinematic"):
+        if seen < MIN_FIT_MARKERS:
+            warns.append(f"only {seen} markers are ever visible: too few for a kinematic fit; classical fills only")
+        else:
+            from solver.capture.kinematic import marker_bone_indices, solve_kinematic
+
+            s0 = time.perf_counter()
+            bones = marker_bone_indices(marker_bones(names), names, joint_names)
+            obs = np.full((t, n, 3), np.nan)
+            obs[:, :n_file] = pos_cv
+            v = np.zeros((t, n), dtype=bool)
+            v[:, :n_file] = vis_cv
+            trial = _static_trial(static, capture, names, model, checkpoint, device, batch_size) \
+                if static is not None else None
+            fit = solve_kinematic(obs, v, bones, parents, joints, rots, fps=capture.fps, init_markers=net_markers,
+                                  static=trial, config=kinematic_config)
+            timings["kinematic_s"] = time.perf_counter() - s0
+
+    # classical fills (file columns only)
+    s0 = time.perf_counter()
+    classical = [m for m in DEFAULT_CHAIN] if fill_method == "auto" else \
+        ([fill_method] if fill_method in METHODS else [])
+    cand_real, cand_cv = {}, {}
+    for m in classical:
+        kw = {"fps": capture.fps} if m == "spline" else {}
+        cand_real[m] = _widen(METHODS[m](pos, vis, **kw), n)
+        cand_cv[m] = _widen(METHODS[m](pos_cv, vis_cv, **kw), n) if hidden.any() else cand_real[m]
+    timings["classical_s"] = time.perf_counter() - s0
+    if fit is not None:
+        # the skeleton's markers, joined to the measured samples at each gap's edges
+        cand_cv["kinematic"] = anchor_to_edges(fit.markers, _widen(pos_cv, n), _widen_mask(vis_cv, n))
+        cand_real["kinematic"] = anchor_to_edges(fit.markers, _widen(pos, n), _widen_mask(vis, n)) \
+            if hidden.any() else cand_cv["kinematic"]
+    if use_net:
+        cand_cv["network"] = anchor_to_edges(net_markers, _widen(pos_cv, n), _widen_mask(vis_cv, n))
+        cand_real["network"] = anchor_to_edges(net_markers, _widen(pos, n), _widen_mask(vis, n)) \
+            if hidden.any() else cand_cv["network"]
+
+    measured = np.zeros((t, n), dtype=bool)
+    measured[:, :n_file] = vis
+    sol_info_blend = None
+    full_pos = np.full((t, n, 3), np.nan)
+    full_pos[:, :n_file] = pos
+    scores = None
+    if fill_method == "auto":
+        hid = np.zeros((t, n), dtype=bool)
+        hid[:, :n_file] = hidden
+        if "kinematic" in cand_cv and "rigid" in cand_cv:
+            # the two best-founded fills stacked: least-squares weights per gap-length class from the CV holes
+            w = stack_weights(cand_cv["kinematic"], cand_cv["rigid"], full_pos, hid, capture.fps)
+            cand_cv["blend"] = blend(cand_cv["kinematic"], cand_cv["rigid"], _widen_mask(vis_cv, n), w, capture.fps)
+            cand_real["blend"] = blend(cand_real["kinematic"], cand_real["rigid"], measured, w, capture.fps)
+            sol_info_blend = [float(x) for x in w]
+        order = [m for m in ("blend", "kinematic", "rigid", "spline", "pattern", "network", "linear")
+                 if m in cand_real]
+        cand_real = {m: cand_real[m] for m in order}
+        cand_cv = {m: cand_cv[m] for m in order}
+        scores = score_methods(cand_cv, full_pos, hid, capture.fps)
+        auto = choose_per_gap(full_pos, measured, cand_real, scores, capture.fps)
+        out, method = auto.positions, auto.method
+    else:
+        out = np.where(measured[..., None], full_pos, np.nan)
+        method = np.where(measured, MEASURED, "").astype(object)
+        first = cand_real.get(fill_method)
+        if first is None:
+            warns.append(f"--fill {fill_method}: not available for this capture (the network prior was not used); "
+                         "the default chain fills instead")
+        else:
+            new = ~measured & np.isfinite(first).all(-1)
+            out[new], method[new] = first[new], fill_method
+        rest = fill(np.where(np.isfinite(out).all(-1)[..., None], out, np.nan)[:, :n_file],
+                    np.isfinite(out).all(-1)[:, :n_file], methods=DEFAULT_CHAIN, fps=capture.fps)
+        new = np.zeros((t, n), dtype=bool)
+        new[:, :n_file] = ~np.isfinite(out[:, :n_file]).all(-1) & rest.filled
+        out[:, :n_file][new[:, :n_file]] = rest.positions[new[:, :n_file]]
+        method[:, :n_file][new[:, :n_file]] = rest.method[new[:, :n_file]]
+        # appended columns: the skeleton's markers
+        for k in range(n_file, n):
+            src = fit.markers if fit is not None else net_markers
+            ok = np.isfinite(src[:, k]).all(-1)
+            out[ok, k], method[ok, k] = src[ok, k], ("kinematic" if fit is not None else "network")
+    out[measured] = full_pos[measured]  # bit-exact, whatever happened above
+
+    sol = TakeSolution(capture, labels, names, out, measured, method, n_file, warnings=warns)
+    if fit is not None:
+        sol.joints, sol.rotations, sol.bone_offsets, sol.skeleton_source = (fit.joints, fit.rotations,
+                                                                             fit.calibration.offsets, "kinematic")
+        sol.predicted = fit.markers
+        sol.info["calibration"] = {"seconds": fit.info.get("calibration_seconds"),
+                                   "fit_seconds": fit.info.get("fit_seconds")}
+    elif use_net:
+        sol.joints, sol.rotations, sol.skeleton_source = joints, rots, "network"
+        sol.predicted = net_markers
+    sol.joint_names, sol.joint_parents = joint_names, parents
+    sol.scores = scores
+    timings["total_s"] = time.perf_counter() - t0
+    if sol_info_blend is not None:
+        sol.info["blend_weights_kinematic"] = sol_info_blend
+    sol.info.update({"timings": timings, "cv_hidden_samples": int(hidden.sum()), "network": use_net,
+                     "fill": fill_method})
+    if use_net:
+        sol.info["matched"] = [int(match.n_matched), len(match.model_names)]
+    return sol
+
+
+def _static_trial(static: Capture, capture: Capture, names: list[str], model, checkpoint, device, batch_size):
+    """The static (calibration) trial in the motion trial's column order, with the network's pose for it."""
+    from solver.capture.kinematic import StaticTrial
+    from solver.capture.matching import match_markers
+    from solver.capture.solve import solve_capture
+
+    col = {n.upper(): i for i, n in enumerate(static.marker_names)}
+    shared = [n for n in names if n.upper() in col]
+    missing = [lab for lab, n in zip(capture.labels, capture.marker_names) if n.upper() not in col]
+    if len(shared) < max(3, len(capture.marker_names) // 2):
+        raise InputError(static.source, "marker labels",
+                         f"the static trial shares only {len(shared)} of the motion trial's "
+                         f"{len(capture.marker_names)} markers (missing: {', '.join(missing[:12])}"
+                         f"{' ...' if len(missing) > 12 else ''})")
+    s_match = match_markers(static, checkpoint["marker_names"])
+    s_solved = solve_capture(model, checkpoint, static, s_match, device=device, batch_size=batch_size)
+    t = static.n_frames
+    obs = np.full((t, len(names), 3), np.nan)
+    vis = np.zeros((t, len(names)), dtype=bool)
+    for k, n in enumerate(names):
+        c = col.get(n.upper())
+        if c is not None:
+            obs[:, k] = static.positions[:, c]
+            vis[:, k] = static.visible[:, c] & np.isfinite(static.positions[:, c]).all(-1)
+    return StaticTrial(obs, vis, s_solved.joints, s_solved.joint_rotations)
+
+
+def _widen(a: np.ndarray, n: int) -> np.ndarray:
+    """(T, n_file, 3) -> (T, n, 3) with NaN columns appended."""
+    if a.shape[1] == n:
+        return a
+    out = np.full((a.shape[0], n, 3), np.nan)
+    out[:, : a.shape[1]] = a
+    return out
+
+
+def _widen_mask(a: np.ndarray, n: int) -> np.ndarray:
+    out = np.zeros((a.shape[0], n), dtype=bool)
+    out[:, : a.shape[1]] = a
+    return out
+
+
+def summarise_take(sol: TakeSolution) -> dict:
+    """Frames, gaps and how they were filled, the skeleton's residual on measured samples (mm), warnings."""
+    meas = sol.measured
+    miss = ~meas
+    miss[:, sol.n_file_columns:] = True
+    filled = miss & np.isfinite(sol.positions).all(-1)
+    by_method = {k: int(((sol.method == k) & miss).sum()) for k in sorted(set(sol.method[miss])) if k}
+    res = {}
+    if sol.predicted is not None:
+        e = np.linalg.norm(sol.predicted - np.where(meas[..., None], sol.positions, np.nan), axis=-1)[meas] * 1000.0
+        e = e[np.isfinite(e)]
+        if e.size:
+            res = {"residual_mm_mean": float(e.mean()), "residual_mm_median": float(np.median(e)),
+                   "residual_mm_p95": float(np.percentile(e, 95))}
+    out = {"frames": int(meas.shape[0]), "fps": sol.fps, "markers": sol.n_file_columns,
+           "appended_markers": sol.labels[sol.n_file_columns:], "gap_samples": int(miss.sum()),
+           "filled_samples": int(filled.sum()), "filled_fraction": float(filled.sum()) / max(1, int(miss.sum())),
+           "filled_by": by_method, "skeleton": sol.skeleton_source or "none", "network_prior": bool(sol.info.get(
+               "network")), "fill": sol.info.get("fill"), "warnings": list(sol.warnings),
+           "gaps": sol.gap_table(), "seconds": sol.info.get("timings", {}).get("total_s"),
+           "network_markers_matched": sol.info.get("matched")}
+    if sol.scores is not None:
+        out["cv_error_mm"] = sol.scores.mean_mm()
+    out.update(res)
+    return out
+
+
+def format_take_summary(s: dict, max_rows: int = 60) -> str:
+    """The summary as text: one paragraph, then the per-marker gap table."""
+    lines = [f"frames: {s['frames']} at {s['fps']:g} Hz; markers: {s['markers']}"
+             + (f" (+{len(s['appended_markers'])} the file lacks, from the skeleton)" if s["appended_markers"] else "")]
+    by = ", ".join(f"{k} {v}" for k, v in sorted(s["filled_by"].items(), key=lambda kv: -kv[1]))
+    lines.append(f"gaps filled: {100 * s['filled_fraction']:.1f} % of {s['gap_samples']} missing samples"
+                 + (f" ({by})" if by else ""))
+    matched = s.get("network_markers_matched")
+    lines.append(f"skeleton: {s['skeleton']}; network prior: "
+                 + (f"used (markers matched: {matched[0]} of {matched[1]})" if s["network_prior"] and matched
+                    else "not used") + f"; fill: {s['fill']}")
+    if "residual_mm_mean" in s:
+        lines.append(f"residual, skeleton vs measured markers: mean {s['residual_mm_mean']:.1f} mm, median "
+                     f"{s['residual_mm_median']:.1f} mm, 95 % {s['residual_mm_p95']:.1f} mm")
+    if s.get("cv_error_mm"):
+        lines.append("cross-validated fill error (mm): " + ", ".join(
+            f"{k} {v:.1f}" for k, v in s["cv_error_mm"].items() if np.isfinite(v)))
+    for w in s["warnings"]:
+        lines.append(f"warning: {w}")
+    if s["gaps"]:
+        lines.append("")
+        lines.append(f"{'marker':<24} {'gaps':>5} {'longest':>8} {'missing':>8}  filled by")
+        for r in s["gaps"][:max_rows]:
+            used = ", ".join(f"{k} {v}" for k, v in sorted(r["filled_by"].items(), key=lambda kv: -kv[1]))
+            lines.append(f"{r['marker']:<24} {r['gaps']:>5} {r['longest']:>8} {r['missing']:>8}  {used}")
+        if len(s["gaps"]) > max_rows:
+            lines.append(f"... {len(s['gaps']) - max_rows} more markers with gaps (see --summary JSON)")
+    return "\n".join(lines)
