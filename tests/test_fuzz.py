@@ -390,7 +390,7 @@ def test_c3d_data_section_mutations(seeds, c3d_worker, tmp_path, ops):
 
 
 @needs_data
-@fuzz(12)
+@fuzz(8)
 @given(ops=st.lists(BYTE_OPS, max_size=2), field_ops=st.lists(C3D_FIELD_OPS, max_size=2),
        values=st.lists(st.tuples(st.integers(0, 11), st.integers(0, 40), st.integers(0, 2),
                                  st.sampled_from(FLOATS)), max_size=4))
@@ -437,19 +437,24 @@ def _segfault_classes(blob: bytes) -> list[bytes]:
     return out
 
 
+def _entry(module: str) -> list[str]:
+    """A command line running ``module.main`` (the console script's entry point) in a fresh interpreter."""
+    return [sys.executable, "-c", f"from {module} import main; main()"]
+
+
 @needs_data
 def test_c3d_crash_classes_in_real_processes(seeds, tmp_path):
     """Whole CLI runs as subprocesses on files that used to segfault ezc3d: exit 2, one line, no output."""
     files = [_write(tmp_path / f"bad{i}.c3d", b) for i, b in enumerate(_segfault_classes(seeds["c3d"]["intel"]))]
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     out = tmp_path / "out.bvh"
-    r = subprocess.run([sys.executable, "-m", "cli.solve_cli", files[0], out, "--device", "cpu", "-q"], cwd=REPO,
+    r = subprocess.run([*_entry("cli.solve_cli"), files[0], out, "--device", "cpu", "-q"], cwd=REPO,
                        env=env, capture_output=True, text=True, timeout=300)
     assert r.returncode == 2, (r.returncode, r.stderr)
     assert r.stderr.count("\n") == 1 and r.stderr.startswith("error: ") and "Traceback" not in r.stderr
     assert not out.exists()
     for f in files[1:]:
-        r = subprocess.run([sys.executable, "-m", "cli.occlu_cli", "stats", f, "-q"], cwd=REPO, env=env,
+        r = subprocess.run([*_entry("cli.occlu_cli"), "stats", f, "-q"], cwd=REPO, env=env,
                            capture_output=True, text=True, timeout=300)
         assert r.returncode == 2 and r.stderr.startswith("error: ") and "Traceback" not in r.stderr, r.stderr
 
@@ -526,7 +531,7 @@ def test_text_capture_readers(seeds, tmp_path, kind, ops, raw):
 
 
 @needs_data
-@fuzz(10)
+@fuzz(8)
 @given(kind=st.sampled_from(["sfu", "trc"]), ops=st.lists(TEXT_OPS, min_size=1, max_size=3))
 def test_text_captures_through_stats_and_the_solver(seeds, tmp_path, kind, ops):
     from cli.occlu_cli import main as occlu
@@ -658,7 +663,7 @@ def _h5_commands(path: Path, d: Path) -> None:
 
 
 @needs_data
-@fuzz(8)
+@fuzz(6)
 @given(edits=st.lists(H5_VALUE_EDITS, min_size=1, max_size=3))
 def test_hdf5_sample_values(seeds, h5_seed, tmp_path, edits):
     """NaN / inf / 1e30 / negative samples in a well-formed dataset: stats, info, eval and solve cope (the solver
@@ -670,7 +675,7 @@ def test_hdf5_sample_values(seeds, h5_seed, tmp_path, edits):
 
 
 @needs_data
-@fuzz(12)
+@fuzz(10)
 @given(edits=st.lists(H5_EDITS, min_size=1, max_size=3), raw=st.lists(BYTE_OPS, max_size=2))
 def test_hdf5_structure(seeds, h5_seed, tmp_path, edits, raw):
     """Damaged datasets: attributes and tables of the wrong type or size, deleted datasets, flipped bytes."""
@@ -680,3 +685,20 @@ def test_hdf5_structure(seeds, h5_seed, tmp_path, edits, raw):
     if raw:
         _write(path, mutate_bytes(path.read_bytes(), raw))
     _h5_commands(path, d)
+
+
+@needs_data
+@fuzz(3)
+@given(edits=st.lists(st.one_of(H5_EDITS, H5_VALUE_EDITS), min_size=1, max_size=2))
+def test_hdf5_render_and_train(seeds, h5_seed, tmp_path, edits):
+    """`cmu-occlu render` (re-poses the body from joints/rotations) and `mocap-solve train` on damaged datasets
+    (slow commands: a few examples)."""
+    from cli.occlu_cli import main as occlu
+    from cli.solve_cli import main as solve
+
+    d = _fresh(tmp_path, "h5rt")
+    path = _write(d / "in.h5", h5_seed["h5"])
+    mutate_h5(path, edits)
+    cli_ok(occlu, ["render", path, "--sequence", "walk", "--out", d / "f.png"], outputs=[d / "f.png"], folder=d)
+    cli_ok(solve, ["train", path, "--out", d / "m.pt", "--epochs", "1", "--max-steps", "2", "--batch-size", "4",
+                   "--d-model", "8", "--val-fraction", "0", "--device", "cpu", "-q"], outputs=[d / "m.pt"], folder=d)

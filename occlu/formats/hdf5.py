@@ -551,6 +551,8 @@ class Dataset:
             self.rig_yaml: dict[str, str] = json.loads(as_text(f.attrs[ATTR_RIG_YAML]) or "{}")
         except json.JSONDecodeError as err:
             self._fail(ATTR_RIG_YAML, f"not a JSON object ({err})")
+        if not isinstance(self.rig_yaml, dict) or not all(isinstance(v, str) for v in self.rig_yaml.values()):
+            self._fail(ATTR_RIG_YAML, "not a JSON object of layout name -> rig YAML text")
         self.units = as_text(f.attrs[ATTR_UNITS])
         self.up_axis = as_text(f.attrs[ATTR_UP_AXIS])
         self.generator_version = as_text(f.attrs[ATTR_GENERATOR_VERSION])

@@ -133,7 +133,7 @@ def camera_count_colors(counts: np.ndarray, min_cameras: int = 2, max_count: int
     few = (counts > 0) & (counts < min_cameras)
     out[few] = (1.0, 0.6, 0.0, 1.0)
     ok = counts >= min_cameras
-    s = (counts[ok] - min_cameras) / max(top - min_cameras, 1)
+    s = np.clip((counts[ok] - min_cameras) / max(top - min_cameras, 1), 0.0, 1.0)  # more than max_count: darkest
     out[ok] = np.stack([0.55 - 0.45 * s, 0.85 - 0.35 * s, 0.45 - 0.35 * s, np.ones_like(s)], axis=-1)
     return out
 

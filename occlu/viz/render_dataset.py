@@ -123,7 +123,13 @@ def load_scene(path: str | os.PathLike, sequence: str, frames) -> FrameScene:
 
         body = sequence_body(ds, seq)
         rig = sequence_rig(ds, seq)
-        g = world_transforms(take("joint_rotations"), take("joints"), body.skeleton.rest_global()[:, :3, :3])
+        rot, joints = take("joint_rotations"), take("joints")
+        for name, arr, limit in (("joint_rotations", rot, 1.5), ("joints", joints, 1.0e4)):  # |R_ij| <= 1; metres
+            with np.errstate(invalid="ignore"):
+                if not (np.abs(arr) <= limit).all():
+                    raise InputError(path, name, f"non-finite or impossible values in sequence {seq.name!r}; "
+                                                 "cannot re-pose the body")
+        g = world_transforms(rot, joints, body.skeleton.rest_global()[:, :3, :3])
         verts = skin(body, g)
         return FrameScene(seq.name, idx, verts, np.asarray(body.faces), take("markers"), take("observed"),
                           take("camera_count"), take("visible"), rig, body.name, seq.fps)
