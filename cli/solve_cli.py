@@ -81,12 +81,15 @@ def train_cmd(data, out, val, val_fraction, epochs, batch_size, lr, weight_decay
 @click.option("--model", "-m", "model_path", type=click.Path(dir_okay=False),
               help="Checkpoint (.pt); default: the packaged model (solver/default_model.pt).")
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), help="Also write the metrics as JSON here.")
+@click.option("--mode", type=click.Choice(["frame", "capture"]), default="frame", show_default=True,
+              help="frame: the network alone, per frame; capture: each sequence through the capture-level solve "
+                   "(calibration, kinematic fit, auto fills), as `mocap-solve INPUT` solves a real take.")
 @click.option("--batch-size", default=2048, show_default=True)
 @click.option("--device", default=None, help="cpu, cuda ... (default: CUDA when available).")
 @force_option
 @quiet_option
 @user_errors
-def eval_cmd(data, model_path, json_path, batch_size, device, force, quiet):
+def eval_cmd(data, model_path, json_path, mode, batch_size, device, force, quiet):
     """Evaluate a checkpoint on DATA: JPE, JOE, occluded/shifted marker errors, by occlusion severity."""
     from solver.capture.solve import default_model_path
     from solver.checkpoint import load_checkpoint
@@ -99,7 +102,7 @@ def eval_cmd(data, model_path, json_path, batch_size, device, force, quiet):
     model_path = model_path or str(default_model_path())
     model, ck = load_checkpoint(model_path, dev)
     check_compatible(ck, data)
-    result = evaluate(model, data, batch_size=batch_size, device=dev, progress=not quiet)
+    result = evaluate(model, data, batch_size=batch_size, device=dev, progress=not quiet, mode=mode, checkpoint=ck)
     result["model"] = os.path.abspath(model_path)
     click.echo(format_table(result))
     if json_path:

@@ -13,6 +13,7 @@ import numpy as np
 from tqdm import tqdm
 
 from occlu.core.errors import InputError
+from occlu.core.units import DEFAULT_FPS
 from occlu.formats.hdf5 import open_file
 
 from .data import read_frames, read_info
@@ -51,11 +52,45 @@ def _summary(per_frame: dict[str, np.ndarray]) -> dict:
     return out
 
 
+def constrained_joints(joint_names, marker_names) -> list[str]:
+    """The joints whose rotation the marker layout determines: every joint that a marker of ``marker_names`` rides
+    on (the layouts' landmark rules), and every joint between two such joints. Fingers, thumbs and end effectors
+    without markers are left out: no marker says how they turn."""
+    from solver.capture.take import marker_bones
+
+    bones = set(marker_bones(list(marker_names)).values())
+    return [n for n in joint_names if n in bones]
+
+
+def _capture_solver(model, checkpoint: dict, fps: float, device, batch_size: int, marker_names):
+    """Per-sequence solve through the capture-level pipeline (network, calibration, kinematic fit, auto fills):
+    what `mocap-solve INPUT` does to a real take."""
+    from occlu.core.capture import Capture
+    from solver.capture.matching import match_markers
+    from solver.capture.take import solve_take
+
+    def run(observed, visible):
+        pos = np.where(visible[..., None], observed, np.nan).astype(np.float64)
+        cap = Capture(marker_names=list(marker_names), positions=pos, visible=visible, fps=fps, source="")
+        match = match_markers(cap, checkpoint["marker_names"])
+        sol = solve_take(cap, model=model, checkpoint=checkpoint, match=match, device=device, batch_size=batch_size)
+        order = np.asarray(match.column)
+        markers = np.full(observed.shape, np.nan)
+        have = order >= 0
+        markers[:, have] = sol.positions[:, order[have]]
+        return sol.joints, sol.rotations, markers
+
+    return run
+
+
 def evaluate(model: OpenMoCapSolver, path, batch_size: int = 2048, device=None, progress: bool = True,
-             sequences: list[int] | None = None) -> dict:
+             sequences: list[int] | None = None, mode: str = "frame", checkpoint: dict | None = None) -> dict:
     """Run ``model`` over the sequences of ``path`` (all by default) and return the metrics dict (JSON-ready):
     ``frames``, ``sequences``, the METRICS, ``by_severity`` {"over_5pct": {... "sequences": n}, ...} and
-    ``per_sequence``."""
+    ``per_sequence``. mode: ``frame`` = the network alone, frame by frame; ``capture`` = each sequence through the
+    capture-level solve (needs ``checkpoint``), measured samples kept, gaps filled as `mocap-solve` fills them."""
+    if mode not in ("frame", "capture"):
+        raise ValueError("mode must be 'frame' or 'capture'")
     info = read_info(path)
     ids = list(range(info.n_sequences)) if sequences is None else list(sequences)
     per_seq: list[dict] = []
@@ -66,7 +101,12 @@ def evaluate(model: OpenMoCapSolver, path, batch_size: int = 2048, device=None, 
             if b <= a:
                 continue
             fr = read_frames(f, a, b)
-            pj, pr, pm = solve(model, fr["observed"], fr["visible"], batch_size=batch_size, device=device)
+            if mode == "capture":
+                fps = float(info.sequences["fps"][i]) if "fps" in info.sequences else DEFAULT_FPS
+                run = _capture_solver(model, checkpoint, fps, device, batch_size, info.marker_names)
+                pj, pr, pm = run(fr["observed"], fr["visible"])
+            else:
+                pj, pr, pm = solve(model, fr["observed"], fr["visible"], batch_size=batch_size, device=device)
             m = _frame_metrics(pj, pr, pm, fr)
             for k, v in m.items():
                 frames_all.setdefault(k, []).append(v)
@@ -84,6 +124,11 @@ def evaluate(model: OpenMoCapSolver, path, batch_size: int = 2048, device=None, 
               "occluded_fraction": float(allm["occluded_fraction"].mean())}
     # which joints the error comes from: finger and thumb joints carry no marker, so their rotation is a guess
     result["joe_deg_per_joint"] = {n: float(v) for n, v in zip(info.joint_names, allm["joe_per_joint"].mean(0))}
+    cj = constrained_joints(info.joint_names, info.marker_names)
+    idx = [info.joint_names.index(n) for n in cj]
+    result["constrained_joints"] = cj
+    result["joe_constrained_deg"] = float(allm["joe_per_joint"][:, idx].mean()) if idx else None
+    result["mode"] = mode
     by = {}
     for t in SEVERITY_THRESHOLDS:
         key = f"over_{t}pct"
@@ -118,6 +163,9 @@ def format_table(result: dict) -> str:
     lines.append("  ".join("-" * w for w in widths))
     for cells in body:
         lines.append("  ".join(c.rjust(w) for c, w in zip(cells, widths)))
+    if result.get("joe_constrained_deg") is not None:
+        lines.append(f"JOE over the {len(result['constrained_joints'])} marker-constrained joints: "
+                     f"{result['joe_constrained_deg']:.2f} deg (mode: {result.get('mode', 'frame')})")
     return "\n".join(lines)
 
 

@@ -1,0 +1,31 @@
+"""`mocap-solve eval --mode capture`: held-out synthetic sequences through the same capture-level solve users get."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+from click.testing import CliRunner
+
+from cli import solve_cli
+from occlu.pipeline.generate import GenerateConfig, generate
+
+
+def test_eval_capture_mode_with_the_packaged_model(tmp_path):
+    data = tmp_path / "test.h5"
+    generate(GenerateConfig(layouts=["rig8"], motions=["builtin:walk"], fps=60, window=120, seed=1), data,
+             quiet=True)
+    js = {}
+    for mode in ("frame", "capture"):
+        out = tmp_path / f"{mode}.json"
+        r = CliRunner().invoke(solve_cli.main, ["eval", str(data), "--mode", mode, "--json", str(out), "--quiet"])
+        assert r.exit_code == 0, r.output
+        assert "marker-constrained joints" in r.output
+        js[mode] = json.loads(out.read_text())
+    for m in js.values():
+        assert np.isfinite(m["jpe_cm"]) and np.isfinite(m["joe_constrained_deg"])
+        cj = m["constrained_joints"]
+        assert "LeftUpLeg" in cj and "Head" in cj
+        assert not any("Finger" in n or "Thumb" in n or "Index" in n for n in cj)
+    assert js["capture"]["mode"] == "capture" and js["frame"]["mode"] == "frame"
+    # the capture-level solve keeps measured samples: clean visible markers come back exactly
+    assert js["capture"]["visible_marker_error_cm"] < 1e-6
