@@ -544,6 +544,49 @@ def test_text_captures_through_stats_and_the_solver(seeds, tmp_path, kind, ops):
     cli_ok(solve, [path, d / "out.bvh", "--device", "cpu", "-q"], outputs=[d / "out.bvh"], folder=d)
 
 
+# ---------------------------------------------------------------------------------------------- OpenMoCap npz
+
+NPZ_FPS = st.sampled_from([None, math.nan, math.inf, -30.0, 0.0, 1e9, 1e-9, 60.0, "abc", (1.0, 2.0)])
+NPZ_VALUES = st.lists(st.tuples(st.integers(0, 11), st.integers(0, 55), st.integers(0, 2), st.sampled_from(FLOATS)),
+                      max_size=5)
+
+
+def _npz(d: Path, values, fps, raw) -> Path:
+    """An OpenMoCap sequence npz (``M1`` production-56 markers, optional ``fps``) with the given edits."""
+    from occlu.core.marker_names import PRODUCTION56
+
+    m1 = np.random.default_rng(0).uniform(-0.3, 0.3, (12, len(PRODUCTION56), 3)) + [0, 0, 1]
+    for f, m, a, v in values:
+        m1[f, m, a] = v
+    path = d / "in.npz"
+    np.savez(path, **({"M1": m1} if fps is None else {"M1": m1, "fps": np.asarray(fps)}))
+    if raw:
+        _write(path, mutate_bytes(path.read_bytes(), raw))
+    return path
+
+
+@fuzz(60)
+@given(values=NPZ_VALUES, fps=NPZ_FPS, raw=st.lists(BYTE_OPS, max_size=1))
+def test_openmocap_npz_reader(tmp_path, values, fps, raw):
+    from occlu.formats import load_capture
+
+    cap = library_ok(load_capture, _npz(_fresh(tmp_path, "npz"), values, fps, raw))
+    if cap is not None:
+        assert np.isfinite(cap.fps) and cap.fps > 0 and np.isfinite(cap.positions[cap.visible]).all()
+
+
+@fuzz(3)
+@given(values=NPZ_VALUES, fps=NPZ_FPS)
+def test_openmocap_npz_through_stats_and_the_solver(tmp_path, values, fps):
+    from cli.occlu_cli import main as occlu
+    from cli.solve_cli import main as solve
+
+    d = _fresh(tmp_path, "npzc")
+    path = _npz(d, values, fps, ())
+    cli_ok(occlu, ["stats", path, "--out", d / "s.json", "-q"], outputs=[d / "s.json"], folder=d)
+    cli_ok(solve, [path, d / "out.bvh", "--device", "cpu", "-q"], outputs=[d / "out.bvh"], folder=d)
+
+
 # ---------------------------------------------------------------------------------------------- YAML
 
 YAML_SEEDS = {"rig": REPO / "camera_layouts/rig4.yaml", "layout": REPO / "occlu/assets/marker_layouts/cmu41.yaml"}

@@ -111,6 +111,8 @@ def load_capture(path: str | os.PathLike, *, fps: float | None = None, up_axis: 
     detected up axis. sequence: name or index of the sequence in an HDF5 file with several.
     """
     p = Path(path)
+    if fps is not None and not (np.isfinite(fps) and fps > 0):
+        raise InputError(None, "--fps", f"{fps} is not a frame rate")
     _check_file(p)
     ext = p.suffix.lower()
     if ext not in CAPTURE_READERS:

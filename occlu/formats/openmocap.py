@@ -10,6 +10,7 @@ import numpy as np
 from occlu.core.capture import Capture, detect_up_axis, finish, missing_mask
 from occlu.core.errors import InputError
 from occlu.core.units import DEFAULT_FPS
+from occlu.formats.c3d import MAX_RATE_HZ, implausible
 
 
 def read_openmocap_npz(path: str | os.PathLike, fps: float | None = None, up_axis: str | None = None) -> Capture:
@@ -31,11 +32,13 @@ def read_openmocap_npz(path: str | os.PathLike, fps: float | None = None, up_axi
         raise
     except Exception as err:  # zipfile/pickle errors of a non-npz file
         raise InputError(p, None, f"not a readable npz file ({err.__class__.__name__})") from None
+    if rate is not None and not (np.isfinite(rate) and 0 < rate <= MAX_RATE_HZ):
+        raise InputError(p, "fps", f"{rate} is not a frame rate")
     if m1.ndim != 3 or m1.shape[2] != 3 or m1.shape[0] == 0:
         raise InputError(p, "M1", f"expected shape (T, 56, 3), got {m1.shape}")
     if m1.shape[1] != len(PRODUCTION56):
         raise InputError(p, "M1", f"expected {len(PRODUCTION56)} production-56 markers, got {m1.shape[1]}")
-    miss = missing_mask(m1)
+    miss = missing_mask(m1) | implausible(m1)
     tmp = m1.copy()
     tmp[miss] = np.nan
     up = (up_axis or detect_up_axis(tmp, default="Z")).upper()
