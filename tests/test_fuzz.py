@@ -587,6 +587,37 @@ def test_openmocap_npz_through_stats_and_the_solver(tmp_path, values, fps):
     cli_ok(solve, [path, d / "out.bvh", "--device", "cpu", "-q"], outputs=[d / "out.bvh"], folder=d)
 
 
+@fuzz(60)
+@given(key=st.sampled_from(["poses", "trans", "betas", "mocap_framerate", "gender", None]),
+       value=st.one_of(st.sampled_from(FLOATS), st.just("drop"), st.just("shape"), st.just("text")),
+       fps=st.sampled_from([None, 30.0]), raw=st.lists(BYTE_OPS, max_size=1))
+def test_amass_npz_reader(tmp_path, key, value, fps, raw):
+    """AMASS pose npz (``generate --motions x.npz``): entries dropped, of the wrong shape or type, NaN / huge."""
+    from occlu.formats import load_motion
+
+    rng = np.random.default_rng(0)
+    arrays = {"poses": rng.normal(0, 0.2, (5, 72)), "trans": rng.normal(0, 0.1, (5, 3)) + [0, 0, 1],
+              "betas": np.zeros(10), "gender": np.array("male"), "mocap_framerate": np.array(120.0)}
+    if key is not None:
+        if value == "drop":
+            del arrays[key]
+        elif value == "shape":
+            arrays[key] = np.zeros((2, 2, 2))
+        elif value == "text":
+            arrays[key] = np.array("abc")
+        else:
+            arrays[key] = np.array(arrays[key], dtype=np.float64) if key != "gender" else np.array(value)
+            if key != "gender":
+                arrays[key].reshape(-1)[0] = value
+    path = _fresh(tmp_path, "amass") / "in.npz"
+    np.savez(path, **arrays)
+    if raw:
+        _write(path, mutate_bytes(path.read_bytes(), raw))
+    motion = library_ok(load_motion, path, **({} if fps is None else {"fps": fps}))
+    if motion is not None:
+        assert np.isfinite(motion.root_translation).all() and np.isfinite(motion.rotations).all()
+
+
 # ---------------------------------------------------------------------------------------------- YAML
 
 YAML_SEEDS = {"rig": REPO / "camera_layouts/rig4.yaml", "layout": REPO / "occlu/assets/marker_layouts/cmu41.yaml"}

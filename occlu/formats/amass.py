@@ -32,6 +32,7 @@ from occlu.body.model import Body
 from occlu.body.smpl import (SMPL_JOINT_NAMES, SMPLH_JOINT_NAMES, SMPLX_JOINT_NAMES, Y_UP_TO_Z_UP,
                              load_smpl_body)
 from occlu.core.errors import InputError
+from occlu.formats.c3d import MAX_COORD_M, MAX_RATE_HZ
 from occlu.core.skeleton import Motion, Skeleton
 
 __all__ = ["load_amass", "generic_skeleton", "GENERIC_REST_JOINTS"]
@@ -93,6 +94,13 @@ def _read(path: Path) -> dict:
         raise InputError(path, None, f"cannot read AMASS npz ({exc})") from None
 
 
+def _numbers(path: Path, data: dict, key: str) -> np.ndarray:
+    try:
+        return np.asarray(data[key], dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError(path, key, "not numbers") from None
+
+
 def _resample(rot: np.ndarray, trans: np.ndarray, src_fps: float, dst_fps: float) -> tuple[np.ndarray, np.ndarray]:
     t_count, n_j = rot.shape[:2]
     duration = (t_count - 1) / src_fps
@@ -125,7 +133,7 @@ def load_amass(path: str | os.PathLike, fps: float | None = None, *, body: Body 
 
     if "poses" not in data:
         raise InputError(path, "poses", "missing (is this an AMASS pose file? a body-shape-only file has no poses)")
-    poses = np.asarray(data["poses"], dtype=np.float64)
+    poses = _numbers(path, data, "poses")
     if poses.ndim != 2 or poses.shape[1] not in _POSE_LAYOUTS or poses.shape[0] < 1:
         raise InputError(path, "poses", f"expected (T, 72|156|165) axis-angle values, got {poses.shape}")
     if not np.all(np.isfinite(poses)):
@@ -133,11 +141,13 @@ def load_amass(path: str | os.PathLike, fps: float | None = None, *, body: Body 
     t_count = poses.shape[0]
     if "trans" not in data:
         raise InputError(path, "trans", "missing")
-    trans = np.asarray(data["trans"], dtype=np.float64)
+    trans = _numbers(path, data, "trans")
     if trans.shape != (t_count, 3):
         raise InputError(path, "trans", f"expected ({t_count}, 3), got {trans.shape}")
     if not np.all(np.isfinite(trans)):
         raise InputError(path, "trans", "contains NaN or infinite values")
+    if not np.all(np.abs(trans) <= MAX_COORD_M):
+        raise InputError(path, "trans", f"translations beyond {MAX_COORD_M:g} m")
 
     rate_key = next((k for k in ("mocap_framerate", "mocap_frame_rate") if k in data), None)
     if rate_key is None:
@@ -148,10 +158,12 @@ def load_amass(path: str | os.PathLike, fps: float | None = None, *, body: Body 
         raise InputError(path, rate_key, "not a number") from None
     if not (np.isfinite(src_fps) and src_fps > 0):
         raise InputError(path, rate_key, f"frame rate must be positive, got {src_fps}")
+    if not 1.0 / 60.0 <= src_fps <= MAX_RATE_HZ:  # one frame a minute to 1 MHz, as for BVH
+        raise InputError(path, rate_key, f"{src_fps:g} Hz is not a capture frame rate")
     if fps is not None and not fps > 0:
         raise InputError(path, "fps", f"requested frame rate must be positive, got {fps}")
 
-    betas = np.asarray(data.get("betas", np.zeros(0)), dtype=np.float64).reshape(-1)
+    betas = _numbers(path, data, "betas").reshape(-1) if "betas" in data else np.zeros(0)
     if not np.all(np.isfinite(betas)):
         raise InputError(path, "betas", "contains NaN or infinite values")
     gender = _scalar_text(data["gender"]) if "gender" in data else "neutral"
