@@ -1,0 +1,153 @@
+"""Capture-level solving: the per-gap choice (`--fill auto`), the skeleton anchored to gap edges, stacking, and the
+`mocap-solve` doors that use them (batch mode, --static, other marker sets)."""
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from solver.capture.auto import (anchor_to_edges, blend, choose_per_gap, cv_holes, length_class, score_methods,
+                                 stack_weights)
+from solver.capture.fills import MEASURED
+from test_solve_cli import _capture_points, model_path, run, skel, write_test_c3d  # noqa: F401  (fixtures)
+
+from occlu.core.marker_names import PRODUCTION53
+
+
+def _take(t=200, n=4, seed=0):
+    rng = np.random.default_rng(seed)
+    tt = np.arange(t)[:, None, None] / 100.0
+    return rng.uniform(-1, 1, (1, n, 3)) + 0.2 * np.sin(3 * tt + rng.uniform(0, 6, (1, n, 3)))
+
+
+def test_cv_holes_are_seeded_whole_runs_of_measured_samples():
+    vis = np.ones((500, 6), bool)
+    vis[100:120, 2] = False
+    a = cv_holes(vis, 100.0, np.random.default_rng(3))
+    b = cv_holes(vis, 100.0, np.random.default_rng(3))
+    assert np.array_equal(a, b) and a.any()
+    assert not (a & ~vis).any()                          # only measured samples are hidden
+    assert 0.03 < a.sum() / vis.sum() < 0.12
+    assert not np.array_equal(a, cv_holes(vis, 100.0, np.random.default_rng(4)))
+
+
+def test_anchor_to_edges_removes_a_constant_and_a_linear_bias():
+    truth = _take()
+    vis = np.ones(truth.shape[:2], bool)
+    vis[50:90, 1] = False          # interior gap
+    vis[180:, 2] = False           # gap at the take's end
+    pred = truth + np.array([0.01, -0.02, 0.005])                       # constant offset
+    pred[:, 1] += np.linspace(0, 0.03, len(truth))[:, None]              # plus a slow drift
+    obs = np.where(vis[..., None], truth, np.nan)
+    out = anchor_to_edges(pred, obs, vis)
+    assert np.abs(out[50:90, 1] - truth[50:90, 1]).max() < 2e-4         # drift is linear: almost exactly removed
+    np.testing.assert_allclose(out[180:, 2], truth[180:, 2], atol=1e-12)  # constant offset: exactly
+    np.testing.assert_array_equal(out[vis], pred[vis])                   # only gaps are touched
+
+
+def test_choose_per_gap_takes_the_method_the_holes_score_best():
+    truth = _take(n=3)
+    vis = np.ones(truth.shape[:2], bool)
+    vis[60:70, 0] = False
+    hidden = np.zeros_like(vis)
+    hidden[120:130, 0] = hidden[20:30, 1] = hidden[150:160, 2] = True
+    good = truth + 0.001
+    bad = truth + 0.05
+    partial = good.copy()
+    partial[65:70, 0] = np.nan
+    cands_cv = {"bad": bad, "good": good}
+    scores = score_methods(cands_cv, truth, hidden, 100.0)
+    assert scores.mean_mm()["good"] < scores.mean_mm()["bad"]
+    obs = np.where(vis[..., None], truth, np.nan)
+    res = choose_per_gap(obs, vis, {"bad": bad, "good": partial}, scores, 100.0)
+    assert (res.method[60:65, 0] == "good").all() and (res.method[65:70, 0] == "bad").all()  # hand-over
+    assert (res.method[vis] == MEASURED).all()
+    np.testing.assert_array_equal(res.positions[vis], truth[vis])
+    assert res.per_gap == [{"marker": 0, "start": 60, "stop": 70, "method": "good"}]
+
+
+def test_stack_weights_find_the_least_squares_mix():
+    rng = np.random.default_rng(0)
+    truth = _take(t=400, n=5)
+    hidden = np.zeros(truth.shape[:2], bool)
+    hidden[100:130] = True
+    ea = rng.normal(0, 0.01, truth.shape)
+    eb = rng.normal(0, 0.02, truth.shape)
+    w = stack_weights(truth + ea, truth + eb, truth, hidden, 100.0)
+    c = int(length_class(30, 100.0))
+    assert abs(w[c] - 0.8) < 0.08                     # independent errors: w = s_b^2 / (s_a^2 + s_b^2) = 0.8
+    vis = ~hidden
+    mixed = blend(truth + ea, truth + eb, vis, w, 100.0)
+    e_mix = np.linalg.norm(mixed[hidden] - truth[hidden], axis=-1).mean()
+    e_a = np.linalg.norm(ea[hidden], axis=-1).mean()
+    assert e_mix < e_a
+
+
+def test_batch_mode_solves_skips_and_reports(tmp_path, model_path):  # noqa: F811
+    takes = tmp_path / "takes"
+    takes.mkdir()
+    pts = _capture_points(t=40)
+    gaps = np.zeros(pts.shape[:2], bool)
+    gaps[10:20, 3] = True
+    for name in ("a", "b"):
+        write_test_c3d(takes / f"{name}.c3d", ["S:" + n for n in PRODUCTION53], pts, gaps, analog=False)
+    (takes / "broken.c3d").write_bytes(b"\x02P" + bytes(700))
+    out = tmp_path / "solved"
+    r = run([str(takes / "*.c3d"), "--out-dir", out, "--model", model_path, "--also", "filled", "-q"])
+    assert r.exit_code == 0, r.output
+    assert {p.name for p in out.iterdir()} == {"a.bvh", "a_filled.c3d", "b.bvh", "b_filled.c3d", "summary.csv",
+                                               "summary.json"}
+    rows = {row["input"].rsplit("/", 1)[-1]: row for row in csv.DictReader((out / "summary.csv").open())}
+    assert rows["a.c3d"]["status"] == "solved" and rows["broken.c3d"]["status"] == "error"
+    assert "broken.c3d" in rows["broken.c3d"]["error"] and int(rows["a.c3d"]["frames"]) == 40
+    js = json.loads((out / "summary.json").read_text())
+    assert any(g["marker"].endswith("LBHD") or g["gaps"] for t in js for g in t["gaps"])
+    before = (out / "a.bvh").stat().st_mtime_ns
+    r = run([str(takes), "--out-dir", out, "--model", model_path, "--also", "filled", "-q"])
+    assert r.exit_code == 0 and r.output.count("skipped (exists)") == 2, r.output
+    assert (out / "a.bvh").stat().st_mtime_ns == before
+    r = run([str(takes), "--out-dir", out, "--model", model_path, "--on-error", "stop", "--force", "-q"])
+    assert r.exit_code == 2 and "broken.c3d" in r.output
+
+
+def test_other_marker_set_gets_classical_fills_and_says_so(tmp_path, model_path):  # noqa: F811
+    pts = _capture_points(t=60, m=20)
+    gaps = np.zeros(pts.shape[:2], bool)
+    gaps[20:30, 4] = True
+    path = tmp_path / "pig.c3d"
+    write_test_c3d(path, [f"Q{i}" for i in range(20)], pts, gaps, analog=False)
+    r = run([path, "--filled", tmp_path / "f.c3d", "--npz", tmp_path / "f.npz", "--model", model_path, "-q"])
+    assert r.exit_code == 0, r.output
+    assert "network prior: not used" in r.output
+    z = np.load(tmp_path / "f.npz")
+    assert "joints" not in z.files
+    m = z["fill_method"]
+    assert set(m[20:30, 4]) <= {"rigid", "spline", "pattern", "linear"} and (m[~gaps] == "measured").all()
+    r = run([path, tmp_path / "o.bvh", "--model", model_path, "-q"])          # a BVH needs the skeleton
+    assert r.exit_code == 2 and "only 0 of the model's 56" in r.output
+    assert not (tmp_path / "o.bvh").exists()
+
+
+@pytest.mark.parametrize("fill", ["rigid", "linear", "kinematic"])
+def test_named_fill_methods(tmp_path, model_path, fill):  # noqa: F811
+    pts = _capture_points(t=50)
+    gaps = np.zeros(pts.shape[:2], bool)
+    gaps[15:25, 7] = True
+    path = tmp_path / "t.c3d"
+    write_test_c3d(path, PRODUCTION53, pts, gaps, analog=False)
+    r = run([path, tmp_path / "o.bvh", "--npz", tmp_path / "o.npz", "--fill", fill, "--model", model_path, "-q"])
+    assert r.exit_code == 0, r.output
+    m = np.load(tmp_path / "o.npz")["fill_method"]
+    assert (m[15:25, 7] == fill).all()
+
+
+def test_static_trial_with_other_labels_is_refused(tmp_path, model_path):  # noqa: F811
+    pts = _capture_points(t=30)
+    motion, static = tmp_path / "motion.c3d", tmp_path / "static.c3d"
+    write_test_c3d(motion, PRODUCTION53, pts, np.zeros(pts.shape[:2], bool), analog=False)
+    write_test_c3d(static, [f"X{i}" for i in range(53)], pts, np.zeros(pts.shape[:2], bool), analog=False)
+    r = run([motion, tmp_path / "o.bvh", "--static", static, "--model", model_path, "-q"])
+    assert r.exit_code == 2 and "static.c3d" in r.output and "shares only 0" in r.output
+    assert not (tmp_path / "o.bvh").exists()
