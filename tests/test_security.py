@@ -37,3 +37,37 @@ def test_a_checkpoint_carrying_a_pickled_callable_is_refused(tmp_path):
         pickle.load(fh).close()
     assert marker.exists()
     os.unlink(marker)
+
+
+def test_a_model_pickle_naming_a_callable_runs_nothing_and_is_refused(tmp_path):
+    from occlu.body.smpl import load_smpl_model
+
+    marker = tmp_path / "pwned"
+    evil = tmp_path / "model.pkl"
+    with open(evil, "wb") as fh:
+        pickle.dump({"v_template": _Payload(str(marker))}, fh, protocol=2)
+    with pytest.raises(InputError, match=r"pickle: refuses to load builtins\.open|io\.open"):
+        load_smpl_model(evil)
+    assert not marker.exists()
+
+
+def test_convert_smpl_pickle_to_a_plain_npz(tmp_path):
+    import numpy as np
+    from click.testing import CliRunner
+
+    import smpl_synth
+    from cli import occlu_cli
+    from occlu.body.smpl import load_smpl_model
+
+    model = smpl_synth.make_model(seed=1)
+    pkl = smpl_synth.write_chumpy_pkl(tmp_path / "basicModel_neutral.pkl", model)
+    out = tmp_path / "model.npz"
+    r = CliRunner().invoke(occlu_cli.main, ["convert-smpl", str(pkl), str(out)])
+    assert r.exit_code == 0, r.output
+    with np.load(out, allow_pickle=False) as z:   # nothing pickled inside
+        assert set(z.files) == {"v_template", "shapedirs", "posedirs", "J_regressor", "weights", "kintree_table", "f"}
+    a, b = load_smpl_model(pkl), load_smpl_model(out)
+    for k in ("v_template", "shapedirs", "posedirs", "J_regressor", "weights", "parents", "f"):
+        np.testing.assert_array_equal(a[k], b[k])
+    r = CliRunner().invoke(occlu_cli.main, ["convert-smpl", str(pkl), str(out)])
+    assert r.exit_code == 2 and "--force" in r.output

@@ -126,6 +126,28 @@ class _SparseStub:
         return np.asarray(m.toarray())
 
 
+#: the only names a model pickle may reference besides the chumpy / scipy.sparse stubs: numpy's array and scalar
+#: reconstruction, dtypes, and plain containers. Anything else (``os.system``, ``builtins.eval``, any callable) is
+#: refused before it is looked up, so loading a model file never runs code from it.
+PICKLE_ALLOWED = frozenset({
+    ("numpy.core.multiarray", "_reconstruct"), ("numpy._core.multiarray", "_reconstruct"),
+    ("numpy.core.multiarray", "scalar"), ("numpy._core.multiarray", "scalar"),
+    ("numpy", "ndarray"), ("numpy", "dtype"), ("numpy.core.numeric", "_frombuffer"),
+    ("numpy._core.numeric", "_frombuffer"),
+    ("builtins", "dict"), ("builtins", "list"), ("builtins", "tuple"), ("builtins", "set"),
+    ("builtins", "frozenset"), ("builtins", "object"), ("copyreg", "_reconstructor"),
+    ("_codecs", "encode"),  # how protocol-2 pickles carry bytes: encode(text, "latin1")
+})
+
+
+#: Python 2 module names in the original SMPL pickles (the unpickler maps them to these)
+_PY2_MODULES = {"__builtin__": "builtins", "copy_reg": "copyreg"}
+
+
+class RefusedPickle(pickle.UnpicklingError):
+    """A model pickle names a class or function outside :data:`PICKLE_ALLOWED`."""
+
+
 class _ModelUnpickler(pickle.Unpickler):
     def find_class(self, module, name):
         if module == "chumpy" or module.startswith("chumpy."):
@@ -133,6 +155,9 @@ class _ModelUnpickler(pickle.Unpickler):
         if module.startswith("scipy.sparse"):
             kind = "csr" if name.startswith("csr") else "csc"
             return type(f"_Sparse_{name}", (_SparseStub,), {"_kind": kind})
+        if (_PY2_MODULES.get(module, module), name) not in PICKLE_ALLOWED:
+            raise RefusedPickle(f"refuses to load {module}.{name} (a model file holds arrays only; convert it to "
+                                ".npz with `cmu-occlu convert-smpl`)")
         if module.startswith("numpy.core") and not hasattr(np, "core"):  # pragma: no cover - numpy 1 vs 2 layout
             module = "numpy._core" + module[len("numpy.core"):]
         return super().find_class(module, name)
@@ -191,8 +216,11 @@ def load_smpl_model(model_path: str | os.PathLike, gender: str = "neutral") -> d
                 raw = {k: z[k] for k in z.files if k in _REQUIRED}
     except InputError:
         raise
-    except (OSError, ValueError, EOFError, pickle.UnpicklingError, AttributeError, ImportError) as exc:
-        raise InputError(path, None, f"cannot read SMPL model file ({exc})") from None
+    except RefusedPickle as exc:
+        raise InputError(path, "pickle", str(exc)) from None
+    except (OSError, ValueError, EOFError, pickle.UnpicklingError, AttributeError, ImportError, TypeError,
+            KeyError, IndexError, MemoryError) as exc:
+        raise InputError(path, None, f"cannot read SMPL model file ({exc.__class__.__name__}: {exc})") from None
     for key in _REQUIRED:
         if key not in raw:
             raise InputError(path, key, "missing from SMPL model file")
@@ -358,3 +386,21 @@ def skin_with_pose_blend_shapes(body: Body, global_transforms: np.ndarray, local
     for t in range(t_count):
         lbs(body.rest_vertices + offsets[t], body.skin_indices, body.skin_weights, mats[t:t + 1], out=out[t:t + 1])
     return out
+
+
+def convert_smpl(src: str | os.PathLike, dst: str | os.PathLike, gender: str = "neutral") -> Path:
+    """Convert a model file (a ``.pkl`` from the SMPL release, read by the restricted unpickler, or an ``.npz``) to
+    a plain ``.npz`` (no pickles: ``np.load(allow_pickle=False)`` reads it) with the arrays this package uses:
+    ``v_template, shapedirs, posedirs, J_regressor, weights, kintree_table, f``. Written atomically."""
+    from occlu.core.atomic import atomic_path
+
+    m = load_smpl_model(src, gender)
+    parents = np.asarray(m["parents"], dtype=np.int64)
+    kintree = np.stack([np.where(parents < 0, -1, parents), np.arange(len(parents))]).astype(np.int64)
+    arrays = {"v_template": m["v_template"], "shapedirs": m["shapedirs"], "posedirs": m["posedirs"],
+              "J_regressor": m["J_regressor"], "weights": m["weights"], "kintree_table": kintree, "f": m["f"]}
+    dst = Path(dst)
+    with atomic_path(dst, ".tmp.npz") as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez_compressed(fh, **arrays)
+    return dst
