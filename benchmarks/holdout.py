@@ -20,28 +20,14 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from occlu.formats import load_capture# noqa: E402
+from occlu.formats import load_capture  # noqa: E402
 from solver.capture.matching import match_markers  # noqa: E402
+from solver.capture.holdout import hide_runs  # noqa: E402
 from solver.capture.solve import DEFAULT_MODEL, default_model_path, solve_capture, summarise  # noqa: E402
 from solver.checkpoint import load_checkpoint  # noqa: E402
 
 DATA = REPO.parent / "shared" / "data"
 DEFAULT_FILES = [DATA / "c3d" / "nimblephysics" / "squat.c3d", DATA / "sfu" / "0005_Jogging001.txt"]
-
-
-def hide_runs(visible: np.ndarray, columns: np.ndarray, fraction: float, rng: np.random.Generator,
-              min_len: int = 10, max_len: int = 60) -> np.ndarray:
-    """(T, N) mask of visible samples to hide: runs of ``min_len``-``max_len`` frames on random matched columns
-    until ``fraction`` of the visible samples of those columns are hidden."""
-    t = visible.shape[0]
-    hidden = np.zeros_like(visible)
-    target = fraction * visible[:, columns].sum()
-    while hidden[:, columns].sum() < target:
-        c = int(rng.choice(columns))
-        n = int(rng.integers(min_len, max_len + 1))
-        s = int(rng.integers(0, max(1, t - n)))
-        hidden[s:s + n, c] |= visible[s:s + n, c]
-    return hidden
 
 
 def run_file(path: Path, model, ck, fraction: float, seed: int) -> dict:

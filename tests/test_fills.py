@@ -293,17 +293,9 @@ def test_degenerate_takes_do_not_break_any_fill():
 # hold-out
 
 
-def _reference_hide_runs(visible, columns, fraction, rng, min_len=10, max_len=60):
-    """The protocol as first written in benchmarks/holdout.py (kept here to pin the library to it)."""
-    t = visible.shape[0]
-    hidden = np.zeros_like(visible)
-    target = fraction * visible[:, columns].sum()
-    while hidden[:, columns].sum() < target:
-        c = int(rng.choice(columns))
-        n = int(rng.integers(min_len, max_len + 1))
-        s = int(rng.integers(0, max(1, t - n)))
-        hidden[s:s + n, c] |= visible[s:s + n, c]
-    return hidden
+#: the mask the protocol as first written in benchmarks/holdout.py drew for the case below (sha256 of packbits): pins the
+#: library's draws to it, so hold-out numbers quoted before and after the move are comparable
+ORIGINAL_MASK_SHA256 = "e91f785942ae1b26c1ef4a5ef696b978c3c26d1b5c640620affe1753852457a5"
 
 
 def test_hide_runs_matches_the_original_protocol():
@@ -311,8 +303,9 @@ def test_hide_runs_matches_the_original_protocol():
     vis = rng.random((500, 12)) > 0.05
     cols = np.array([0, 2, 3, 7, 11])
     got = H.hide_runs(vis, cols, 0.1, np.random.default_rng(7))
-    ref = _reference_hide_runs(vis, cols, 0.1, np.random.default_rng(7))
-    assert np.array_equal(got, ref)
+    import hashlib
+
+    assert hashlib.sha256(np.packbits(got).tobytes()).hexdigest() == ORIGINAL_MASK_SHA256 and got.sum() == 240
     assert not (got & ~vis).any()
     assert not got[:, np.setdiff1d(np.arange(12), cols)].any()
     assert got.sum() >= 0.1 * vis[:, cols].sum()
