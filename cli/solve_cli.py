@@ -208,3 +208,7 @@ def solve_cmd(paths, out_dir, also, model_path, fill, static, filled, npz_path, 
         written["summary"] = summary_path
     click.echo(format_take_summary(summary))
     click.echo("wrote " + ", ".join(str(p) for p in written.values()))
+
+
+if __name__ == "__main__":
+    main()
