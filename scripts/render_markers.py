@@ -21,7 +21,7 @@ import numpy as np  # noqa: E402
 
 from occlu.body.bank import load_body  # noqa: E402
 from occlu.body.posing import pose_body  # noqa: E402
-from occlu.markers.layout import bind_layout, list_layouts, load_layout, place_markers  # noqa: E402
+from occlu.markers.layout import bind_layout, list_marker_layouts, load_layout, place_markers  # noqa: E402
 from occlu.viz.render import VIEWS, draw_body, draw_floor, project  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
@@ -72,7 +72,7 @@ def bank_figure(path: Path, layout: str = "production56") -> None:
 
 def presets_figure(path: Path, body_name: str = "neutral_m") -> None:
     body = load_body(body_name)
-    names = list_layouts()
+    names = list_marker_layouts()
     fig, axes = plt.subplots(len(names), 3, figsize=(13, 6.2 * len(names)))
     for row, layout in zip(axes, names):
         placed = bind_layout(load_layout(layout), body)

@@ -9,7 +9,7 @@ import yaml
 from scipy.spatial.transform import Rotation
 
 from occlu.cameras.calibration import load_anipose_toml, load_calibration, load_easymocap
-from occlu.cameras.rig import Camera, LAYOUT_DIR, fx_from_fov, list_layouts, load_rig, look_at_rotation, resolve_layout, \
+from occlu.cameras.rig import Camera, RIG_PRESET_DIR, fx_from_fov, list_rig_presets, load_rig, look_at_rotation, resolve_layout, \
     rig_from_dict, save_rig
 from occlu.core.errors import InputError
 from occlu.analysis.rig_sampling import RigRanges, ring_rig, write_candidate_rigs
@@ -123,12 +123,12 @@ def test_bad_matrix_and_yaml_syntax(tmp_path, monkeypatch):
 
 def test_presets_resolve_by_name_and_local_file_wins(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    names = list_layouts()
+    names = list_rig_presets()
     for want in ("rig4", "rig6", "rig8", "rig12", "rig16", "floor8", "rig8_table"):
         assert want in names
-    assert resolve_layout("rig8") == LAYOUT_DIR / "rig8.yaml"
-    assert resolve_layout("rig8.yaml") == LAYOUT_DIR / "rig8.yaml"
-    assert resolve_layout("camera_layouts/rig8.yaml") == LAYOUT_DIR / "rig8.yaml"
+    assert resolve_layout("rig8") == RIG_PRESET_DIR / "rig8.yaml"
+    assert resolve_layout("rig8.yaml") == RIG_PRESET_DIR / "rig8.yaml"
+    assert resolve_layout("camera_layouts/rig8.yaml") == RIG_PRESET_DIR / "rig8.yaml"
     write(tmp_path, base_rig(3), "rig8.yaml")
     assert load_rig("rig8.yaml").num_cameras == 3  # the working directory's file wins
     assert load_rig("rig8").num_cameras == 8  # a bare name without such a file is the preset

@@ -9,7 +9,7 @@ from occlu.body.posing import pose_body
 from occlu.core.errors import InputError
 from occlu.core.marker_names import PRODUCTION53, PRODUCTION56
 from occlu.markers.layout import (DEFAULT_OFFSET, MarkerLayout, Surface, bind_layout, jitter_layout, landmark_rules,
-                           list_layouts, load_layout, place_markers)
+                           list_marker_layouts, load_layout, place_markers)
 
 PRESETS = ["production56", "production53", "plugin-gait39", "cmu41"]
 
@@ -31,7 +31,7 @@ def bound_bank():
 
 
 def test_presets_load_with_their_names_and_order():
-    assert set(PRESETS) <= set(list_layouts())
+    assert set(PRESETS) <= set(list_marker_layouts())
     assert load_layout("production56").names == list(PRODUCTION56)
     assert load_layout("production53").names == list(PRODUCTION53)
     pig = load_layout("plugin-gait39")

@@ -230,11 +230,11 @@ class SelectConfig:
 
 def expand_candidates(specs: list[str]) -> list[tuple[str, Path]]:
     """(unique name, rig path) for every candidate: files, folders (their *.yaml / *.yml), globs, preset names."""
-    from occlu.cameras.rig import list_layouts, resolve_layout
+    from occlu.cameras.rig import list_rig_presets, resolve_layout
     from occlu.pipeline.plan import unique_name
 
     if not specs:
-        specs = list_layouts()
+        specs = list_rig_presets()
     paths: list[Path] = []
     for spec in specs:
         p = Path(spec)
@@ -256,10 +256,10 @@ def expand_candidates(specs: list[str]) -> list[tuple[str, Path]]:
 
 def layout_spec(path: Path) -> str:
     """What ``generate --layout`` should be given: the preset name for a packaged preset, else the absolute path."""
-    from occlu.cameras.rig import LAYOUT_DIR
+    from occlu.cameras.rig import RIG_PRESET_DIR
 
     path = Path(path).resolve()
-    return path.stem if path.parent == Path(LAYOUT_DIR).resolve() else str(path)
+    return path.stem if path.parent == Path(RIG_PRESET_DIR).resolve() else str(path)
 
 
 def plan_sample(config: SelectConfig, sources: list[str], rng: np.random.Generator):

@@ -44,7 +44,7 @@ from scipy.spatial.transform import Rotation
 
 from occlu.core.errors import InputError
 
-LAYOUT_DIR = Path(__file__).resolve().parents[2] / "camera_layouts"
+RIG_PRESET_DIR = Path(__file__).resolve().parents[2] / "camera_layouts"
 
 DEFAULT_MIN_CAMERAS = 2
 DEFAULT_MARKER_DIAMETER = 0.014
@@ -500,15 +500,15 @@ def load_rig(path: str | os.PathLike) -> Rig:
         mark = getattr(e, "problem_mark", None)
         where = f"line {mark.line + 1}" if mark is not None else None
         raise InputError(p, where, f"invalid YAML: {getattr(e, 'problem', e)}") from None
-    rig = rig_from_dict(data, p.name if p.parent == LAYOUT_DIR else str(p), base_dir=p.parent)
+    rig = rig_from_dict(data, p.name if p.parent == RIG_PRESET_DIR else str(p), base_dir=p.parent)
     rig.name = p.stem
     rig.source_text = text
     return rig
 
 
-def list_layouts() -> list[str]:
+def list_rig_presets() -> list[str]:
     """Names of the packaged presets in camera_layouts/."""
-    return sorted(p.stem for p in LAYOUT_DIR.glob("*.yaml"))
+    return sorted(p.stem for p in RIG_PRESET_DIR.glob("*.yaml"))
 
 
 def resolve_layout(name_or_path: str | os.PathLike) -> Path:
@@ -522,8 +522,8 @@ def resolve_layout(name_or_path: str | os.PathLike) -> Path:
         return p
     stem = p.name[:-5] if p.name.endswith(".yaml") else p.name[:-4] if p.name.endswith(".yml") else p.name
     if p.parent in (Path("."), Path("camera_layouts")):
-        cand = LAYOUT_DIR / f"{stem}.yaml"
+        cand = RIG_PRESET_DIR / f"{stem}.yaml"
         if cand.is_file():
             return cand
     raise InputError(str(name_or_path), None,
-                     f"no such rig file or preset (presets: {', '.join(list_layouts())})")
+                     f"no such rig file or preset (presets: {', '.join(list_rig_presets())})")

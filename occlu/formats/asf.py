@@ -33,6 +33,7 @@ from occlu.core.errors import InputError
 from occlu.core.units import Y_UP_TO_Z_UP
 from occlu.formats.text import file_stem, read_text
 from occlu.core.skeleton import Motion, Skeleton
+from occlu.core.units import DEFAULT_FPS
 
 __all__ = ["Asf", "AsfBone", "read_asf", "read_amc"]
 
@@ -282,7 +283,7 @@ def _amc_blocks(path: str, lines: list[str]) -> tuple[list[int], list[str], list
     return markers, keep, numbers, degrees
 
 
-def read_amc(path: str | os.PathLike, asf: Asf | str | os.PathLike, fps: float = 120.0,
+def read_amc(path: str | os.PathLike, asf: Asf | str | os.PathLike, fps: float = DEFAULT_FPS,
              scale: float | None = None) -> Motion:
     """Read an AMC motion (``.amc`` or ``.amc.gz``) on its ASF skeleton into a :class:`Motion` (metres, Z-up).
 

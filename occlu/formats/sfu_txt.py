@@ -14,10 +14,10 @@ import numpy as np
 from occlu.core.errors import InputError
 from occlu.core.capture import Capture, finish, missing_mask
 from occlu.core.marker_names import normalise_labels
-from occlu.core.units import unit_scale
+from occlu.core.units import DEFAULT_FPS, unit_scale
 from occlu.formats.c3d import MAX_RATE_HZ, implausible
 
-SFU_FPS = 120.0
+SFU_FPS = DEFAULT_FPS
 
 
 def read_sfu_txt(path: str | os.PathLike, fps: float = SFU_FPS, up_axis: str | None = None,

@@ -42,11 +42,11 @@ from occlu.body.model import Body
 from occlu.core.errors import InputError
 from occlu.motion.retarget_maps import CANONICAL, CHAIN_CHILD, resolve_map
 
-__all__ = ["MarkerRule", "MarkerLayout", "PlacedMarkers", "load_layout", "list_layouts", "landmark_rules",
+__all__ = ["MarkerRule", "MarkerLayout", "PlacedMarkers", "load_layout", "list_marker_layouts", "landmark_rules",
            "bind_layout", "jitter_layout", "place_markers", "bone_frames", "Surface", "DEFAULT_OFFSET",
-           "DEFAULT_SIGMA", "LAYOUT_DIR"]
+           "DEFAULT_SIGMA", "MARKER_LAYOUT_DIR"]
 
-LAYOUT_DIR = Path(__file__).resolve().parents[1] / "assets" / "marker_layouts"
+MARKER_LAYOUT_DIR = Path(__file__).resolve().parents[1] / "assets" / "marker_layouts"
 DEFAULT_OFFSET = 0.0095  # m, marker centre above the skin (marker radius 7 mm + base 2.5 mm)
 DEFAULT_SIGMA = 0.01  # m, per-subject placement jitter (tangential, per axis)
 FACING = np.array([0.0, -1.0, 0.0])  # bodies face -Y at rest (occlu.body.model)
@@ -325,28 +325,28 @@ def landmark_rules() -> dict[str, MarkerRule]:
     """The built-in anatomical landmarks (both sides), by name."""
     global _LANDMARKS
     if _LANDMARKS is None:
-        path = LAYOUT_DIR / "landmarks.yaml"
+        path = MARKER_LAYOUT_DIR / "landmarks.yaml"
         doc = _read_yaml(path)
         _, rules = _parse_doc(doc, path, landmarks=None)
         _LANDMARKS = {r.name: r for r in rules}
     return _LANDMARKS
 
 
-def list_layouts() -> list[str]:
+def list_marker_layouts() -> list[str]:
     """Names of the preset layouts shipped with the package."""
-    return sorted(p.stem for p in LAYOUT_DIR.glob("*.yaml") if p.stem != "landmarks")
+    return sorted(p.stem for p in MARKER_LAYOUT_DIR.glob("*.yaml") if p.stem != "landmarks")
 
 
 def load_layout(name_or_path: str | os.PathLike) -> MarkerLayout:
-    """A preset by name (``list_layouts()``) or a YAML layout file; bad input raises InputError (file, field)."""
+    """A preset by name (``list_marker_layouts()``) or a YAML layout file; bad input raises InputError (file, field)."""
     text = os.fspath(name_or_path)
     preset = _ALIASES.get(text, text)
-    if preset in list_layouts():
-        path = LAYOUT_DIR / f"{preset}.yaml"
+    if preset in list_marker_layouts():
+        path = MARKER_LAYOUT_DIR / f"{preset}.yaml"
     else:
         path = Path(text)
         if not path.is_file():
-            raise InputError(text, "layout", f"no such layout file or preset; presets: {', '.join(list_layouts())}")
+            raise InputError(text, "layout", f"no such layout file or preset; presets: {', '.join(list_marker_layouts())}")
     doc = _read_yaml(path)
     name, rules = _parse_doc(doc, path, landmark_rules())
     return MarkerLayout(name=name, rules=tuple(rules), source=str(path))

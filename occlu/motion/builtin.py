@@ -26,6 +26,7 @@ from scipy.spatial.transform import Rotation
 
 from occlu.core.errors import InputError
 from occlu.core.skeleton import Motion, Skeleton
+from occlu.core.units import DEFAULT_FPS
 
 CMU_UNIT = 0.0254 / 0.45  # metres per CMU ASF/BVH length unit
 
@@ -310,7 +311,7 @@ def _interpolate(spec: _Spec, times: np.ndarray) -> dict[str, np.ndarray]:
     return out
 
 
-def builtin_motion(name: str, fps: float = 120.0) -> Motion:
+def builtin_motion(name: str, fps: float = DEFAULT_FPS) -> Motion:
     """The built-in motion ``name`` (see :func:`list_builtin`) sampled at ``fps``: metres, Z-up, feet on the floor."""
     if name not in _SPECS:
         raise InputError(None, "motion", f"unknown built-in motion {name!r} (known: {', '.join(_SPECS)})")

@@ -29,6 +29,9 @@ from solver.capture.fills import MEASURED, find_gaps
 LENGTH_CLASSES = (0.1, 0.5, 2.0)
 #: a (marker, class) score needs this many hidden samples, else the class score over all markers is used
 MIN_SAMPLES = 30
+#: the fill another method must beat by a margin to be chosen instead: CV scores on a few holes are noisy, and
+#: on the real captures' hold-out the rigid fill is the most reliable classical method (docs/gapfill_results.md)
+DEFAULT_METHOD, MARGIN = "rigid", 0.85
 
 
 def length_class(frames: np.ndarray | int, fps: float) -> np.ndarray:
@@ -37,10 +40,11 @@ def length_class(frames: np.ndarray | int, fps: float) -> np.ndarray:
 
 
 def cv_holes(visible: np.ndarray, fps: float, rng: np.random.Generator, fraction: float = 0.06,
-             min_frames: int = 3, max_seconds: float = 3.0, max_share: float = 0.25) -> np.ndarray:
-    """(T, N) mask of visible samples to hide for cross-validation: runs of log-uniform length between
-    ``min_frames`` and ``max_seconds`` (at most ``max_share`` of the take), on random markers, whole runs of
-    measured samples only, until ``fraction`` of each marker's visible samples (on average) are hidden."""
+             min_frames: int = 3, max_seconds: float = 3.0, max_share: float = 0.25, min_gaps: int = 8) -> np.ndarray:
+    """(T, N) mask of visible samples to hide for cross-validation, on random markers, whole runs of measured
+    samples only, until ``fraction`` of the visible samples are hidden. Run lengths: drawn from the take's own
+    interior gap lengths when it has ``min_gaps`` of them (the holes then look like the gaps to fill), else
+    log-uniform between ``min_frames`` and ``max_seconds``; at most ``max_share`` of the take."""
     vis = np.asarray(visible, dtype=bool)
     t, n = vis.shape
     hidden = np.zeros_like(vis)
@@ -48,12 +52,15 @@ def cv_holes(visible: np.ndarray, fps: float, rng: np.random.Generator, fraction
     if t < 2 * min_frames or cols.size == 0:
         return hidden
     hi = max(min_frames + 1, min(int(max_seconds * fps), int(max_share * t)))
+    own = np.array([g.stop - g.start for g in find_gaps(vis) if g.interior and g.stop - g.start >= 2])
+    own = own[own <= hi]
     target = fraction * vis[:, cols].sum()
     tries = 0
     while hidden.sum() < target and tries < 20 * len(cols) + 1000:
         tries += 1
         c = int(rng.choice(cols))
-        length = int(np.exp(rng.uniform(np.log(min_frames), np.log(hi))))
+        length = int(rng.choice(own)) if len(own) >= min_gaps else \
+            int(np.exp(rng.uniform(np.log(min_frames), np.log(hi))))
         s = int(rng.integers(0, max(1, t - length)))
         run = slice(s, s + length)
         if vis[run, c].all() and not hidden[max(0, s - 1):s + length + 1, c].any():
@@ -97,8 +104,13 @@ class Scores:
 
     def ranking(self, marker: int, cls: int) -> list[int]:
         """Method indices from best to worst for one marker and length class (stable: ties keep the given
-        order of the methods)."""
-        return [int(k) for k in np.argsort(self.method_scores(marker, cls), kind="stable")]
+        order of the methods). :data:`DEFAULT_METHOD` keeps first place unless another scores below
+        :data:`MARGIN` times its score."""
+        s = self.method_scores(marker, cls)
+        if DEFAULT_METHOD in self.methods:
+            s = s.copy()
+            s[self.methods.index(DEFAULT_METHOD)] *= MARGIN
+        return [int(k) for k in np.argsort(s, kind="stable")]
 
 
 def score_methods(candidates_cv: dict[str, np.ndarray], truth: np.ndarray, hidden: np.ndarray,

@@ -28,6 +28,8 @@ from typing import Callable, Sequence
 import numpy as np
 from scipy.interpolate import CubicSpline
 
+from occlu.core.units import DEFAULT_FPS
+
 __all__ = ["Gap", "find_gaps", "gap_lengths", "max_gap_frames", "fill_linear", "fill_spline", "fill_rigid",
            "fill_pattern", "rank_rigid_donors", "rank_pattern_donors", "fill", "FillResult", "METHODS",
            "MEASURED", "DEFAULT_CHAIN", "DEFAULT_SPLINE_SECONDS"]
@@ -145,7 +147,7 @@ def fill_linear(pos: np.ndarray, visible: np.ndarray, max_gap: int | None = None
     return out
 
 
-def fill_spline(pos: np.ndarray, visible: np.ndarray, max_gap: float | None = None, fps: float = 120.0,
+def fill_spline(pos: np.ndarray, visible: np.ndarray, max_gap: float | None = None, fps: float = DEFAULT_FPS,
                 spread: float = 0.5) -> np.ndarray:
     """Cubic spline across interior gaps of at most ``max_gap`` frames.
 

@@ -81,10 +81,10 @@ class TakeSolution:
 
 def marker_bones(names: list[str]) -> dict[str, str]:
     """``{marker name: bone}`` for every landmark of the packaged marker layouts (the bone each one rides on)."""
-    from occlu.markers.layout import list_layouts, load_layout
+    from occlu.markers.layout import list_marker_layouts, load_layout
 
     out: dict[str, str] = {}
-    for layout in list_layouts():
+    for layout in list_marker_layouts():
         for rule in load_layout(layout).rules:
             out.setdefault(rule.name.upper(), rule.bone)
     return {n: out[n.upper()] for n in names if n.upper() in out}
