@@ -8,7 +8,9 @@ How it decides (:func:`auto_fill`):
    (:data:`LENGTH_CLASSES`), is its score.
 2. Each real gap takes the method with the lowest score for its marker and length class; where that marker has too
    few scored samples in the class, the class's score over all markers decides, then the method's overall score.
-   A method that cannot fill the whole gap hands the frames it leaves to the next best.
+   Two guards against a noisy score: the rigid fill (:data:`DEFAULT_METHOD`) keeps the gap unless another method
+   scores below :data:`MARGIN` times its score, and pattern, network and linear (:data:`FALLBACK_ONLY`) only fill
+   what the others leave. A method that cannot fill the whole gap hands the frames it leaves to the next best.
 3. Measured samples are never touched; the returned ``method`` array records, per sample, ``measured``, the method
    that filled it, or ``""`` where nothing could.
 
@@ -31,7 +33,10 @@ LENGTH_CLASSES = (0.1, 0.5, 2.0)
 MIN_SAMPLES = 30
 #: the fill another method must beat by a margin to be chosen instead: CV scores on a few holes are noisy, and
 #: on the real captures' hold-out the rigid fill is the most reliable classical method (docs/gapfill_results.md)
-DEFAULT_METHOD, MARGIN = "rigid", 0.85
+DEFAULT_METHOD, MARGIN = "rigid", 0.7
+#: methods that only fill what the competing ones leave (never chosen on their CV score: on the real captures'
+#: hold-out they are never the best, and their CV score on short holes flatters them)
+FALLBACK_ONLY = ("pattern", "network", "linear")
 
 
 def length_class(frames: np.ndarray | int, fps: float) -> np.ndarray:
@@ -106,10 +111,11 @@ class Scores:
         """Method indices from best to worst for one marker and length class (stable: ties keep the given
         order of the methods). :data:`DEFAULT_METHOD` keeps first place unless another scores below
         :data:`MARGIN` times its score."""
-        s = self.method_scores(marker, cls)
+        s = self.method_scores(marker, cls).copy()
         if DEFAULT_METHOD in self.methods:
-            s = s.copy()
             s[self.methods.index(DEFAULT_METHOD)] *= MARGIN
+        fallback = [k for k, m in enumerate(self.methods) if m in FALLBACK_ONLY]
+        s[fallback] += 1e6  # after every competing method, in the order of their own scores
         return [int(k) for k in np.argsort(s, kind="stable")]
 
 
