@@ -1117,9 +1117,9 @@ def calibrate(observed, visible, marker_bones, parents, init_joints, init_rotati
                           init_markers=init_markers, static=static, cfg=cfg, frames=frames)
 
 
-def _calibrate(observed, visible, marker_bones, parents, init_joints, init_rotations, *, init_markers, static,
-               cfg: KinematicConfig, frames, assign: bool = True) -> Calibration:
-    t0 = time.perf_counter()
+def _take_inputs(observed, visible, parents, init_joints, init_rotations, cfg: KinematicConfig):
+    """Checked arrays of a take and its initial pose: observed, visible, parents, joints, orthonormal rotations,
+    and those rotations smoothed for the prior."""
     obs, vis = _inputs(observed, visible)
     par = _check_parents(parents)
     p0 = np.asarray(init_joints, dtype=np.float64)
@@ -1128,7 +1128,13 @@ def _calibrate(observed, visible, marker_bones, parents, init_joints, init_rotat
         raise ValueError("init_joints / init_rotations must be (T, J, 3) / (T, J, 3, 3) matching observed and "
                          "parents")
     r_raw = _orthonormalise(r_in)
-    r0 = _smooth_rotations(r_raw, cfg.prior_smooth_frames)
+    return obs, vis, par, p0, r_raw, _smooth_rotations(r_raw, cfg.prior_smooth_frames)
+
+
+def _calibrate(observed, visible, marker_bones, parents, init_joints, init_rotations, *, init_markers, static,
+               cfg: KinematicConfig, frames, assign: bool = True) -> Calibration:
+    t0 = time.perf_counter()
+    obs, vis, par, p0, r_raw, r0 = _take_inputs(observed, visible, parents, init_joints, init_rotations, cfg)
     bones = np.asarray(marker_bones, dtype=np.int64).copy()
     if bones.shape != (obs.shape[1],):
         raise ValueError(f"marker_bones must be ({obs.shape[1]},), got {bones.shape}")
@@ -1143,7 +1149,7 @@ def _calibrate(observed, visible, marker_bones, parents, init_joints, init_rotat
         # judge rigidity in the fitted frames; only when no marker is known, judge it in the network's frames.
         known = (bones >= 0) & vis.any(0)
         if known.any():
-            first = _calibrate(obs, vis, bones, par, p0, r_in, init_markers=None, static=None, cfg=cfg, frames=fr,
+            first = _calibrate(obs, vis, bones, par, p0, np.asarray(init_rotations, dtype=np.float64), init_markers=None, static=None, cfg=cfg, frames=fr,
                                assign=False)
             # candidates: the bones the known markers ride (their frames are fitted; the others follow the network)
             bones, _ = assign_bones_by_rigidity(obs[fr], vis[fr], first.info["frame_joints"],
@@ -1292,15 +1298,7 @@ def fit_take(observed, visible, parents, init_joints, init_rotations, calibratio
 def _fit_take(observed, visible, parents, init_joints, init_rotations, calibration: Calibration, *, fps: float,
               cfg: KinematicConfig) -> KinematicFit:
     t0 = time.perf_counter()
-    obs, vis = _inputs(observed, visible)
-    par = _check_parents(parents)
-    p0 = np.asarray(init_joints, dtype=np.float64)
-    r_in = np.asarray(init_rotations, dtype=np.float64)
-    if p0.shape != (len(obs), len(par), 3) or r_in.shape != (len(obs), len(par), 3, 3):
-        raise ValueError("init_joints / init_rotations must be (T, J, 3) / (T, J, 3, 3) matching observed and "
-                         "parents")
-    r_raw = _orthonormalise(r_in)
-    r0 = _smooth_rotations(r_raw, cfg.prior_smooth_frames)
+    obs, vis, par, p0, r_raw, r0 = _take_inputs(observed, visible, parents, init_joints, init_rotations, cfg)
     tree = _Tree(par, calibration.marker_bones)
     pose, info = _pose_fit(tree, obs, vis, p0, r0, calibration.offsets, calibration.marker_offsets, cfg,
                            iterations=cfg.iterations, smooth=True, fps=fps,
