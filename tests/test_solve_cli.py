@@ -380,11 +380,21 @@ def test_real_captures_with_default_model(tmp_path, shared_data):
     if not DEFAULT_MODEL.exists():
         pytest.skip(f"no packaged default model yet ({DEFAULT_MODEL})")
     squat = shared_data / "c3d" / "nimblephysics" / "squat.c3d"
-    out, filled = tmp_path / "squat.bvh", tmp_path / "squat_filled.c3d"
-    r = run([squat, out, "--filled", filled, "--device", "cpu", "-q"])
+    out, filled, npz = tmp_path / "squat.bvh", tmp_path / "squat_filled.c3d", tmp_path / "squat.npz"
+    r = run([squat, out, "--filled", filled, "--npz", npz, "--device", "cpu", "-q"])
     assert r.exit_code == 0, r.output
-    assert "53 of 56" in r.output
+    assert "53 of 56" in r.output and "skeleton: kinematic" in r.output
     m = read_bvh(out)
+    # the BVH is the fitted skeleton: its forward kinematics give the fitted joints, with constant bone lengths
+    from occlu.core.units import to_z_up
+    from occlu.formats import load_capture
+
+    z = np.load(npz)
+    fitted = to_z_up(z["joints"].astype(np.float64), load_capture(squat).up_axis)
+    fk = m.joint_positions()
+    np.testing.assert_allclose(fk, fitted, atol=1e-3)
+    bone = np.linalg.norm(fk[:, 1:] - fk[:, m.skeleton.parents[1:]], axis=-1)
+    assert (bone.max(0) - bone.min(0)).max() < 1e-4
     src = ezc3d.c3d(str(squat))
     n = src["data"]["points"].shape[2]
     assert m.num_frames == n
