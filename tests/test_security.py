@@ -71,3 +71,36 @@ def test_convert_smpl_pickle_to_a_plain_npz(tmp_path):
         np.testing.assert_array_equal(a[k], b[k])
     r = CliRunner().invoke(occlu_cli.main, ["convert-smpl", str(pkl), str(out)])
     assert r.exit_code == 2 and "--force" in r.output
+
+
+def test_a_tiny_hdf5_declaring_400_million_frames_is_refused_before_allocation(tmp_path):
+    import h5py
+    import numpy as np
+    from click.testing import CliRunner
+
+    import solver_synth
+    from cli import solve_cli
+    from occlu.formats.hdf5 import open_dataset
+
+    good = tmp_path / "good.h5"
+    solver_synth.write_h5(good, n_seq=1, frames=10)
+    bomb = tmp_path / "bomb.h5"
+    with h5py.File(good) as src, h5py.File(bomb, "w") as dst:
+        for k, v in src.attrs.items():
+            dst.attrs[k] = v
+        n = 400_000_000
+        for name in src:
+            if isinstance(src[name], h5py.Dataset):
+                d = src[name]
+                dst.create_dataset(name, shape=(n,) + d.shape[1:], dtype=d.dtype, chunks=(1024,) + d.shape[1:],
+                                   compression="gzip")          # declared, never written
+            else:
+                src.copy(name, dst)
+        if "sequences" in dst:
+            del dst["sequences/length"]
+            dst["sequences"].create_dataset("length", data=np.array([n]))
+    assert bomb.stat().st_size < 100_000
+    r = CliRunner().invoke(solve_cli.main, ["eval", str(bomb), "--quiet"])
+    assert r.exit_code == 2 and "declares 400000000 frames but stores only 0" in r.output, r.output
+    with pytest.raises(InputError, match="declares 400000000 frames"):
+        open_dataset(bomb)

@@ -332,6 +332,26 @@ def as_text(value: Any, default: str = "") -> str:
     return str(value)
 
 
+def check_stored(ds: h5py.Dataset, path: str | os.PathLike, key: str) -> None:
+    """InputError unless the data ``ds`` declares is actually in the file: every chunk of a chunked dataset
+    allocated (this writer writes every frame), the full byte count of a contiguous one. A tiny file that declares
+    hundreds of millions of frames is refused here, before anything is allocated for it."""
+    shape = ds.shape
+    if not shape or 0 in shape:
+        return
+    if ds.chunks:
+        expected = 1
+        for n, c in zip(shape, ds.chunks):
+            expected *= -(-n // c)
+        stored = ds.id.get_num_chunks()
+        if stored < expected:
+            raise InputError(path, key, f"declares {shape[0]} frames but stores only {stored} of its {expected} "
+                                        "chunks (a truncated or forged file)")
+    elif ds.id.get_storage_size() < ds.size * ds.dtype.itemsize:
+        raise InputError(path, key, f"declares {shape[0]} frames but stores only {ds.id.get_storage_size()} of "
+                                    f"{ds.size * ds.dtype.itemsize} bytes (a truncated or forged file)")
+
+
 def check_frame_datasets(f: h5py.File, path: str | os.PathLike, required: Iterable[str],
                          optional: Iterable[str] = ()) -> tuple[int, int, int]:
     """Check that the ``required`` per-frame datasets (which must include markers and joints) exist and that they
@@ -352,6 +372,7 @@ def check_frame_datasets(f: h5py.File, path: str | os.PathLike, required: Iterab
         shape = (n,) + trailing_shape(key, m, j)
         if f[key].shape != shape:
             raise InputError(path, key, f"shape {f[key].shape}, expected {shape}")
+        check_stored(f[key], path, key)
     return int(n), int(m), int(j)
 
 
@@ -522,6 +543,7 @@ class Dataset:
                 frames = ds.shape[0]
             elif ds.shape[0] != frames:
                 self._fail(name, f"{ds.shape[0]} frames, but markers has {frames}")
+            check_stored(ds, self.path, name)
         self.num_frames = int(frames or 0)
         if SEQUENCES not in f or not isinstance(f[SEQUENCES], h5py.Group):
             self._fail(SEQUENCES, "missing group")
