@@ -4,6 +4,7 @@ from __future__ import annotations
 import os
 import pickle
 import zipfile
+from pathlib import Path
 
 import pytest
 import torch
@@ -104,3 +105,27 @@ def test_a_tiny_hdf5_declaring_400_million_frames_is_refused_before_allocation(t
     assert r.exit_code == 2 and "declares 400000000 frames but stores only 0" in r.output, r.output
     with pytest.raises(InputError, match="declares 400000000 frames"):
         open_dataset(bomb)
+
+
+def test_sequence_names_from_the_file_never_leave_the_output_folder(tmp_path):
+    import h5py
+    from click.testing import CliRunner
+
+    from cli import occlu_cli
+    from occlu.pipeline.generate import GenerateConfig, generate
+
+    data = tmp_path / "d.h5"
+    generate(GenerateConfig(layouts=["rig8"], motions=["builtin:walk", "builtin:squat"], fps=30, window=30, seed=2),
+             data, quiet=True)
+    with h5py.File(data, "r+") as f:
+        names = f["sequences/name"]
+        evil = ["../../escaped", "/tmp/absolute_escape"] + [f"s{i}" for i in range(2, len(names))]
+        names[...] = evil[: len(names)]
+    out = tmp_path / "out" / "inner"
+    out.mkdir(parents=True)
+    for fmt in ("c3d", "openmocap-npz"):
+        r = CliRunner().invoke(occlu_cli.main, ["export", str(data), "--format", fmt, "--out", str(out), "--force"])
+        assert r.exit_code == 0, r.output
+    written = [p for p in tmp_path.rglob("*") if p.is_file() and p.suffix in (".c3d", ".npz")]
+    assert written and all(p.parent == out for p in written), written
+    assert not (tmp_path / "escaped.c3d").exists() and not list(Path("/tmp").glob("absolute_escape*"))
