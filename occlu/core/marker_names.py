@@ -112,6 +112,12 @@ _REGION_CODES: tuple[tuple[str, re.Pattern], ...] = tuple(
 )
 
 
+def shared_prefix(labels) -> str:
+    """The subject prefix every label shares (``'Subject:'`` in ``'Subject:ARIEL'``), or ``''``."""
+    pre = {str(lab).rsplit(":", 1)[0] + ":" if ":" in str(lab) else "" for lab in labels}
+    return pre.pop() if len(pre) == 1 else ""
+
+
 def strip_prefix(label: str) -> str:
     """``'Subject0005:ARIEL '`` -> ``'ARIEL'``: drop everything up to the last ':' and surrounding whitespace."""
     return str(label).rsplit(":", 1)[-1].strip()

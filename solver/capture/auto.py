@@ -21,7 +21,7 @@ samples, which this module does not need to know.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -80,17 +80,11 @@ class Scores:
     methods: list[str]
     err: np.ndarray  # (K, N, C)
     count: np.ndarray  # (K, N, C)
-    hole_class: np.ndarray = field(repr=False, default=None)  # (T, N) class of each CV hole sample, -1 elsewhere
 
     def mean_mm(self) -> dict[str, float]:
         """Each method's overall CV error (mm) over the samples it filled."""
         e, c = self.err.sum((1, 2)), self.count.sum((1, 2))
         return {m: (1000.0 * e[k] / c[k] if c[k] else float("nan")) for k, m in enumerate(self.methods)}
-
-    def coverage(self) -> dict[str, float]:
-        total = (self.hole_class >= 0).sum()
-        c = self.count.sum((1, 2))
-        return {m: float(c[k]) / max(1, total) for k, m in enumerate(self.methods)}
 
     def method_scores(self, marker: int, cls: int) -> np.ndarray:
         """(K,) each method's CV error for one marker and length class: the marker's own score in that class when
@@ -119,14 +113,20 @@ class Scores:
         return [int(k) for k in np.argsort(s, kind="stable")]
 
 
+def _hole_classes(hidden: np.ndarray, fps: float) -> np.ndarray:
+    """(T, N) the length class of the CV hole each hidden sample belongs to, -1 elsewhere."""
+    out = np.full(hidden.shape, -1, dtype=np.int64)
+    for g in find_gaps(~hidden):
+        out[g.start:g.stop, g.marker] = length_class(g.stop - g.start, fps)
+    return out
+
+
 def score_methods(candidates_cv: dict[str, np.ndarray], truth: np.ndarray, hidden: np.ndarray,
                   fps: float) -> Scores:
     """Score each method's fill of the CV holes against the measured ``truth`` (T, N, 3)."""
     methods = list(candidates_cv)
-    t, n = hidden.shape
-    hole_class = np.full((t, n), -1, dtype=np.int64)
-    for g in find_gaps(~hidden):
-        hole_class[g.start:g.stop, g.marker] = length_class(g.stop - g.start, fps)
+    n = hidden.shape[1]
+    hole_class = _hole_classes(hidden, fps)
     n_cls = len(LENGTH_CLASSES) + 1
     err = np.zeros((len(methods), n, n_cls))
     cnt = np.zeros((len(methods), n, n_cls), dtype=np.int64)
@@ -137,7 +137,7 @@ def score_methods(candidates_cv: dict[str, np.ndarray], truth: np.ndarray, hidde
         ok = np.isfinite(e)
         np.add.at(err[k], (cols[ok], cls[ok]), e[ok])
         np.add.at(cnt[k], (cols[ok], cls[ok]), 1)
-    return Scores(methods, err, cnt, hole_class)
+    return Scores(methods, err, cnt)
 
 
 @dataclass
@@ -219,10 +219,7 @@ def stack_weights(a_cv: np.ndarray, b_cv: np.ndarray, truth: np.ndarray, hidden:
     ea = np.asarray(a_cv)[rows, cols] - truth[rows, cols]
     eb = np.asarray(b_cv)[rows, cols] - truth[rows, cols]
     ok = np.isfinite(ea).all(-1) & np.isfinite(eb).all(-1)
-    hole_class = np.full(hidden.shape, -1, dtype=np.int64)
-    for g in find_gaps(~hidden):
-        hole_class[g.start:g.stop, g.marker] = length_class(g.stop - g.start, fps)
-    cls = hole_class[rows, cols]
+    cls = _hole_classes(hidden, fps)[rows, cols]
     w = np.full(len(LENGTH_CLASSES) + 1, 0.5)
     for c in range(len(w)):
         sel = ok & (cls == c)

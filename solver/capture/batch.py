@@ -6,7 +6,6 @@ from __future__ import annotations
 import csv
 import glob
 import io
-import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -266,7 +265,3 @@ def format_table(results: list[TakeResult]) -> str:
                      f"{row['filled_samples']!s:>7} {row['residual_mm_mean']!s:>8}  "
                      f"{row['filled_by'] or row['error']}")
     return "\n".join(lines)
-
-
-def dump_json(obj) -> str:
-    return json.dumps(obj, indent=1, default=str)

@@ -29,6 +29,7 @@ import numpy as np
 
 from occlu.core.capture import Capture
 from occlu.core.errors import InputError
+from occlu.core.marker_names import shared_prefix
 from solver.capture.fills import DEFAULT_CHAIN, MEASURED, METHODS, fill, find_gaps
 
 #: fill methods a user can name (`--fill`); ``auto`` chooses per gap among the others
@@ -90,11 +91,6 @@ def marker_bones(names: list[str]) -> dict[str, str]:
     return {n: out[n.upper()] for n in names if n.upper() in out}
 
 
-def _prefix(labels) -> str:
-    pre = {str(lab).rsplit(":", 1)[0] + ":" if ":" in str(lab) else "" for lab in labels}
-    return pre.pop() if len(pre) == 1 else ""
-
-
 def solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None, match=None, fill_method: str = "auto",
                seed: int = 0, device=None, batch_size: int = 1024, progress: bool = False,
                kinematic: bool = True, kinematic_config=None, static: Capture | None = None) -> TakeSolution:
@@ -123,7 +119,7 @@ def solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None, 
     absent = []
     if use_net:
         absent = [i for i, c in enumerate(match.column) if c < 0]
-        pre = _prefix(capture.labels)
+        pre = shared_prefix(capture.labels)
         labels += [pre + match.model_names[i] for i in absent]
         names += [match.model_names[i] for i in absent]
     n = len(labels)
