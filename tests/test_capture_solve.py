@@ -8,8 +8,8 @@ import json
 import numpy as np
 import pytest
 
-from solver.capture.auto import (anchor_to_edges, blend, choose_per_gap, cv_holes, length_class, score_methods,
-                                 stack_weights)
+from solver.capture.auto import (DEFAULT_METHOD, anchor_to_edges, blend, choose_per_gap, cv_holes, length_class,
+                                 mask_unsupported, neighbour_residual, score_methods, stack_weights)
 from solver.capture.fills import MEASURED
 from test_solve_cli import _capture_points, model_path, run, skel, write_test_c3d  # noqa: F401  (fixtures)
 
@@ -66,6 +66,55 @@ def test_choose_per_gap_takes_the_method_the_holes_score_best():
     assert (res.method[vis] == MEASURED).all()
     np.testing.assert_array_equal(res.positions[vis], truth[vis])
     assert res.per_gap == [{"marker": 0, "start": 60, "stop": 70, "method": "good"}]
+
+
+def test_a_method_that_fills_only_easy_holes_is_compared_on_those_holes():
+    # the default (rigid) is 2 mm off on easy holes and 20 mm on hard ones; "skeleton" fills only the easy ones,
+    # 3 mm off: its mean (3 mm) is below the default's over all holes (11 mm), but on the holes both filled it is
+    # worse, so the default keeps them
+    truth = _take(t=400, n=4)
+    hidden = np.zeros(truth.shape[:2], bool)
+    hidden[50:80, :] = True     # easy
+    hidden[200:230, :] = True   # hard
+    rigid = truth.copy()
+    rigid[50:80] += [0.002, 0, 0]
+    rigid[200:230] += [0.02, 0, 0]
+    skel_fill = truth + [0.003, 0, 0]
+    skel_fill[200:230] = np.nan
+    scores = score_methods({"skeleton": skel_fill, DEFAULT_METHOD: rigid}, truth, hidden, 100.0)
+    mm = scores.mean_mm()
+    assert mm["skeleton"] < mm[DEFAULT_METHOD]
+    k = scores.methods.index("skeleton")
+    rel = scores.method_scores(0, int(length_class(30, 100.0)))
+    np.testing.assert_allclose(rel, [1.5, 1.0])           # relative to the default on the common holes
+    assert scores.ranking(0, int(length_class(30, 100.0)))[0] != k
+    # the same method 1 mm off on the easy holes wins them
+    skel_fill[50:80] = truth[50:80] + [0.001, 0, 0]
+    scores = score_methods({"skeleton": skel_fill, DEFAULT_METHOD: rigid}, truth, hidden, 100.0)
+    assert scores.ranking(0, int(length_class(30, 100.0)))[0] == k
+
+
+def test_skeleton_fill_is_masked_where_the_fit_does_not_hold_the_segment():
+    truth = _take(t=300, n=5)
+    vis = np.ones(truth.shape[:2], bool)
+    vis[40:60, 0] = False        # gap on marker 0 (bone 1), neighbours fitted well
+    vis[150:180, 0] = False      # gap on marker 0 where its neighbours are fitted badly
+    vis[100:120, 4] = False      # marker 4 has no bone
+    bones = np.array([1, 1, 2, 0, -1])
+    parents = np.array([-1, 0, 1])
+    pred = truth + 0.001
+    pred[150:180, 1] += 0.03     # same bone
+    pred[150:180, 2] += 0.03     # child bone
+    res = {(c, a): r for c, a, b, r in neighbour_residual(pred, truth, vis, bones, parents)}
+    assert res[(0, 40)] == pytest.approx(np.sqrt(3) * 0.001)
+    assert res[(0, 150)] > 0.02
+    assert np.isnan(res[(4, 100)])
+    cand = pred.copy()
+    out, masked = mask_unsupported(cand, truth, vis, pred, bones, parents, max_residual=0.005)
+    assert masked == 1
+    assert np.isnan(out[150:180, 0]).all() and np.isfinite(out[40:60, 0]).all() and np.isfinite(out[100:120, 4]).all()
+    np.testing.assert_array_equal(out[vis], cand[vis])
+    assert not np.isnan(cand).any()                        # the input is not changed
 
 
 def test_stack_weights_find_the_least_squares_mix():

@@ -37,6 +37,9 @@ DEFAULT_METHOD, MARGIN = "rigid", 0.7
 #: methods that only fill what the competing ones leave (never chosen on their CV score: on the real captures'
 #: hold-out they are never the best, and their CV score on short holes flatters them)
 FALLBACK_ONLY = ("pattern", "network", "linear")
+#: a skeleton-based fill is not used across a gap where the fit's residual on the neighbouring visible markers
+#: exceeds this (metres; :func:`mask_unsupported`)
+MAX_NEIGHBOUR_RESIDUAL = 0.005
 
 
 def length_class(frames: np.ndarray | int, fps: float) -> np.ndarray:
@@ -75,11 +78,18 @@ def cv_holes(visible: np.ndarray, fps: float, rng: np.random.Generator, fraction
 
 @dataclass
 class Scores:
-    """CV error sums (metres) and sample counts per method: ``[method][marker, class]``."""
+    """CV error sums (metres) and sample counts per method: ``[method][marker, class]``; and, for the ranking,
+    each method's error sum next to :data:`DEFAULT_METHOD`'s on the same samples (those both filled):
+    ``common`` and ``ref`` with counts ``common_count``. A method that only fills the easy holes (the kinematic
+    fill where the fit holds the segment) is so compared with the default on those holes, not with the default's
+    error on every hole."""
 
     methods: list[str]
     err: np.ndarray  # (K, N, C)
     count: np.ndarray  # (K, N, C)
+    common: np.ndarray | None = None  # (K, N, C) method's error on the samples it and the default filled
+    ref: np.ndarray | None = None  # (K, N, C) the default's error on the same samples
+    common_count: np.ndarray | None = None  # (K, N, C)
 
     def mean_mm(self) -> dict[str, float]:
         """Each method's overall CV error (mm) over the samples it filled."""
@@ -87,17 +97,24 @@ class Scores:
         return {m: (1000.0 * e[k] / c[k] if c[k] else float("nan")) for k, m in enumerate(self.methods)}
 
     def method_scores(self, marker: int, cls: int) -> np.ndarray:
-        """(K,) each method's CV error for one marker and length class: the marker's own score in that class when
-        it has :data:`MIN_SAMPLES` scored samples, else the class's over all markers, else the method's overall
-        score; ``inf`` for a method that filled none of the holes."""
+        """(K,) each method's CV score for one marker and length class: its error relative to
+        :data:`DEFAULT_METHOD`'s on the samples both filled (the default scores 1) where the default was scored,
+        else its mean error; taken from the marker's own holes in that class when there are :data:`MIN_SAMPLES`
+        of them, else from the class's over all markers, else over everything; ``inf`` for a method that filled
+        none of the holes."""
+        relative = self.common is not None and DEFAULT_METHOD in self.methods
+        if relative:
+            num, den, cnt = self.common, self.ref, self.common_count
+        else:
+            num, den, cnt = self.err, None, self.count
         out = np.full(len(self.methods), np.inf)
-        levels = ((self.err[:, marker, cls], self.count[:, marker, cls]),
-                  (self.err[:, :, cls].sum(1), self.count[:, :, cls].sum(1)),
-                  (self.err.sum((1, 2)), self.count.sum((1, 2))))
         for k in range(len(self.methods)):
-            for level, (e, c) in enumerate(levels):
-                if c[k] >= MIN_SAMPLES or (level == 2 and c[k] > 0):
-                    out[k] = e[k] / c[k]
+            levels = ((num[k, marker, cls], None if den is None else den[k, marker, cls], cnt[k, marker, cls]),
+                      (num[k, :, cls].sum(), None if den is None else den[k, :, cls].sum(), cnt[k, :, cls].sum()),
+                      (num[k].sum(), None if den is None else den[k].sum(), cnt[k].sum()))
+            for level, (e, r, c) in enumerate(levels):
+                if c >= MIN_SAMPLES or (level == 2 and c > 0):
+                    out[k] = (e / r if r > 0 else (1.0 if e <= 0 else np.inf)) if relative else e / c
                     break
         return out
 
@@ -128,16 +145,25 @@ def score_methods(candidates_cv: dict[str, np.ndarray], truth: np.ndarray, hidde
     n = hidden.shape[1]
     hole_class = _hole_classes(hidden, fps)
     n_cls = len(LENGTH_CLASSES) + 1
-    err = np.zeros((len(methods), n, n_cls))
-    cnt = np.zeros((len(methods), n, n_cls), dtype=np.int64)
+    shape = (len(methods), n, n_cls)
+    err, common, ref = np.zeros(shape), np.zeros(shape), np.zeros(shape)
+    cnt, ccnt = np.zeros(shape, dtype=np.int64), np.zeros(shape, dtype=np.int64)
     rows, cols = np.nonzero(hidden)
     cls = hole_class[rows, cols]
-    for k, m in enumerate(methods):
-        e = np.linalg.norm(np.asarray(candidates_cv[m])[rows, cols] - truth[rows, cols], axis=-1)
+    errs = [np.linalg.norm(np.asarray(candidates_cv[m])[rows, cols] - truth[rows, cols], axis=-1) for m in methods]
+    e_def = errs[methods.index(DEFAULT_METHOD)] if DEFAULT_METHOD in methods else None
+    for k, e in enumerate(errs):
         ok = np.isfinite(e)
         np.add.at(err[k], (cols[ok], cls[ok]), e[ok])
         np.add.at(cnt[k], (cols[ok], cls[ok]), 1)
-    return Scores(methods, err, cnt)
+        if e_def is not None:
+            both = ok & np.isfinite(e_def)
+            np.add.at(common[k], (cols[both], cls[both]), e[both])
+            np.add.at(ref[k], (cols[both], cls[both]), e_def[both])
+            np.add.at(ccnt[k], (cols[both], cls[both]), 1)
+    if e_def is None:
+        return Scores(methods, err, cnt)
+    return Scores(methods, err, cnt, common, ref, ccnt)
 
 
 @dataclass
@@ -247,3 +273,47 @@ def blend(a: np.ndarray, b: np.ndarray, visible: np.ndarray, weights: np.ndarray
         out[sl] = np.where(np.isfinite(va).all(-1)[:, None], np.where(np.isfinite(vb).all(-1)[:, None], both, va),
                            vb)
     return out
+
+
+def neighbour_residual(predicted: np.ndarray, positions: np.ndarray, visible: np.ndarray, bones: np.ndarray,
+                       parents: np.ndarray) -> list[tuple[int, int, int, float]]:
+    """Per gap of ``visible`` (marker, start, stop, r): ``r`` is the skeleton's mean residual (metres) over the gap's
+    frames on the *visible* markers that ride the gap marker's bone or a bone next to it (parent or child); NaN
+    where none of them is visible in the gap or the marker has no bone.
+
+    This is how well the fit holds the segment while the marker is missing. On the real captures' hold-out the
+    error of the skeleton's fill across a gap follows it closely (85_02, runs of 10-60 frames: correlation 0.90
+    over 88 gaps; gaps with ``r`` under 5 mm were filled to 7 mm, the others to 42 mm)."""
+    pred = np.asarray(predicted, dtype=np.float64)
+    pos = np.asarray(positions, dtype=np.float64)
+    vis = np.asarray(visible, dtype=bool)
+    bones = np.asarray(bones, dtype=np.int64)
+    parents = np.asarray(parents, dtype=np.int64)
+    with np.errstate(invalid="ignore"):
+        res = np.where(vis, np.linalg.norm(pred - pos, axis=-1), np.nan)
+    out = []
+    for g in find_gaps(vis):
+        b = bones[g.marker] if g.marker < bones.size else -1
+        if b < 0:
+            out.append((g.marker, g.start, g.stop, float("nan")))
+            continue
+        near = (bones >= 0) & ((bones == b) | (parents[np.maximum(bones, 0)] == b) | (parents[b] == bones))
+        near[g.marker] = False
+        r = res[g.start:g.stop][:, near]
+        out.append((g.marker, g.start, g.stop, float(np.nanmean(r)) if np.isfinite(r).any() else float("nan")))
+    return out
+
+
+def mask_unsupported(candidate: np.ndarray, positions: np.ndarray, visible: np.ndarray, predicted: np.ndarray,
+                     bones: np.ndarray, parents: np.ndarray, max_residual: float = MAX_NEIGHBOUR_RESIDUAL
+                     ) -> tuple[np.ndarray, int]:
+    """A copy of a skeleton-based ``candidate`` fill with every gap NaN where :func:`neighbour_residual` exceeds
+    ``max_residual`` metres (the fit does not hold the segment there, so its fill is not trusted; the next method
+    fills). Returns the copy and the number of gaps masked."""
+    out = np.array(candidate, dtype=np.float64, copy=True)
+    masked = 0
+    for c, a, b, r in neighbour_residual(predicted, positions, visible, bones, parents):
+        if r > max_residual:
+            out[a:b, c] = np.nan
+            masked += 1
+    return out, masked

@@ -11,10 +11,14 @@ Steps:
    initial pose and prior of the fit.
 4. Subject calibration and the kinematic fit (:func:`solver.capture.kinematic.solve_kinematic`): bone lengths and
    each marker's offset on the bone the layouts bind it to (unknown labels: the bone it is most rigid on), then all
-   frames at once against the visible markers.
+   frames at once against the visible markers of the holed take (its fills of the CV holes are scored); with the
+   same calibration, a second fit to every measured sample gives the skeleton of the output and the fills of the
+   real gaps.
 5. Classical fills (:mod:`solver.capture.fills`), on the take and on the holed take.
 6. ``auto``: per gap, the method with the lowest CV error for that marker and gap length
-   (:func:`solver.capture.auto.choose_per_gap`). A named method (``--fill rigid`` ...) fills what it can and the
+   (:func:`solver.capture.auto.choose_per_gap`), each compared with the rigid fill on the holes both filled. The
+   skeleton's fill competes only across gaps where the fit holds the segment
+   (:func:`solver.capture.auto.mask_unsupported`). A named method (``--fill rigid`` ...) fills what it can and the
    default chain the rest.
 
 Columns of the solution: the capture's own marker columns (measured samples kept bit-exact), then the network's
@@ -96,8 +100,8 @@ def solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None, 
                kinematic: bool = True, kinematic_config=None, static: Capture | None = None) -> TakeSolution:
     """Solve ``capture`` (see the module docstring). ``model``/``checkpoint``: the network (None: classical fills
     only); ``match``: its :class:`~solver.capture.matching.MarkerMatch` (None: the network is not used)."""
-    from solver.capture.auto import (anchor_to_edges, blend, choose_per_gap, cv_holes, score_methods,
-                                     stack_weights)
+    from solver.capture.auto import (anchor_to_edges, blend, choose_per_gap, cv_holes, mask_unsupported,
+                                     score_methods, stack_weights)
 
     if fill_method not in FILL_METHODS:
         raise InputError(None, "--fill", f"unknown method {fill_method!r}; choose from {', '.join(FILL_METHODS)}")
@@ -150,13 +154,14 @@ def solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None, 
         joint_names, parents = list(solved.joint_names), np.asarray(solved.joint_parents)
 
     # kinematic fit
-    fit = None
+    fit = fit_real = None  # the fit to the holed take (CV scores) and to every measured sample (output)
+    info_masked = None
     seen = int((vis_cv.sum(0) > 0).sum())
     if use_net and kinematic and fill_method in ("auto", "kinematic"):
         if seen < MIN_FIT_MARKERS:
             warns.append(f"only {seen} markers are ever visible: too few for a kinematic fit; classical fills only")
         else:
-            from solver.capture.kinematic import marker_bone_indices, solve_kinematic
+            from solver.capture.kinematic import fit_take, marker_bone_indices, solve_kinematic
 
             s0 = time.perf_counter()
             bones = marker_bone_indices(marker_bones(names), names, joint_names)
@@ -168,6 +173,17 @@ def solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None, 
                 if static is not None else None
             fit = solve_kinematic(obs, v, bones, parents, joints, rots, fps=capture.fps, init_markers=net_markers,
                                   static=trial, config=kinematic_config)
+            fit_real = fit
+            if hidden.any():
+                # the real gaps from a fit to every measured sample (the CV holes' samples too), with the same
+                # calibration: on the hold-out, better than reusing the holed fit (basketball, runs of 60-240
+                # frames: 8.8 -> 7.5 mm) for about a third more fitting time
+                obs_r = np.full((t, n, 3), np.nan)
+                obs_r[:, :n_file] = pos
+                v_r = np.zeros((t, n), dtype=bool)
+                v_r[:, :n_file] = vis
+                fit_real = fit_take(obs_r, v_r, parents, joints, rots, fit.calibration, fps=capture.fps,
+                                    config=kinematic_config)
             timings["kinematic_s"] = time.perf_counter() - s0
 
     # classical fills (file columns only)
@@ -183,8 +199,16 @@ def solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None, 
     if fit is not None:
         # the skeleton's markers, joined to the measured samples at each gap's edges
         cand_cv["kinematic"] = anchor_to_edges(fit.markers, _widen(pos_cv, n), _widen_mask(vis_cv, n))
-        cand_real["kinematic"] = anchor_to_edges(fit.markers, _widen(pos, n), _widen_mask(vis, n)) \
+        cand_real["kinematic"] = anchor_to_edges(fit_real.markers, _widen(pos, n), _widen_mask(vis, n)) \
             if hidden.any() else cand_cv["kinematic"]
+        if fill_method == "auto":
+            # per gap: only where the fit holds the segment (its residual on the neighbouring visible markers)
+            kb, kp = fit.calibration.marker_bones, parents
+            cand_cv["kinematic"], _ = mask_unsupported(cand_cv["kinematic"], _widen(pos_cv, n),
+                                                       _widen_mask(vis_cv, n), fit.markers, kb, kp)
+            cand_real["kinematic"], n_masked = mask_unsupported(cand_real["kinematic"], _widen(pos, n),
+                                                                _widen_mask(vis, n), fit_real.markers, kb, kp)
+            info_masked = n_masked
     if use_net:
         cand_cv["network"] = anchor_to_edges(net_markers, _widen(pos_cv, n), _widen_mask(vis_cv, n))
         cand_real["network"] = anchor_to_edges(net_markers, _widen(pos, n), _widen_mask(vis, n)) \
@@ -230,18 +254,19 @@ def solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None, 
         method[:, :n_file][new[:, :n_file]] = rest.method[new[:, :n_file]]
         # appended columns: the skeleton's markers
         for k in range(n_file, n):
-            src = fit.markers if fit is not None else net_markers
+            src = fit_real.markers if fit_real is not None else net_markers
             ok = np.isfinite(src[:, k]).all(-1)
             out[ok, k], method[ok, k] = src[ok, k], ("kinematic" if fit is not None else "network")
     out[measured] = full_pos[measured]  # bit-exact, whatever happened above
 
     sol = TakeSolution(capture, labels, names, out, measured, method, n_file, warnings=warns)
     if fit is not None:
-        sol.joints, sol.rotations, sol.bone_offsets, sol.skeleton_source = (fit.joints, fit.rotations,
+        sol.joints, sol.rotations, sol.bone_offsets, sol.skeleton_source = (fit_real.joints, fit_real.rotations,
                                                                              fit.calibration.offsets, "kinematic")
-        sol.predicted = fit.markers
+        sol.predicted = fit_real.markers
         sol.info["calibration"] = {"seconds": fit.info.get("calibration_seconds"),
-                                   "fit_seconds": fit.info.get("fit_seconds")}
+                                   "fit_seconds": fit.info.get("fit_seconds"),
+                                   "refit_seconds": fit_real.info.get("fit_seconds") if fit_real is not fit else 0.0}
     elif use_net:
         sol.joints, sol.rotations, sol.skeleton_source = joints, rots, "network"
         sol.predicted = net_markers
@@ -250,6 +275,8 @@ def solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None, 
     timings["total_s"] = time.perf_counter() - t0
     if sol_info_blend is not None:
         sol.info["blend_weights_kinematic"] = sol_info_blend
+    if info_masked is not None:
+        sol.info["kinematic_gaps_unsupported"] = info_masked
     sol.info.update({"timings": timings, "cv_hidden_samples": int(hidden.sum()), "network": use_net,
                      "fill": fill_method})
     if use_net:
