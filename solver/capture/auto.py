@@ -29,8 +29,10 @@ from solver.capture.fills import MEASURED, find_gaps
 
 #: gap-length classes in seconds: [0, 0.1), [0.1, 0.5), [0.5, 2), [2, inf)
 LENGTH_CLASSES = (0.1, 0.5, 2.0)
-#: a (marker, class) score needs this many hidden samples, else the class score over all markers is used
-MIN_SAMPLES = 30
+#: a (marker, class) score needs this many hidden samples (a few holes), else the class score over all markers is
+#: used: one hole decides nothing (on the real captures' hold-out, 30 let single holes pick the spline on ADemo1,
+#: 13 % worse than the rigid fill it replaced; 150 keeps the rigid fill there and is as good or better elsewhere)
+MIN_SAMPLES = 150
 #: the fill another method must beat by a margin to be chosen instead: CV scores on a few holes are noisy, and
 #: on the real captures' hold-out the rigid fill is the most reliable classical method (docs/gapfill_results.md)
 DEFAULT_METHOD, MARGIN = "rigid", 0.7
