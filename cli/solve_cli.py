@@ -146,7 +146,7 @@ def _exists(path):
 @click.option("--workers", default=1, show_default=True, help="With --out-dir: takes solved in parallel.")
 @click.option("--on-error", type=click.Choice(["skip", "stop"]), default="skip", show_default=True,
               help="With --out-dir: a bad take is reported and skipped, or stops the run.")
-@click.option("--batch-size", default=1024, show_default=True)
+@click.option("--batch-size", default=256, show_default=True)
 @click.option("--device", default=None, help="cpu, cuda ... (default: CUDA when available).")
 @force_option
 @quiet_option

@@ -48,7 +48,7 @@ class Solved:
 
 
 def solve_capture(model, checkpoint: dict, capture: Capture, match: MarkerMatch, *, device=None,
-                  batch_size: int = 1024, progress: bool = False, smooth: bool = False,
+                  batch_size: int = 256, progress: bool = False, smooth: bool = False,
                   smooth_sigma_s: float = SMOOTH_SIGMA_S) -> Solved:
     """Run the solver over every frame of ``capture`` (a progress bar over frames when ``progress``)."""
     from tqdm import tqdm

@@ -96,7 +96,7 @@ def marker_bones(names: list[str]) -> dict[str, str]:
 
 
 def solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None, match=None, fill_method: str = "auto",
-               seed: int = 0, device=None, batch_size: int = 1024, progress: bool = False,
+               seed: int = 0, device=None, batch_size: int = 256, progress: bool = False,
                kinematic: bool = True, kinematic_config=None, static: Capture | None = None) -> TakeSolution:
     """Solve ``capture`` (see the module docstring). ``model``/``checkpoint``: the network (None: classical fills
     only); ``match``: its :class:`~solver.capture.matching.MarkerMatch` (None: the network is not used)."""
