@@ -71,6 +71,7 @@ __all__ = [
     "KinematicConfig", "Calibration", "KinematicFit", "StaticTrial",
     "marker_bone_indices", "forward_kinematics", "marker_positions", "bone_offsets_from_poses",
     "assign_bones_by_rigidity", "calibrate", "fit_take", "solve_kinematic", "residual_stats", "bridge_gaps",
+    "torch_threads",
 ]
 
 _DT = torch.float64
@@ -248,7 +249,7 @@ def _orthonormalise(r: np.ndarray) -> np.ndarray:
 
 
 @contextmanager
-def _torch_threads(n: int | None):
+def torch_threads(n: int | None):
     """Temporarily run torch with ``n`` intra-op threads (None: unchanged)."""
     if n is None or n == torch.get_num_threads():
         yield
@@ -1112,7 +1113,7 @@ def calibrate(observed, visible, marker_bones, parents, init_joints, init_rotati
     ``static_frames``, ``seconds``.
     """
     cfg = config or KinematicConfig()
-    with _torch_threads(cfg.threads):
+    with torch_threads(cfg.threads):
         return _calibrate(observed, visible, marker_bones, parents, init_joints, init_rotations,
                           init_markers=init_markers, static=static, cfg=cfg, frames=frames)
 
@@ -1291,7 +1292,7 @@ def fit_take(observed, visible, parents, init_joints, init_rotations, calibratio
     """Kinematic fit of every frame at once with a fixed calibration, initialised from (init_joints,
     init_rotations) (the network's), which also serve as the soft prior. See the module docstring."""
     cfg = config or KinematicConfig()
-    with _torch_threads(cfg.threads):
+    with torch_threads(cfg.threads):
         return _fit_take(observed, visible, parents, init_joints, init_rotations, calibration, fps=fps, cfg=cfg)
 
 

@@ -40,6 +40,8 @@ from solver.capture.fills import DEFAULT_CHAIN, MEASURED, METHODS, fill, find_ga
 FILL_METHODS = ("auto", "kinematic", "network", *METHODS)
 #: fewer visible markers than this in the whole take: no kinematic fit, classical fills only (with a warning)
 MIN_FIT_MARKERS = 6
+#: run the classical fills in a second thread beside the network and the fit
+THREADED_CLASSICAL = True
 
 
 @dataclass
@@ -153,6 +155,16 @@ def solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None, 
         joints, rots = solved.joints, solved.joint_rotations
         joint_names, parents = list(solved.joint_names), np.asarray(solved.joint_parents)
 
+    # classical fills (file columns only): in a second thread while the fit runs on one thread (numpy
+    # and torch release the GIL in their kernels; beside the network, which uses every core, it gained nothing)
+    classical = None
+    if THREADED_CLASSICAL and use_net:
+        from concurrent.futures import ThreadPoolExecutor
+
+        pool = ThreadPoolExecutor(max_workers=1)
+        classical = pool.submit(_classical_fills, fill_method, pos, vis, pos_cv, vis_cv, hidden, n, capture.fps)
+        pool.shutdown(wait=False)
+
     # kinematic fit
     fit = fit_real = None  # the fit to the holed take (CV scores) and to every measured sample (output)
     info_masked = None
@@ -161,7 +173,8 @@ def solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None, 
         if seen < MIN_FIT_MARKERS:
             warns.append(f"only {seen} markers are ever visible: too few for a kinematic fit; classical fills only")
         else:
-            from solver.capture.kinematic import fit_take, marker_bone_indices, solve_kinematic
+            from solver.capture.kinematic import (KinematicConfig, calibrate, fit_take, marker_bone_indices,
+                                                  torch_threads)
 
             s0 = time.perf_counter()
             bones = marker_bone_indices(marker_bones(names), names, joint_names)
@@ -171,31 +184,34 @@ def solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None, 
             v[:, :n_file] = vis_cv
             trial = _static_trial(static, capture, names, model, checkpoint, device, batch_size) \
                 if static is not None else None
-            fit = solve_kinematic(obs, v, bones, parents, joints, rots, fps=capture.fps, init_markers=net_markers,
-                                  static=trial, config=kinematic_config)
-            fit_real = fit
-            if hidden.any():
-                # the real gaps from a fit to every measured sample (the CV holes' samples too), with the same
-                # calibration: on the hold-out, better than reusing the holed fit (basketball, runs of 60-240
-                # frames: 8.8 -> 7.5 mm) for about a third more fitting time
-                obs_r = np.full((t, n, 3), np.nan)
-                obs_r[:, :n_file] = pos
-                v_r = np.zeros((t, n), dtype=bool)
-                v_r[:, :n_file] = vis
-                fit_real = fit_take(obs_r, v_r, parents, joints, rots, fit.calibration, fps=capture.fps,
-                                    config=kinematic_config)
+            cfg = kinematic_config or KinematicConfig()
+            inner = replace(cfg, threads=None)  # set once here: the two fits below may run side by side
+            with torch_threads(cfg.threads):
+                cal = calibrate(obs, v, bones, parents, joints, rots, init_markers=net_markers, static=trial,
+                                config=inner)
+                if hidden.any():
+                    # the fit to the holed take scores the CV holes; the real gaps and the output skeleton come
+                    # from a second fit, to every measured sample, with the same calibration (on the hold-out
+                    # better than reusing the holed fit: basketball, runs of 60-240 frames, 8.8 -> 7.5 mm). The
+                    # two run in two threads (each fit is many small single-threaded ops)
+                    from concurrent.futures import ThreadPoolExecutor
+
+                    obs_r = np.full((t, n, 3), np.nan)
+                    obs_r[:, :n_file] = pos
+                    v_r = np.zeros((t, n), dtype=bool)
+                    v_r[:, :n_file] = vis
+                    with ThreadPoolExecutor(max_workers=1) as pool:
+                        job = pool.submit(fit_take, obs, v, parents, joints, rots, cal, fps=capture.fps,
+                                          config=inner)
+                        fit_real = fit_take(obs_r, v_r, parents, joints, rots, cal, fps=capture.fps, config=inner)
+                        fit = job.result()
+                else:
+                    fit = fit_real = fit_take(obs, v, parents, joints, rots, cal, fps=capture.fps, config=inner)
+            fit.info["calibration_seconds"] = cal.info["seconds"]
             timings["kinematic_s"] = time.perf_counter() - s0
 
-    # classical fills (file columns only)
-    s0 = time.perf_counter()
-    classical = [m for m in DEFAULT_CHAIN] if fill_method == "auto" else \
-        ([fill_method] if fill_method in METHODS else [])
-    cand_real, cand_cv = {}, {}
-    for m in classical:
-        kw = {"fps": capture.fps} if m == "spline" else {}
-        cand_real[m] = _widen(METHODS[m](pos, vis, **kw), n)
-        cand_cv[m] = _widen(METHODS[m](pos_cv, vis_cv, **kw), n) if hidden.any() else cand_real[m]
-    timings["classical_s"] = time.perf_counter() - s0
+    cand_real, cand_cv, timings["classical_s"] = classical.result() if classical is not None else \
+        _classical_fills(fill_method, pos, vis, pos_cv, vis_cv, hidden, n, capture.fps)
     if fit is not None:
         # the skeleton's markers, joined to the measured samples at each gap's edges
         cand_cv["kinematic"] = anchor_to_edges(fit.markers, _widen(pos_cv, n), _widen_mask(vis_cv, n))
@@ -282,6 +298,18 @@ def solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None, 
     if use_net:
         sol.info["matched"] = [int(match.n_matched), len(match.model_names)]
     return sol
+
+
+def _classical_fills(fill_method: str, pos, vis, pos_cv, vis_cv, hidden, n: int, fps: float):
+    """The classical candidates of :func:`solve_take` on the take and on the holed take, and the seconds taken."""
+    s0 = time.perf_counter()
+    classical = list(DEFAULT_CHAIN) if fill_method == "auto" else ([fill_method] if fill_method in METHODS else [])
+    cand_real, cand_cv = {}, {}
+    for m in classical:
+        kw = {"fps": fps} if m == "spline" else {}
+        cand_real[m] = _widen(METHODS[m](pos, vis, **kw), n)
+        cand_cv[m] = _widen(METHODS[m](pos_cv, vis_cv, **kw), n) if hidden.any() else cand_real[m]
+    return cand_real, cand_cv, time.perf_counter() - s0
 
 
 def _static_trial(static: Capture, capture: Capture, names: list[str], model, checkpoint, device, batch_size):
