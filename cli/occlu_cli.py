@@ -17,6 +17,7 @@ COMMANDS = {
     "export": "cli.occlu_export:export",
     "render": "cli.occlu_render:render",
     "convert-smpl": "cli.occlu_smpl:convert_smpl_cmd",
+    "map-joints": "cli.occlu_joints:map_joints",
 }
 
 

@@ -52,7 +52,9 @@ def _parse_kv(values: tuple[str, ...]) -> dict:
 @click.option("--merge-px", type=float, default=None, help="Merge markers closer than this in an image.")
 @click.option("--corruption", "corruption", multiple=True, metavar="KEY=VALUE",
               help="Corruption settings, e.g. occlusion_sigma=0.1 shift_max=0.3 gap_rate=0.05 jitter_sigma=0.001.")
-@click.option("--retarget-map", default=None, help="Skeleton family name or YAML joint map for unusual skeletons.")
+@click.option("--retarget-map", default=None,
+              help="Skeleton family name, 'auto' or YAML joint map. Default: a built-in map where one names the "
+                   "skeleton, else the automatic humanoid mapping (see `cmu-occlu map-joints`).")
 @click.option("--smpl-model", type=click.Path(exists=True), default=None,
               help="Your SMPL/SMPL-H model file (npz or chumpy-free pkl) or folder: bodies with random betas from it "
                    "instead of the embedded bank.")

@@ -1,11 +1,12 @@
 """Retarget a Motion from any supported skeleton onto a body's skeleton.
 
-Both skeletons are matched to canonical joint names (occlu.motion.retarget_maps). For every canonical joint both have, the
-target bone takes the source bone's world-space rotation *relative to a reference pose*; a fixed per-bone rest
-correction (the smallest rotation taking the target's rest bone direction onto the source's reference bone direction,
-accumulated down the hierarchy; a full two-axis frame alignment at the root) makes the target's rest pose (anny's
-A-pose) coincide with the source's reference pose (the CMU T-pose, or a file's T-pose first frame) first.
-Target joints with no source counterpart keep their rest pose relative to their parent.
+Both skeletons are matched to canonical joint names: by a built-in map (occlu.motion.retarget_maps) where one names the
+skeleton, else by the automatic humanoid mapping (occlu.motion.humanoid_map; :func:`source_joint_map` says which and
+how). For every canonical joint both have, the target bone takes the source bone's world-space rotation *relative to a
+reference pose*; a fixed per-bone rest correction (the smallest rotation taking the target's rest bone direction onto
+the source's reference bone direction, accumulated down the hierarchy; a full two-axis frame alignment at the root)
+makes the target's rest pose (anny's A-pose) coincide with the source's reference pose (the CMU T-pose, or a file's
+T-pose first frame) first. Target joints with no source counterpart keep their rest pose relative to their parent.
 
 Root translation is scaled by the ratio of leg lengths so the feet keep pace with the floor, and shifted vertically so
 the feet rest at their rest-pose height.
@@ -17,8 +18,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from occlu.core.errors import InputError
-from occlu.motion.retarget_maps import CHAIN_CHILD, load_map_yaml, resolve_map
+from occlu.motion.humanoid_map import HumanoidMap, map_skeleton
+from occlu.motion.retarget_maps import CHAIN_CHILD, FAMILIES, load_map_yaml, match_family, resolve_map
 from occlu.core.skeleton import Motion, Skeleton
+
+#: ``source_map`` value that asks for the automatic humanoid mapping even where a built-in map fits
+AUTO_MAP = "auto"
 
 _FOOT_JOINTS = ("LeftFoot", "RightFoot", "LeftToeBase", "RightToeBase")
 
@@ -31,6 +36,7 @@ class RetargetInfo:
     reference: str
     scale: float  # root-translation scale (target leg length / source leg length)
     floor_shift: float  # metres added to the root height
+    auto_map: HumanoidMap | None = None  # what the automatic mapping found (source_family 'auto'), else None
 
 
 def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -147,22 +153,15 @@ def retarget(motion: Motion, target: Skeleton, *, source_map: str | None = None,
              reference: str | None = None, path: str | None = None) -> tuple[Motion, RetargetInfo]:
     """Retarget ``motion`` onto ``target``; returns the new Motion (on ``target``) and what was done.
 
-    ``source_map``: a family name from occlu.motion.retarget_maps.FAMILIES or a YAML map file; auto-detected when None.
+    ``source_map``: a family name from occlu.motion.retarget_maps.FAMILIES, ``'auto'`` or a YAML map file;
+    detected when None (see :func:`source_joint_map`).
     ``reference``: the source pose taken as its T-pose: 'rest' (the skeleton's zero pose), 'first-frame', or
     'auto' (the default: the rest pose when it is within 25 degrees of a T-pose, else whichever of the two is
     closer). Either way both skeletons are then rotated bone by bone into one canonical T-pose, so the choice only
     affects the twist of the bones about their own axes, never where the joints go.
     """
     src = motion.skeleton
-    if source_map is not None and source_map not in _families():
-        spec = load_map_yaml(source_map)
-        names = set(src.names)
-        missing = [v for v in spec["joints"].values() if v not in names]
-        if missing:
-            raise InputError(source_map, "joints", f"source joint(s) not in {path or 'the motion'}: {', '.join(missing)}")
-        s_fam, s_map, s_ref = "custom", spec["joints"], spec["reference"]
-    else:
-        s_fam, s_map, s_ref = resolve_map(src.names, source_map, path)
+    s_fam, s_map, s_ref, auto = source_joint_map(src, source_map, path)
     t_fam, t_map, _ = resolve_map(target.names, target_family, "target skeleton")
     reference = reference or s_ref
 
@@ -234,9 +233,34 @@ def retarget(motion: Motion, target: Skeleton, *, source_map: str | None = None,
     root[:, 2] += shift
     out.root_translation = root
     mapped = {target.names[j]: src.names[source_of[j]] for j in range(nt) if source_of[j] >= 0}
-    return out, RetargetInfo(s_fam, t_fam, mapped, reference, float(scale), shift)
+    return out, RetargetInfo(s_fam, t_fam, mapped, reference, float(scale), shift, auto)
 
 
-def _families():
-    from occlu.motion.retarget_maps import FAMILIES
-    return FAMILIES
+def source_joint_map(skeleton: Skeleton, source_map: str | None = None,
+                     path: str | None = None) -> tuple[str, dict[str, str], str, HumanoidMap | None]:
+    """Which source joint plays each canonical joint: ``(family, {canonical: source joint}, reference, auto)``.
+
+    ``source_map`` None: the built-in map that names every required joint of ``skeleton``; when none does, the
+    automatic humanoid mapping (family ``'auto'``; ``auto`` is then its :class:`HumanoidMap`, the report of what
+    it matched and how). ``'auto'``: the automatic mapping even where a built-in map fits. A family name: that
+    map. Anything else: a YAML map file. A skeleton nothing maps raises one InputError naming the joints that could
+    not be placed.
+    """
+    if source_map == AUTO_MAP:
+        auto = map_skeleton(skeleton).require(path, builtin_tried=False)
+        return AUTO_MAP, auto.joints, "auto", auto
+    if source_map is not None and source_map not in FAMILIES:
+        spec = load_map_yaml(source_map)
+        names = set(skeleton.names)
+        missing = [v for v in spec["joints"].values() if v not in names]
+        if missing:
+            raise InputError(source_map, "joints",
+                             f"source joint(s) not in {path or 'the motion'}: {', '.join(missing)}")
+        return "custom", spec["joints"], spec["reference"], None
+    if source_map is not None:
+        return (*resolve_map(skeleton.names, source_map, path), None)
+    fam, mapping, reference, missing = match_family(skeleton.names, None, path)
+    if not missing:
+        return fam, mapping, reference, None
+    auto = map_skeleton(skeleton).require(path)
+    return AUTO_MAP, auto.joints, "auto", auto

@@ -122,13 +122,10 @@ def _strip(name: str) -> str:
     return name.split(":")[-1]
 
 
-def resolve_map(names: list[str], family: str | None = None, path: str | None = None) -> tuple[str, dict[str, str], str]:
-    """Map canonical joint names onto ``names`` (a skeleton's joints).
-
-    Returns ``(family, {canonical: index-able source name}, reference)``. With ``family`` given, that map is used;
-    otherwise the family covering most of the skeleton's joints wins. Unknown skeletons raise InputError listing the
-    required joints that could not be mapped.
-    """
+def match_family(names: list[str], family: str | None = None,
+                 path: str | None = None) -> tuple[str, dict[str, str], str, list[str]]:
+    """The built-in map that names most of ``names`` (or ``family``'s): ``(family, {canonical: source name},
+    reference, required canonical joints it does not name)``. Raises only for an unknown ``family``."""
     by_plain = {_strip(n): n for n in names}
     candidates = [family] if family else list(FAMILIES)
     best = None
@@ -148,7 +145,18 @@ def resolve_map(names: list[str], family: str | None = None, path: str | None = 
         if best is None or score > best[0]:
             best = (score, fam, mapping, spec["reference"])
     _, fam, mapping, reference = best
-    missing = [c for c in REQUIRED if c not in mapping]
+    return fam, mapping, reference, [c for c in REQUIRED if c not in mapping]
+
+
+def resolve_map(names: list[str], family: str | None = None, path: str | None = None) -> tuple[str, dict[str, str], str]:
+    """Map canonical joint names onto ``names`` (a skeleton's joints) with a built-in map.
+
+    Returns ``(family, {canonical: index-able source name}, reference)``. With ``family`` given, that map is used;
+    otherwise the family covering most of the skeleton's joints wins. Unknown skeletons raise InputError listing the
+    required joints that could not be mapped (the automatic mapping for any humanoid is
+    ``occlu.motion.humanoid_map``; ``occlu.motion.retarget.source_joint_map`` tries it after these maps).
+    """
+    fam, mapping, reference, missing = match_family(names, family, path)
     if missing:
         wanted = ", ".join(f"{c} ({FAMILIES[fam]['joints'].get(c, '?')})" for c in missing)
         raise InputError(path, "skeleton", f"cannot retarget: best match {fam!r} lacks {wanted}; "
