@@ -24,11 +24,12 @@ apply to a capture raises :class:`NotApplicable` (reported "n/a", left out of th
 
 The capture-level solver (:func:`solver.capture.take.solve_take`) is registered as two methods, on the holed take:
 
-- ``auto``: ``fill_method="auto"``, with the packaged network prior (and so the kinematic fit) when the take's labels
-  match the network's marker set (:func:`solver.capture.matching.match_markers` on the holed take), else the
-  classical-only auto (per-gap choice among the classical fills by its own cross-validation holes).
+- ``auto``: ``fill_method="auto"``, with the packaged network prior when the take's labels match the network's marker
+  set (:func:`solver.capture.matching.match_markers` on the holed take); else with a skeleton started from the labels
+  the packaged marker layouts name (:mod:`solver.capture.initpose`; Plug-in Gait takes), else classical fills only
+  (per-gap choice among them by its own cross-validation holes).
 - ``kinematic``: ``fill_method="kinematic"`` (the fitted skeleton's markers, the default chain for what it leaves);
-  n/a where the labels do not match the network.
+  n/a where no skeleton could be made.
 
 The network is loaded once, before any timing (frames/s excludes loading). The section "auto vs the best classical
 method" compares auto per file with the classical method (linear, spline, rigid, pattern, chain) of lowest mean error
@@ -114,27 +115,29 @@ def network_match(cap):
         return None
 
 
-def _take_method(fill_method: str, needs_network: bool) -> Method:
+def _take_method(fill_method: str, needs_skeleton: bool) -> Method:
     def fn(cap, pos, vis):
         from solver.capture.take import solve_take
 
         model, ck = network()
         holed = replace(cap, positions=pos, visible=vis)
         match = network_match(holed)
-        if needs_network and match is None:
-            raise NotApplicable("the capture's labels do not match the network's marker set")
         sol = solve_take(holed, model=model if match is not None else None,
                          checkpoint=ck if match is not None else None, match=match, fill_method=fill_method,
                          seed=SEED)
+        if needs_skeleton and sol.skeleton_source != "kinematic":
+            raise NotApplicable("no skeleton: the capture's labels neither match the network's marker set nor "
+                                "name enough marker-layout landmarks")
         n = sol.n_file_columns
         LAST_INFO.update(method=np.asarray(sol.method[:, :n]), network=bool(sol.info.get("network")),
+                         skeleton=sol.skeleton_source,
                          timings=dict(sol.info.get("timings", {})), warnings=list(sol.warnings))
         return sol.positions[:, :n]
     return fn
 
 
-METHODS["auto"] = _take_method("auto", needs_network=False)
-METHODS["kinematic"] = _take_method("kinematic", needs_network=True)
+METHODS["auto"] = _take_method("auto", needs_skeleton=False)
+METHODS["kinematic"] = _take_method("kinematic", needs_skeleton=True)
 NETWORK_METHODS = ("auto", "kinematic")
 
 
@@ -195,6 +198,7 @@ def run_method(fn: Method, take: Take, pos_h: np.ndarray, vis_h: np.ndarray, hid
         used = LAST_INFO["method"][hidden]
         r["filled_by"] = {str(k): int((used == k).sum()) for k in set(used.tolist()) if k}
         r["network"] = LAST_INFO["network"]
+        r["skeleton"] = LAST_INFO["skeleton"]
         r["timings"] = LAST_INFO["timings"]
     return r
 
@@ -396,8 +400,10 @@ def _print_auto_vs_best(results: dict, names: list[str]) -> None:
           f"coverage is >= {100 * BEST_MIN_COVERAGE:.0f} % of auto's; ratio = auto mean / best mean (each on "
           f"the samples it filled); common = the same ratio on the hidden samples both filled; ok = ratio <= "
           f"{WITHIN:.2f}. filled by: the method auto's per-gap choice used on the hidden samples (% of them). auto s: "
-          f"wall time of the whole solve (network / kinematic fit / classical fills inside it).\n")
-    print("| protocol | file | network | auto coverage % | auto mean / median / p95 mm | best classical "
+          f"wall time of the whole solve (network / kinematic fit / classical fills inside it). prior: what started "
+          f"the skeleton (network: the packaged network; layouts: the labels the marker layouts name, no network; "
+          f"none: no skeleton, classical fills only).\n")
+    print("| protocol | file | prior | auto coverage % | auto mean / median / p95 mm | best classical "
           "| its coverage % | its mean / median / p95 mm | ratio | common | ok |"
           + (" kinematic mean / median / p95 mm (coverage %) |" if have_kin else "") + " auto filled by | auto s |")
     print("|---|---|---|---:|---:|---|---:|---:|---:|---:|---|" + ("---:|" if have_kin else "") + "---|---:|")
@@ -406,7 +412,7 @@ def _print_auto_vs_best(results: dict, names: list[str]) -> None:
             r = row["auto"]
             s = r["score"]
             b = best_classical(row, s.coverage)
-            net = "yes" if r.get("network") else "no"
+            net = "network" if r.get("network") else ("layouts" if r.get("skeleton") == "kinematic" else "none")
             if b is None:
                 bcells = "- | - | - | - | - | -"
             else:

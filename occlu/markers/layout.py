@@ -44,7 +44,7 @@ from occlu.motion.retarget_maps import CANONICAL, CHAIN_CHILD, resolve_map
 
 __all__ = ["MarkerRule", "MarkerLayout", "PlacedMarkers", "load_layout", "list_marker_layouts", "landmark_rules",
            "bind_layout", "jitter_layout", "place_markers", "bone_frames", "Surface", "DEFAULT_OFFSET",
-           "DEFAULT_SIGMA", "MARKER_LAYOUT_DIR"]
+           "DEFAULT_SIGMA", "MARKER_LAYOUT_DIR", "landmark_bones", "RestLandmarks", "rest_landmarks"]
 
 MARKER_LAYOUT_DIR = Path(__file__).resolve().parents[1] / "assets" / "marker_layouts"
 DEFAULT_OFFSET = 0.0095  # m, marker centre above the skin (marker radius 7 mm + base 2.5 mm)
@@ -676,3 +676,52 @@ def place_markers(placed: PlacedMarkers, vertices: np.ndarray, faces: np.ndarray
         n /= np.maximum(np.linalg.norm(n, axis=2, keepdims=True), 1e-20)
     out = (base + n * placed.offsets[None, :, None]).astype(np.float32)
     return out[0] if single else out
+
+
+# ------------------------------------------------------------------------------------- landmarks of any labels
+def landmark_bones(names: list[str]) -> list[str | None]:
+    """Per marker name: the bone the packaged layouts bind a landmark of that name to (case-insensitive; the first
+    layout in :func:`list_marker_layouts` order that names it), None for a name none of them knows."""
+    bone_of: dict[str, str] = {}
+    for layout in list_marker_layouts():
+        for rule in load_layout(layout).rules:
+            bone_of.setdefault(rule.name.upper(), rule.bone)
+    return [bone_of.get(str(n).upper()) for n in names]
+
+
+@dataclass
+class RestLandmarks:
+    """Markers named by the packaged layouts, on a body at rest: per marker its bone (None: unknown name) and rest
+    centre (NaN: unknown), and the body's skeleton (joint names, parents, rest joint positions), all in the body's
+    rest frame (metres, Z-up, facing -Y)."""
+
+    bones: list
+    positions: np.ndarray  # (M, 3)
+    joint_names: list[str]
+    parents: np.ndarray  # (J,)
+    joint_positions: np.ndarray  # (J, 3)
+
+
+def rest_landmarks(names: list[str], body: Body | None = None) -> RestLandmarks:
+    """:class:`RestLandmarks` of ``names`` on ``body`` (default: the bank's default body)."""
+    from occlu.body.bank import load_body  # lazy: the bank is only read when a pose from labels is wanted
+
+    body = load_body(0) if body is None else body
+    want = {str(n).upper(): i for i, n in enumerate(names)}
+    bones: list = [None] * len(names)
+    rest = np.full((len(names), 3), np.nan)
+    for name in list_marker_layouts():
+        if all(b is not None for b in bones):
+            break
+        layout = load_layout(name)
+        hits = [(k, want[r.name.upper()]) for k, r in enumerate(layout.rules)
+                if r.name.upper() in want and bones[want[r.name.upper()]] is None]
+        if not hits:
+            continue
+        pos = bind_layout(layout, body).rest_positions(body)
+        for k, i in hits:
+            bones[i] = layout.rules[k].bone
+            rest[i] = pos[k]
+    sk = body.skeleton
+    return RestLandmarks(bones, rest, list(sk.names), np.asarray(sk.parents, dtype=np.int64),
+                         sk.rest_global()[:, :3, 3].copy())

@@ -33,6 +33,9 @@ LENGTH_CLASSES = (0.1, 0.5, 2.0)
 #: used: one hole decides nothing (on the real captures' hold-out, 30 let single holes pick the spline on ADemo1,
 #: 13 % worse than the rigid fill it replaced; 150 keeps the rigid fill there and is as good or better elsewhere)
 MIN_SAMPLES = 150
+#: ... and this many holes (long holes give many samples but few independent cases: on PiG_Motion-FlatFoot-Full,
+#: two holes of 0.5-2 s made the stacked fill the choice for that class, 1.9x worse on the hold-out)
+MIN_HOLES = 5
 #: the fill another method must beat by a margin to be chosen instead: CV scores on a few holes are noisy, and
 #: on the real captures' hold-out the rigid fill is the most reliable classical method (docs/gapfill_results.md)
 DEFAULT_METHOD, MARGIN = "rigid", 0.7
@@ -42,6 +45,9 @@ FALLBACK_ONLY = ("pattern", "network", "linear")
 #: a skeleton-based fill is not used across a gap where the fit's residual on the neighbouring visible markers
 #: exceeds this (metres; :func:`mask_unsupported`)
 MAX_NEIGHBOUR_RESIDUAL = 0.005
+#: a trusted skeleton fill replaces the chosen fill of a gap that lies further than this from it (metres;
+#: :func:`defer_to_skeleton`)
+MAX_DISAGREEMENT = 0.03
 
 
 def length_class(frames: np.ndarray | int, fps: float) -> np.ndarray:
@@ -92,6 +98,7 @@ class Scores:
     common: np.ndarray | None = None  # (K, N, C) method's error on the samples it and the default filled
     ref: np.ndarray | None = None  # (K, N, C) the default's error on the same samples
     common_count: np.ndarray | None = None  # (K, N, C)
+    holes: np.ndarray | None = None  # (K, N, C) CV holes scored (on the samples the default filled too, if any)
 
     def mean_mm(self) -> dict[str, float]:
         """Each method's overall CV error (mm) over the samples it filled."""
@@ -101,8 +108,9 @@ class Scores:
     def method_scores(self, marker: int, cls: int) -> np.ndarray:
         """(K,) each method's CV score for one marker and length class: its error relative to
         :data:`DEFAULT_METHOD`'s on the samples both filled (the default scores 1) where the default was scored,
-        else its mean error; taken from the marker's own holes in that class when there are :data:`MIN_SAMPLES`
-        of them, else from the class's over all markers, else over everything; ``inf`` for a method that filled
+        else its mean error; taken from the marker's own holes in that class when they hold :data:`MIN_SAMPLES`
+        samples in :data:`MIN_HOLES` holes, else from the class's over all markers (the same test), else over
+        everything; ``inf`` for a method that filled
         none of the holes."""
         relative = self.common is not None and DEFAULT_METHOD in self.methods
         if relative:
@@ -110,12 +118,15 @@ class Scores:
         else:
             num, den, cnt = self.err, None, self.count
         out = np.full(len(self.methods), np.inf)
+        hl = self.holes if self.holes is not None else np.full(cnt.shape, MIN_HOLES)
         for k in range(len(self.methods)):
-            levels = ((num[k, marker, cls], None if den is None else den[k, marker, cls], cnt[k, marker, cls]),
-                      (num[k, :, cls].sum(), None if den is None else den[k, :, cls].sum(), cnt[k, :, cls].sum()),
-                      (num[k].sum(), None if den is None else den[k].sum(), cnt[k].sum()))
-            for level, (e, r, c) in enumerate(levels):
-                if c >= MIN_SAMPLES or (level == 2 and c > 0):
+            levels = ((num[k, marker, cls], None if den is None else den[k, marker, cls], cnt[k, marker, cls],
+                       hl[k, marker, cls]),
+                      (num[k, :, cls].sum(), None if den is None else den[k, :, cls].sum(), cnt[k, :, cls].sum(),
+                       hl[k, :, cls].sum()),
+                      (num[k].sum(), None if den is None else den[k].sum(), cnt[k].sum(), hl[k].sum()))
+            for level, (e, r, c, h) in enumerate(levels):
+                if (c >= MIN_SAMPLES and h >= MIN_HOLES) or (level == 2 and c > 0):
                     out[k] = (e / r if r > 0 else (1.0 if e <= 0 else np.inf)) if relative else e / c
                     break
         return out
@@ -132,12 +143,15 @@ class Scores:
         return [int(k) for k in np.argsort(s, kind="stable")]
 
 
-def _hole_classes(hidden: np.ndarray, fps: float) -> np.ndarray:
-    """(T, N) the length class of the CV hole each hidden sample belongs to, -1 elsewhere."""
+def _hole_classes(hidden: np.ndarray, fps: float, ids: bool = False):
+    """(T, N) the length class of the CV hole each hidden sample belongs to, -1 elsewhere; with ``ids``, also
+    (T, N) the hole's number (-1 elsewhere)."""
     out = np.full(hidden.shape, -1, dtype=np.int64)
-    for g in find_gaps(~hidden):
+    hole = np.full(hidden.shape, -1, dtype=np.int64)
+    for k, g in enumerate(find_gaps(~hidden)):
         out[g.start:g.stop, g.marker] = length_class(g.stop - g.start, fps)
-    return out
+        hole[g.start:g.stop, g.marker] = k
+    return (out, hole) if ids else out
 
 
 def score_methods(candidates_cv: dict[str, np.ndarray], truth: np.ndarray, hidden: np.ndarray,
@@ -145,13 +159,15 @@ def score_methods(candidates_cv: dict[str, np.ndarray], truth: np.ndarray, hidde
     """Score each method's fill of the CV holes against the measured ``truth`` (T, N, 3)."""
     methods = list(candidates_cv)
     n = hidden.shape[1]
-    hole_class = _hole_classes(hidden, fps)
+    hole_class, hole_id = _hole_classes(hidden, fps, ids=True)
     n_cls = len(LENGTH_CLASSES) + 1
     shape = (len(methods), n, n_cls)
     err, common, ref = np.zeros(shape), np.zeros(shape), np.zeros(shape)
     cnt, ccnt = np.zeros(shape, dtype=np.int64), np.zeros(shape, dtype=np.int64)
+    holes = np.zeros(shape, dtype=np.int64)
     rows, cols = np.nonzero(hidden)
     cls = hole_class[rows, cols]
+    hid = hole_id[rows, cols]
     errs = [np.linalg.norm(np.asarray(candidates_cv[m])[rows, cols] - truth[rows, cols], axis=-1) for m in methods]
     e_def = errs[methods.index(DEFAULT_METHOD)] if DEFAULT_METHOD in methods else None
     for k, e in enumerate(errs):
@@ -163,9 +179,13 @@ def score_methods(candidates_cv: dict[str, np.ndarray], truth: np.ndarray, hidde
             np.add.at(common[k], (cols[both], cls[both]), e[both])
             np.add.at(ref[k], (cols[both], cls[both]), e_def[both])
             np.add.at(ccnt[k], (cols[both], cls[both]), 1)
+        else:
+            both = ok
+        first = np.unique(hid[both], return_index=True)[1]          # one sample per hole scored
+        np.add.at(holes[k], (cols[both][first], cls[both][first]), 1)
     if e_def is None:
-        return Scores(methods, err, cnt)
-    return Scores(methods, err, cnt, common, ref, ccnt)
+        return Scores(methods, err, cnt, holes=holes)
+    return Scores(methods, err, cnt, common, ref, ccnt, holes)
 
 
 @dataclass
@@ -319,3 +339,32 @@ def mask_unsupported(candidate: np.ndarray, positions: np.ndarray, visible: np.n
             out[a:b, c] = np.nan
             masked += 1
     return out, masked
+
+
+def defer_to_skeleton(auto: AutoFill, skeleton: np.ndarray, visible: np.ndarray,
+                      max_disagreement: float = MAX_DISAGREEMENT, name: str = "kinematic") -> int:
+    """For a gap longer than all the frames its marker is measured in: where the skeleton's fill is trusted
+    (``skeleton`` finite there: :func:`mask_unsupported` has removed the gaps the fit does not hold) and the
+    chosen fill lies more than ``max_disagreement`` metres from it on average over the gap, the skeleton's fill
+    replaces it (in ``auto``, in place). The CV holes cannot contain this case: the donors of a rigid or pattern
+    fill chosen on a few frames and carried across a long gap (on the real captures' hold-out, a marker seen in 13
+    frames rebuilt across 310 was 17 cm off by the rigid fill, 1.4 cm by the skeleton). Elsewhere the CV-chosen
+    fill stays: on takes where both are measured often, a skeleton that disagrees by more than 3 cm was the one that
+    was wrong more often (85_02, HDM05). Returns the number of gaps replaced."""
+    sk = np.asarray(skeleton, dtype=np.float64)
+    vis = np.asarray(visible, dtype=bool)
+    seen = vis.sum(axis=0)
+    n = 0
+    for i, g in enumerate(find_gaps(vis)):
+        sl = (slice(g.start, g.stop), g.marker)
+        s, cur = sk[sl], auto.positions[sl]
+        if seen[g.marker] >= g.stop - g.start or not np.isfinite(s).all() or auto.per_gap[i]["method"] == name:
+            continue
+        both = np.isfinite(cur).all(-1)
+        d = np.linalg.norm(cur[both] - s[both], axis=-1).mean() if both.any() else np.inf
+        if d > max_disagreement:
+            auto.positions[sl] = s
+            auto.method[sl] = name
+            auto.per_gap[i]["method"] = name
+            n += 1
+    return n

@@ -102,8 +102,8 @@ def solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None, 
                kinematic: bool = True, kinematic_config=None, static: Capture | None = None) -> TakeSolution:
     """Solve ``capture`` (see the module docstring). ``model``/``checkpoint``: the network (None: classical fills
     only); ``match``: its :class:`~solver.capture.matching.MarkerMatch` (None: the network is not used)."""
-    from solver.capture.auto import (anchor_to_edges, blend, choose_per_gap, cv_holes, mask_unsupported,
-                                     score_methods, stack_weights)
+    from solver.capture.auto import (anchor_to_edges, blend, choose_per_gap, cv_holes, defer_to_skeleton,
+                                     mask_unsupported, score_methods, stack_weights)
 
     if fill_method not in FILL_METHODS:
         raise InputError(None, "--fill", f"unknown method {fill_method!r}; choose from {', '.join(FILL_METHODS)}")
@@ -116,9 +116,6 @@ def solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None, 
         raise InputError(capture.source, "markers", "no marker is visible in any frame: nothing to solve")
     warns: list[str] = []
     use_net = model is not None and match is not None
-    if model is not None and match is None:
-        warns.append("the network prior was not used (the capture's labels do not match its marker set); "
-                     "classical fills only")
 
     # columns: the file's, then the network's markers the file lacks
     labels, names = list(capture.labels), list(capture.marker_names)
@@ -155,10 +152,27 @@ def solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None, 
         joints, rots = solved.joints, solved.joint_rotations
         joint_names, parents = list(solved.joint_names), np.asarray(solved.joint_parents)
 
+    # no network: a first pose from the labels the marker layouts know (Plug-in Gait, CMU 41, ...)
+    init = None
+    want_fit = kinematic and fill_method in ("auto", "kinematic")
+    if not use_net and want_fit:
+        from solver.capture.initpose import initial_pose
+
+        s0 = time.perf_counter()
+        init = initial_pose(pos_cv, vis_cv, names)
+        if init is not None:
+            joints, rots, joint_names, parents = init.joints, init.rotations, init.joint_names, init.parents
+        timings["initial_pose_s"] = time.perf_counter() - s0
+    if not use_net:
+        how = "the capture's labels do not match its marker set" if model is not None else "no model"
+        warns.append(f"the network prior was not used ({how}); " + (
+            "skeleton from the marker layouts' labels, fitted to the markers" if init is not None else
+            "too few labels the marker layouts know for a skeleton: classical fills only"))
+
     # classical fills (file columns only): in a second thread while the fit runs on one thread (numpy
     # and torch release the GIL in their kernels; beside the network, which uses every core, it gained nothing)
     classical = None
-    if THREADED_CLASSICAL and use_net:
+    if THREADED_CLASSICAL and (use_net or init is not None) and want_fit:
         from concurrent.futures import ThreadPoolExecutor
 
         pool = ThreadPoolExecutor(max_workers=1)
@@ -169,7 +183,7 @@ def solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None, 
     fit = fit_real = None  # the fit to the holed take (CV scores) and to every measured sample (output)
     info_masked = None
     seen = int((vis_cv.sum(0) > 0).sum())
-    if use_net and kinematic and fill_method in ("auto", "kinematic"):
+    if (use_net or init is not None) and want_fit:
         if seen < MIN_FIT_MARKERS:
             warns.append(f"only {seen} markers are ever visible: too few for a kinematic fit; classical fills only")
         else:
@@ -182,13 +196,13 @@ def solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None, 
             obs[:, :n_file] = pos_cv
             v = np.zeros((t, n), dtype=bool)
             v[:, :n_file] = vis_cv
-            trial = _static_trial(static, capture, names, model, checkpoint, device, batch_size) \
-                if static is not None else None
+            trial = _static_trial(static, capture, names, model if use_net else None, checkpoint, device,
+                                  batch_size) if static is not None else None
             cfg = kinematic_config or KinematicConfig()
             inner = replace(cfg, threads=None)  # set once here: the two fits below may run side by side
             with torch_threads(cfg.threads):
-                cal = calibrate(obs, v, bones, parents, joints, rots, init_markers=net_markers, static=trial,
-                                config=inner)
+                cal = calibrate(obs, v, bones, parents, joints, rots, init_markers=net_markers if use_net else None,
+                                static=trial, config=inner)
                 if hidden.any():
                     # the fit to the holed take scores the CV holes; the real gaps and the output skeleton come
                     # from a second fit, to every measured sample, with the same calibration (on the hold-out
@@ -233,6 +247,7 @@ def solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None, 
     measured = np.zeros((t, n), dtype=bool)
     measured[:, :n_file] = vis
     sol_info_blend = None
+    sol_deferred = None
     full_pos = np.full((t, n, 3), np.nan)
     full_pos[:, :n_file] = pos
     scores = None
@@ -251,13 +266,15 @@ def solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None, 
         cand_cv = {m: cand_cv[m] for m in order}
         scores = score_methods(cand_cv, full_pos, hid, capture.fps)
         auto = choose_per_gap(full_pos, measured, cand_real, scores, capture.fps)
+        if "kinematic" in cand_real:
+            sol_deferred = defer_to_skeleton(auto, cand_real["kinematic"], measured)
         out, method = auto.positions, auto.method
     else:
         out = np.where(measured[..., None], full_pos, np.nan)
         method = np.where(measured, MEASURED, "").astype(object)
         first = cand_real.get(fill_method)
         if first is None:
-            warns.append(f"--fill {fill_method}: not available for this capture (the network prior was not used); "
+            warns.append(f"--fill {fill_method}: not available for this capture (no skeleton or no network prior); "
                          "the default chain fills instead")
         else:
             new = ~measured & np.isfinite(first).all(-1)
@@ -293,6 +310,8 @@ def solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None, 
         sol.info["blend_weights_kinematic"] = sol_info_blend
     if info_masked is not None:
         sol.info["kinematic_gaps_unsupported"] = info_masked
+    if sol_deferred is not None:
+        sol.info["gaps_deferred_to_skeleton"] = sol_deferred
     sol.info.update({"timings": timings, "cv_hidden_samples": int(hidden.sum()), "network": use_net,
                      "fill": fill_method})
     if use_net:
@@ -313,7 +332,8 @@ def _classical_fills(fill_method: str, pos, vis, pos_cv, vis_cv, hidden, n: int,
 
 
 def _static_trial(static: Capture, capture: Capture, names: list[str], model, checkpoint, device, batch_size):
-    """The static (calibration) trial in the motion trial's column order, with the network's pose for it."""
+    """The static (calibration) trial in the motion trial's column order, with the network's pose for it (without
+    a network, ``model`` None: the first pose from its labels, :func:`solver.capture.initpose.initial_pose`)."""
     from solver.capture.kinematic import StaticTrial
     from solver.capture.matching import match_markers
     from solver.capture.solve import solve_capture
@@ -326,8 +346,6 @@ def _static_trial(static: Capture, capture: Capture, names: list[str], model, ch
                          f"the static trial shares only {len(shared)} of the motion trial's "
                          f"{len(capture.marker_names)} markers (missing: {', '.join(missing[:12])}"
                          f"{' ...' if len(missing) > 12 else ''})")
-    s_match = match_markers(static, checkpoint["marker_names"])
-    s_solved = solve_capture(model, checkpoint, static, s_match, device=device, batch_size=batch_size)
     t = static.n_frames
     obs = np.full((t, len(names), 3), np.nan)
     vis = np.zeros((t, len(names)), dtype=bool)
@@ -336,6 +354,16 @@ def _static_trial(static: Capture, capture: Capture, names: list[str], model, ch
         if c is not None:
             obs[:, k] = static.positions[:, c]
             vis[:, k] = static.visible[:, c] & np.isfinite(static.positions[:, c]).all(-1)
+    if model is None:  # no network prior: the static trial's first pose from its labels too
+        from solver.capture.initpose import initial_pose
+
+        init = initial_pose(obs, vis, names)
+        if init is None:
+            raise InputError(static.source, "marker labels", "the static trial has too few labels the marker "
+                             "layouts know for a skeleton")
+        return StaticTrial(obs, vis, init.joints, init.rotations)
+    s_match = match_markers(static, checkpoint["marker_names"])
+    s_solved = solve_capture(model, checkpoint, static, s_match, device=device, batch_size=batch_size)
     return StaticTrial(obs, vis, s_solved.joints, s_solved.joint_rotations)
 
 
