@@ -8,8 +8,9 @@ import json
 import numpy as np
 import pytest
 
-from solver.capture.auto import (DEFAULT_METHOD, anchor_to_edges, blend, choose_per_gap, cv_holes, length_class,
-                                 mask_unsupported, neighbour_residual, score_methods, stack_weights)
+from solver.capture.auto import (DEFAULT_METHOD, anchor_to_edges, blend, choose_per_gap, cv_holes,
+                                 defer_to_skeleton, length_class, mask_unsupported, neighbour_residual,
+                                 score_methods, stack_weights)
 from solver.capture.fills import MEASURED
 from test_solve_cli import _capture_points, model_path, run, skel, write_test_c3d  # noqa: F401  (fixtures)
 
@@ -115,6 +116,29 @@ def test_skeleton_fill_is_masked_where_the_fit_does_not_hold_the_segment():
     assert np.isnan(out[150:180, 0]).all() and np.isfinite(out[40:60, 0]).all() and np.isfinite(out[100:120, 4]).all()
     np.testing.assert_array_equal(out[vis], cand[vis])
     assert not np.isnan(cand).any()                        # the input is not changed
+
+
+def test_a_long_gap_of_a_rarely_seen_marker_defers_to_a_trusted_skeleton():
+    truth = _take(t=200, n=3)
+    vis = np.ones(truth.shape[:2], bool)
+    vis[:150, 0] = False           # marker 0 seen in 50 frames, missing for 150: longer than all its evidence
+    vis[60:80, 1] = False          # marker 1: an ordinary gap
+    hidden = np.zeros_like(vis)
+    hidden[100:140, 2] = True
+    off = truth + [0.05, 0, 0]     # the chosen fill, 5 cm off everywhere
+    skel = truth + [0.002, 0, 0]
+    scores = score_methods({DEFAULT_METHOD: off}, truth, hidden, 100.0)
+    obs = np.where(vis[..., None], truth, np.nan)
+    res = choose_per_gap(obs, vis, {DEFAULT_METHOD: off}, scores, 100.0)
+    n = defer_to_skeleton(res, skel, vis)
+    assert n == 1
+    assert (res.method[:150, 0] == "kinematic").all() and (res.method[60:80, 1] == DEFAULT_METHOD).all()
+    np.testing.assert_array_equal(res.positions[:150, 0], skel[:150, 0])
+    assert [g["method"] for g in res.per_gap] == ["kinematic", DEFAULT_METHOD]
+    # an untrusted skeleton (NaN across the gap, as mask_unsupported leaves it) changes nothing
+    res2 = choose_per_gap(obs, vis, {DEFAULT_METHOD: off}, scores, 100.0)
+    skel[:150, 0] = np.nan
+    assert defer_to_skeleton(res2, skel, vis) == 0 and (res2.method[:150, 0] == DEFAULT_METHOD).all()
 
 
 def test_stack_weights_find_the_least_squares_mix():
