@@ -4,6 +4,10 @@ their markers occluded in the input).
 
 Errors are means over frames of per-frame means (JPE: over joints; JOE: geodesic angle over joints; marker errors:
 over that frame's occluded / shifted / clean visible markers, frames without any such marker not counted).
+
+The file is read and solved a sequence at a time; what is kept of a sequence is its summary and its sums
+(:class:`_Sums`), so memory follows the longest sequence, not the file. File-wide means add the sequences' sums
+exactly (``math.fsum``) and divide by the frame count.
 """
 from __future__ import annotations
 
@@ -52,6 +56,40 @@ def _summary(per_frame: dict[str, np.ndarray]) -> dict:
     return out
 
 
+class _Sums:
+    """Sums of per-frame values over sequences, for file-wide means without keeping any frame: per metric the
+    sum and count of its finite values, the occluded fractions, JOE per joint (frames added one after another,
+    as ``mean(0)`` adds them) and JOE over the chosen joints."""
+
+    def __init__(self, joints: list[int]):
+        self.joints = joints
+        self.frames = 0
+        self.sums: dict[str, list[float]] = {k: [] for k in METRICS + ("occluded_fraction", "joe_chosen")}
+        self.counts: dict[str, int] = {k: 0 for k in METRICS}
+        self.per_joint: np.ndarray | None = None
+
+    def add(self, m: dict[str, np.ndarray], per_joint: bool = False) -> None:
+        self.frames += len(m["jpe_cm"])
+        for k in METRICS:
+            v = m[k][np.isfinite(m[k])]
+            self.sums[k].append(float(v.sum(dtype=np.float64)))
+            self.counts[k] += len(v)
+        self.sums["occluded_fraction"].append(float(m["occluded_fraction"].sum(dtype=np.float64)))
+        if per_joint:
+            jj = m["joe_per_joint"]
+            start = np.zeros((1, jj.shape[1])) if self.per_joint is None else self.per_joint[None]
+            self.per_joint = np.add.reduce(np.concatenate([start, jj]), axis=0)
+            if self.joints:
+                self.sums["joe_chosen"].append(float(jj[:, self.joints].sum(dtype=np.float64)))
+
+    def mean(self, key: str, count: int | None = None) -> float | None:
+        n = self.counts[key] if count is None else count
+        return math.fsum(self.sums[key]) / n if n else None
+
+    def summary(self) -> dict:
+        return {"frames": self.frames, **{k: self.mean(k) for k in METRICS}}
+
+
 def constrained_joints(joint_names, marker_names) -> list[str]:
     """The joints whose rotation the marker layout determines: every joint that a marker of ``marker_names`` rides
     on (the layouts' landmark rules), and every joint between two such joints. Fingers, thumbs and end effectors
@@ -94,7 +132,11 @@ def evaluate(model: OpenMoCapSolver, path, batch_size: int = 2048, device=None, 
     info = read_info(path)
     ids = list(range(info.n_sequences)) if sequences is None else list(sequences)
     per_seq: list[dict] = []
-    frames_all: dict[str, list] = {}
+    cj = constrained_joints(info.joint_names, info.marker_names)
+    idx = [info.joint_names.index(n) for n in cj]
+    total = _Sums(idx)
+    by_sums = {f"over_{t}pct": _Sums(idx) for t in SEVERITY_THRESHOLDS}
+    by_count = {k: 0 for k in by_sums}
     with open_file(str(path)) as f:
         for i in tqdm(ids, disable=not progress, desc="eval", unit="seq"):
             a, b = info.ranges([i])[0]
@@ -107,39 +149,37 @@ def evaluate(model: OpenMoCapSolver, path, batch_size: int = 2048, device=None, 
                 pj, pr, pm = run(fr["observed"], fr["visible"])
             else:
                 pj, pr, pm = solve(model, fr["observed"], fr["visible"], batch_size=batch_size, device=device)
+            del fr["observed"]
             m = _frame_metrics(pj, pr, pm, fr)
-            for k, v in m.items():
-                frames_all.setdefault(k, []).append(v)
+            del pj, pr, pm, fr
+            total.add(m, per_joint=True)
             s = _summary(m)
             s["name"] = str(info.sequences["name"][i])
             s["occluded_fraction"] = float(m["occluded_fraction"].mean())
             s["severity"] = {f"over_{t}pct": bool((m["occluded_fraction"] > t / 100.0).mean() > 0.5)
                              for t in SEVERITY_THRESHOLDS}
-            s["_frames"] = m
+            for key, chosen in s["severity"].items():
+                if chosen:
+                    by_sums[key].add(m)
+                    by_count[key] += 1
             per_seq.append(s)
     if not per_seq:
         return {"frames": 0, "sequences": 0, **{k: None for k in METRICS}, "by_severity": {}, "per_sequence": []}
-    allm = {k: np.concatenate(v) for k, v in frames_all.items()}
-    result = {"file": str(path), "sequences": len(per_seq), **_summary(allm),
-              "occluded_fraction": float(allm["occluded_fraction"].mean())}
+    result = {"file": str(path), "sequences": len(per_seq), **total.summary(),
+              "occluded_fraction": total.mean("occluded_fraction", total.frames)}
     # which joints the error comes from: finger and thumb joints carry no marker, so their rotation is a guess
-    result["joe_deg_per_joint"] = {n: float(v) for n, v in zip(info.joint_names, allm["joe_per_joint"].mean(0))}
-    cj = constrained_joints(info.joint_names, info.marker_names)
-    idx = [info.joint_names.index(n) for n in cj]
+    result["joe_deg_per_joint"] = {n: float(v) for n, v in zip(info.joint_names, total.per_joint / total.frames)}
     result["constrained_joints"] = cj
-    result["joe_constrained_deg"] = float(allm["joe_per_joint"][:, idx].mean()) if idx else None
+    result["joe_constrained_deg"] = total.mean("joe_chosen", total.frames * len(idx)) if idx else None
     result["mode"] = mode
     by = {}
-    for t in SEVERITY_THRESHOLDS:
-        key = f"over_{t}pct"
-        chosen = [s for s in per_seq if s["severity"][key]]
-        if chosen:
-            mm = {k: np.concatenate([s["_frames"][k] for s in chosen]) for k in METRICS}
-            by[key] = {"sequences": len(chosen), **_summary(mm)}
+    for key, sums in by_sums.items():
+        if by_count[key]:
+            by[key] = {"sequences": by_count[key], **sums.summary()}
         else:
             by[key] = {"sequences": 0, "frames": 0, **{k: None for k in METRICS}}
     result["by_severity"] = by
-    result["per_sequence"] = [{k: v for k, v in s.items() if k != "_frames"} for s in per_seq]
+    result["per_sequence"] = per_seq
     return result
 
 

@@ -129,3 +129,71 @@ def test_sequence_names_from_the_file_never_leave_the_output_folder(tmp_path):
     written = [p for p in tmp_path.rglob("*") if p.is_file() and p.suffix in (".c3d", ".npz")]
     assert written and all(p.parent == out for p in written), written
     assert not (tmp_path / "escaped.c3d").exists() and not list(Path("/tmp").glob("absolute_escape*"))
+
+
+def _trc(labels, rows, n_frames=None, n_markers=None) -> str:
+    """A TRC file (OpenSim layout) with the given header counts and data rows (lists of coordinate cells)."""
+    head = ["PathFileType\t4\t(X/Y/Z)\tx.trc",
+            "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames",
+            f"60\t60\t{len(rows) if n_frames is None else n_frames}\t{len(labels) if n_markers is None else n_markers}"
+            f"\tmm\t60\t1\t{len(rows)}",
+            "Frame#\tTime\t" + "\t\t\t".join(labels) + "\t\t",
+            "\t\t" + "\t".join(f"X{i + 1}\tY{i + 1}\tZ{i + 1}" for i in range(len(labels))), ""]
+    body = [f"{t + 1}\t{t / 60:.5f}\t" + "\t".join(cells) for t, cells in enumerate(rows)]
+    return "\n".join(head + body) + "\n"
+
+
+ROW2 = ["100.0", "1000.0", "50.0", "-100.0", "1000.0", "50.0"]  # two markers' coordinates, mm
+
+
+@pytest.mark.parametrize("case, field, message", [
+    ("frames", "NumFrames", "header declares 1000000000 frames, the file holds 3 data rows"),
+    ("markers", "NumMarkers", "32000 markers declared, but no data row holds more than 2"),
+    ("one wide row", "NumMarkers", "hold fewer than half of the coordinates of the 32000 declared markers"),
+])
+def test_a_trc_declaring_far_more_than_it_holds_is_a_one_line_error(tmp_path, case, field, message):
+    from click.testing import CliRunner
+
+    from cli import occlu_cli
+    from occlu.formats import load_capture
+
+    many = [f"M{i}" for i in range(32_000)]
+    text = {"frames": _trc(["A", "B"], [ROW2] * 3, n_frames=10 ** 9),
+            "markers": _trc(many, [ROW2] * 3),
+            "one wide row": _trc(many, [ROW2 * 16_000] + [ROW2] * 200)}[case]
+    path = tmp_path / "bad.trc"
+    path.write_text(text)
+    assert path.stat().st_size < 2_000_000
+    with pytest.raises(InputError, match=message) as err:
+        load_capture(path)
+    assert str(err.value).startswith(f"{path}: {field}: ") and "\n" not in str(err.value)
+    out = tmp_path / "s.json"
+    r = CliRunner().invoke(occlu_cli.main, ["stats", str(path), "--out", str(out), "-q"])
+    assert r.exit_code == 2 and message in r.output and not out.exists(), r.output
+
+
+def test_a_trc_with_short_rows_still_reads_them_as_gaps(tmp_path):
+    from occlu.formats import load_capture
+
+    path = tmp_path / "short.trc"
+    path.write_text(_trc(["A", "B"], [ROW2, ROW2[:3], ROW2], n_frames=3))  # the second row ends after marker A
+    cap = load_capture(path)
+    assert cap.visible.tolist() == [[True, True], [True, False], [True, True]]
+
+
+def test_an_sfu_header_naming_far_more_markers_than_the_rows_hold_is_a_one_line_error(tmp_path):
+    from click.testing import CliRunner
+
+    from cli import occlu_cli
+    from occlu.formats import load_capture
+
+    header = "Frames\t" + "\t".join(f"S:M{i} X\tS:M{i} Y\tS:M{i} Z\t" for i in range(32_000))
+    rows = [f"{t}\t1.0\t2.0\t3.0\t\t" for t in range(3)]
+    path = tmp_path / "bad.txt"
+    path.write_text("\n" + header + "\n" + "\n".join(rows) + "\n")
+    with pytest.raises(InputError, match=r"bad\.txt: line 3: 6 columns, but the header's 32000 markers need at "
+                                         r"least 128000 \(a truncated or forged file\)"):
+        load_capture(path)
+    out = tmp_path / "s.json"
+    r = CliRunner().invoke(occlu_cli.main, ["stats", str(path), "--out", str(out), "-q"])
+    assert r.exit_code == 2 and "32000 markers" in r.output and not out.exists(), r.output

@@ -17,6 +17,10 @@ Two ways to apply it (both write ``out`` atomically: temporary name, then rename
   ``<name>~os<k>``: the ray-traced visibility (``camera_count >= min_cameras``) is kept and the random corruption
   of the file's generate config is drawn afresh from a seed derived from the copy's name. Copies keep the
   original's ``source``, so sequence-level train/validation splits keep them together.
+
+Memory: the input is read a chunk of frames (the occluded ratios) or a sequence (the copies) at a time and the
+output written a sequence at a time; what is held for the whole file is per-frame scalars only (the ratio, and in
+weights mode the weights and the drawn index, which are the output), about 30 bytes a frame.
 """
 from __future__ import annotations
 
@@ -133,18 +137,36 @@ def flatness(counts: np.ndarray, support: np.ndarray | None = None) -> float:
     return float(-(p * np.log(p)).sum() / np.log(k))
 
 
+#: frames of ``visible`` read at a time (a whole number of the file's chunks)
+READ_FRAMES = 64 * 1024
+
+
+def occluded_ratio(ds) -> np.ndarray:
+    """Per-frame occluded ratio ``1 - visible.mean(axis=1)`` of an open :class:`~occlu.formats.hdf5.Dataset`,
+    read :data:`READ_FRAMES` frames at a time: the one per-frame array kept (8 bytes a frame)."""
+    n = ds.num_frames
+    ratio = np.zeros(n)
+    m = len(ds.marker_names)
+    if m == 0:
+        return ratio
+    for a in range(0, n, READ_FRAMES):
+        b = min(n, a + READ_FRAMES)
+        ratio[a:b] = 1.0 - ds.read_field("visible", slice(a, b)).mean(axis=1)
+    return ratio
+
+
 def _read(path: Path):
     from occlu.formats.hdf5 import open_dataset
 
     ds = open_dataset(path)
     try:
-        vis = ds.read_field("visible")
+        ratio = occluded_ratio(ds)
         table = ds.sequence_table()
         starts, lengths = table["start"], table["length"]
     except BaseException:
         ds.close()
         raise
-    return ds, vis, starts, lengths
+    return ds, ratio, starts, lengths
 
 
 def _element_values(config: OversampleConfig, ratio: np.ndarray, starts, lengths) -> tuple[np.ndarray, np.ndarray]:
@@ -172,10 +194,9 @@ def oversample(in_path: str | os.PathLike, out_path: str | os.PathLike, config: 
         raise InputError(out, "OUT", "must differ from the input")
     if not out.parent.is_dir():
         raise InputError(out, "OUT", f"folder {out.parent} does not exist")
-    ds, vis, starts, lengths = _read(src)
+    ds, ratio, starts, lengths = _read(src)
     edges = np.asarray(config.bins, np.float64)
     try:
-        ratio = 1.0 - vis.mean(axis=1) if vis.size else np.zeros(len(vis))
         values, elem_of_frame = _element_values(config, ratio, starts, lengths)
         w_elem = balance_weights(values, edges, config.target, config.max_weight)
         before = histogram(ratio, edges)

@@ -11,13 +11,16 @@ All statistics come from the missing-sample mask of each take (``~Capture.visibl
 * per body region (head, torso, arms, hands, waist, legs, feet; see :mod:`occlu.core.marker_names`).
 
 :func:`compute_stats` returns a JSON-able dict (``version`` :data:`STATS_VERSION`); docs/stats.md describes it.
+It consumes the takes one at a time (an iterator works: :func:`stats_from_files` reads each HDF5 sequence only when it
+is reached) and keeps per-take summaries only (gap lengths as counts per frame rate), so memory follows the longest
+take, not the input.
 """
 from __future__ import annotations
 
 import hashlib
 import os
 from pathlib import Path
-from typing import Iterable, Sequence
+from typing import Iterable, Iterator, Sequence
 
 import numpy as np
 
@@ -109,6 +112,84 @@ def capture_summary(missing: np.ndarray) -> dict:
     }
 
 
+class GapLengths:
+    """A multiset of gap durations (seconds) kept as counts of gap lengths in frames, one count array per frame
+    rate: memory follows the longest gap, not the number of gaps. :meth:`median`, :meth:`percentile` and
+    :meth:`max` give what ``np.median`` / ``np.percentile`` (linear) / ``max`` give on the concatenated
+    durations ``frames / fps``, bit for bit."""
+
+    def __init__(self) -> None:
+        self._counts: dict[float, np.ndarray] = {}
+
+    def add(self, frames: np.ndarray, fps: float) -> None:
+        frames = np.asarray(frames, dtype=np.int64)
+        if not len(frames):
+            return
+        c = np.bincount(frames)
+        old = self._counts.get(fps)
+        if old is not None:
+            if len(old) < len(c):
+                old, c = c, old
+            old[:len(c)] += c
+            c = old
+        self._counts[fps] = c
+
+    def _sorted(self) -> tuple[np.ndarray, np.ndarray]:
+        """(distinct durations ascending, their counts)."""
+        vals, cnts = [], []
+        for fps, c in self._counts.items():
+            n = np.nonzero(c)[0]
+            vals.append(n / fps)  # the same division as the per-take ``length / fps``
+            cnts.append(c[n])
+        if not vals:
+            return np.zeros(0), np.zeros(0, np.int64)
+        v, c = np.concatenate(vals), np.concatenate(cnts)
+        order = np.argsort(v, kind="stable")
+        return v[order], c[order]
+
+    def __len__(self) -> int:
+        return int(sum(int(c.sum()) for c in self._counts.values()))
+
+    def _at(self, k: np.ndarray, v: np.ndarray, c: np.ndarray) -> np.ndarray:
+        """The values at positions ``k`` of the sorted multiset."""
+        return v[np.searchsorted(np.cumsum(c), k, side="right")]
+
+    def max(self) -> float:
+        v, _ = self._sorted()
+        return float(v[-1]) if len(v) else 0.0
+
+    def median(self) -> float:
+        v, c = self._sorted()
+        n = int(c.sum())
+        if n == 0:
+            return 0.0
+        a, b = self._at(np.array([(n - 1) // 2, n // 2]), v, c)
+        return float(a) if n % 2 else float(np.mean(np.array([a, b])))
+
+    def percentile(self, q: float) -> float:
+        """numpy's default (linear) percentile, step by step as ``np.percentile`` takes it: virtual index
+        ``(n - 1) * q / 100``, its floor and the next one (both the last value past the end), weight = the
+        fraction, and numpy's two-sided lerp (tests/test_streaming.py holds it to ``np.percentile``)."""
+        v, c = self._sorted()
+        n = int(c.sum())
+        if n == 0:
+            return 0.0
+        virtual = np.asanyarray((n - 1) * np.true_divide(q, 100))
+        prev = np.floor(virtual)
+        if virtual >= n - 1:
+            lo = hi = n - 1
+            prev = np.float64(-1.0)
+        else:
+            lo, hi = int(prev), int(prev) + 1
+        gamma = np.asanyarray(virtual - prev, dtype=virtual.dtype)
+        a, b = self._at(np.array([lo, hi]), v, c)
+        diff = b - a
+        out = a + diff * gamma
+        if gamma >= 0.5:
+            out = b - diff * (1 - gamma)
+        return float(out)
+
+
 def _hist(values: np.ndarray, edges: np.ndarray) -> np.ndarray:
     """Histogram with values outside the edges clipped into the first/last bin."""
     if len(values) == 0:
@@ -148,9 +229,6 @@ def compute_stats(captures, gap_edges_s: Sequence[float] | None = None,
 
     if isinstance(captures, Capture):
         captures = [captures]
-    captures = list(captures)
-    if not captures:
-        raise InputError(None, "inputs", "no captures to compute statistics on")
     gap_edges = np.asarray(default_gap_edges() if gap_edges_s is None else gap_edges_s, dtype=np.float64)
     r_edges = np.asarray(default_ratio_edges() if ratio_edges is None else ratio_edges, dtype=np.float64)
     if gap_edges.ndim != 1 or len(gap_edges) < 2 or np.any(np.diff(gap_edges) <= 0) or gap_edges[0] <= 0:
@@ -169,7 +247,7 @@ def compute_stats(captures, gap_edges_s: Sequence[float] | None = None,
     no_occl_frames = 0
     total_frames = 0
     duration = 0.0
-    interior_s_all: list[np.ndarray] = []
+    interior_all = GapLengths()
     inputs = []
     md5_cache: dict = {}
 
@@ -177,7 +255,9 @@ def compute_stats(captures, gap_edges_s: Sequence[float] | None = None,
     if progress:
         from tqdm import tqdm
         it = tqdm(captures, desc="stats", unit="take", file=__import__("sys").stderr)
+    takes = 0
     for cap in it:
+        takes += 1
         miss = ~cap.visible
         T, M = miss.shape
         if T == 0 or M == 0:
@@ -207,7 +287,7 @@ def compute_stats(captures, gap_edges_s: Sequence[float] | None = None,
             m_hist_in[g] += _hist(dur[sel & interior], gap_edges)
         hist_in += _hist(dur[interior], gap_edges)
         hist_edge += _hist(dur[~interior], gap_edges)
-        interior_s_all.append(dur[interior])
+        interior_all.add(n[interior], fps)
         ratio = miss.sum(axis=1) / M
         ratio_counts += _hist(ratio, r_edges)
         no_occl_frames += int((ratio == 0).sum())
@@ -226,11 +306,12 @@ def compute_stats(captures, gap_edges_s: Sequence[float] | None = None,
         entry.update(capture_summary(miss))
         inputs.append(entry)
 
+    if not takes:
+        raise InputError(None, "inputs", "no captures to compute statistics on")
     samples = np.asarray(acc["samples"], np.int64)
     missing = np.asarray(acc["missing"], np.int64)
     occl_p = np.where(samples > 0, missing / np.maximum(samples, 1), 0.0)
     regions_of = [body_region(nm) for nm in names]
-    inner_all = np.concatenate(interior_s_all) if interior_s_all else np.zeros(0)
 
     regions = {}
     for reg in REGIONS + (OTHER_REGION,):
@@ -256,7 +337,7 @@ def compute_stats(captures, gap_edges_s: Sequence[float] | None = None,
         "kind": STATS_KIND,
         "inputs": inputs,
         "totals": {
-            "takes": len(captures),
+            "takes": takes,
             "frames": int(total_frames),
             "duration_s": float(duration),
             "marker_samples": total_samples,
@@ -264,9 +345,9 @@ def compute_stats(captures, gap_edges_s: Sequence[float] | None = None,
             "n_interior_gaps": int(hist_in.sum()),
             "n_edge_gaps": int(hist_edge.sum()),
             "interior_gap_s": {
-                "median": float(np.median(inner_all)) if len(inner_all) else 0.0,
-                "p90": _pctl(inner_all, 90),
-                "max": float(inner_all.max()) if len(inner_all) else 0.0,
+                "median": interior_all.median(),
+                "p90": interior_all.percentile(90),
+                "max": interior_all.max(),
             },
         },
         "markers": {
@@ -300,21 +381,26 @@ def compute_stats(captures, gap_edges_s: Sequence[float] | None = None,
 
 def stats_from_files(paths: Iterable[str | os.PathLike], fps: float | None = None, progress: bool = False,
                      **kwargs) -> dict:
-    """Load every file (any format :func:`~occlu.formats.capture.load_captures` reads) and compute the statistics."""
-    from occlu.formats import load_captures
-
+    """Read every file (any format :func:`~occlu.formats.iter_captures` reads) and compute the statistics. The
+    takes are read one at a time as the statistics reach them (an HDF5 file a sequence at a time)."""
     paths = list(paths)
     if not paths:
         raise InputError(None, "FILES", "no input files")
-    caps = []
+    return compute_stats(_captures_of(paths, fps, progress), progress=False, **kwargs)
+
+
+def _captures_of(paths: list, fps: float | None, progress: bool) -> Iterator:
+    from occlu.formats import iter_captures
+
     it = paths
     if progress:
         from tqdm import tqdm
         it = tqdm(paths, desc="read", unit="file", file=__import__("sys").stderr)
     for p in it:
-        caps.extend(load_captures(p, fps=fps) if Path(p).suffix.lower() not in (".h5", ".hdf5")
-                    else load_captures(p))
-    return compute_stats(caps, progress=False, **kwargs)
+        if Path(p).suffix.lower() in (".h5", ".hdf5"):
+            yield from iter_captures(p)
+        else:
+            yield from iter_captures(p, fps=fps)
 
 
 def validate_stats(stats: dict, source="stats") -> dict:

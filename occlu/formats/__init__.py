@@ -19,6 +19,9 @@ Marker captures (:func:`load_capture` -> :class:`occlu.core.capture.Capture`, me
 ``.h5`` / ``.hdf5``   our HDF5 dataset (:mod:`occlu.formats.hdf5`), one Capture per sequence
 ====================  ==========================================================================
 
+:func:`iter_captures` yields the takes of a file one at a time (an HDF5 file is read a sequence at a time, so
+memory follows its longest sequence, not the file); :func:`load_captures` is the same as a list.
+
 Readers are imported only when a file of their kind is opened (ezc3d, h5py and torch stay unloaded otherwise).
 Writers live beside their readers and take their options as arguments (``write_bvh(path, motion, units=...)``,
 ``write_c3d(path, points, labels, rate, ...)``).
@@ -28,6 +31,7 @@ from __future__ import annotations
 import importlib
 import os
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 
@@ -36,8 +40,8 @@ from occlu.core.errors import InputError
 from occlu.core.skeleton import Motion
 from occlu.core.units import DEFAULT_FPS
 
-__all__ = ["load_motion", "load_capture", "load_captures", "MOTION_READERS", "CAPTURE_READERS", "MOTION_SUFFIXES",
-           "CAPTURE_SUFFIXES", "motion_suffix"]
+__all__ = ["load_motion", "load_capture", "load_captures", "iter_captures", "MOTION_READERS", "CAPTURE_READERS",
+           "MOTION_SUFFIXES", "CAPTURE_SUFFIXES", "motion_suffix"]
 
 #: suffix -> (module, reader function) for motion files
 MOTION_READERS = {
@@ -49,7 +53,7 @@ MOTION_READERS = {
 }
 MOTION_SUFFIXES = tuple(MOTION_READERS)
 
-#: suffix -> (module, reader function) for marker captures; the HDF5 reader returns every sequence
+#: suffix -> (module, reader function) for marker captures; the HDF5 reader yields every sequence in turn
 CAPTURE_READERS = {
     ".c3d": ("occlu.formats.c3d", "read_c3d"),
     ".txt": ("occlu.formats.sfu_txt", "read_sfu_txt"),
@@ -89,11 +93,19 @@ def load_motion(path: str | os.PathLike, **kw) -> Motion:
 
 def load_captures(path: str | os.PathLike, **kwargs) -> list[Capture]:
     """All takes in a file: one per sequence for our HDF5, a one-element list for every other format."""
+    return list(iter_captures(path, **kwargs))
+
+
+def iter_captures(path: str | os.PathLike, **kwargs) -> Iterator[Capture]:
+    """The takes of a file one at a time: each sequence of our HDF5 in turn (read when it is reached, so memory
+    follows the longest sequence), the one take of every other format. Keywords go to :func:`load_capture` (not
+    to HDF5 files, which store their rates)."""
     p = Path(path)
     if p.suffix.lower() in (".h5", ".hdf5"):
         _check_file(p)
-        return _hdf5_captures(p)
-    return [load_capture(p, **kwargs)]
+        yield from _hdf5_captures(p)
+        return
+    yield load_capture(p, **kwargs)
 
 
 def _check_file(p: Path) -> None:
@@ -119,16 +131,7 @@ def load_capture(path: str | os.PathLike, *, fps: float | None = None, up_axis: 
         raise InputError(p, "extension", f"unsupported capture format {ext or '(none)'!r}; "
                                          f"expected one of {', '.join(CAPTURE_SUFFIXES)}")
     if ext in (".h5", ".hdf5"):
-        caps = _hdf5_captures(p)
-        if sequence is None:
-            if len(caps) != 1:
-                raise InputError(p, "sequences", f"{len(caps)} sequences; name one (or use load_captures)")
-            cap = caps[0]
-        else:
-            found = [c for i, c in enumerate(caps) if c.name == sequence or i == sequence]
-            if not found:
-                raise InputError(p, "sequences", f"no sequence {sequence!r}")
-            cap = found[0]
+        cap = _hdf5_capture(p, sequence)
     elif ext == ".txt":
         cap = _reader(CAPTURE_READERS, ext)(p, fps=DEFAULT_FPS if fps is None else fps, up_axis=up_axis)
     elif ext == ".npz":
@@ -140,20 +143,42 @@ def load_capture(path: str | os.PathLike, *, fps: float | None = None, up_axis: 
     return cap
 
 
-def _hdf5_captures(path: Path) -> list[Capture]:
-    """Our HDF5 dataset (docs/generate.md): one Capture per sequence, from ``observed`` / ``visible``."""
+def _hdf5_captures(path: Path) -> Iterator[Capture]:
+    """Our HDF5 dataset (docs/generate.md): one Capture per sequence, from ``observed`` / ``visible``, read a
+    sequence at a time as the caller advances."""
     from occlu.core.marker_names import normalise_labels
     from occlu.formats.hdf5 import open_dataset
 
-    caps = []
     with open_dataset(path) as ds:
         names = list(ds.marker_names)
         canonical = normalise_labels(names)
         for seq in ds:
-            vis = np.asarray(seq.read_field("visible"), dtype=bool)
-            pos = np.asarray(seq.read_field("observed"), dtype=np.float64)
-            pos[~vis] = np.nan
-            caps.append(Capture(marker_names=canonical, positions=pos, visible=vis, fps=float(seq.fps),
-                                source=str(path), labels=names, units="m", up_axis=ds.up_axis or "Z",
-                                name=seq.name))
-    return caps
+            yield _sequence_capture(path, ds, seq, names, canonical)
+
+
+def _hdf5_capture(path: Path, sequence: str | int | None) -> Capture:
+    """One sequence of our HDF5 dataset (by name or index; the only one when ``sequence`` is None), reading
+    nothing of the others."""
+    from occlu.core.marker_names import normalise_labels
+    from occlu.formats.hdf5 import open_dataset
+
+    with open_dataset(path) as ds:
+        if sequence is None:
+            if len(ds) != 1:
+                raise InputError(path, "sequences", f"{len(ds)} sequences; name one (or use load_captures)")
+            seq = ds.sequence(0)
+        else:
+            found = [i for i, nm in enumerate(ds.sequence_names) if nm == sequence or i == sequence]
+            if not found:
+                raise InputError(path, "sequences", f"no sequence {sequence!r}")
+            seq = ds.sequence(found[0])
+        names = list(ds.marker_names)
+        return _sequence_capture(path, ds, seq, names, normalise_labels(names))
+
+
+def _sequence_capture(path: Path, ds, seq, names: list[str], canonical: list[str]) -> Capture:
+    vis = np.asarray(seq.read_field("visible"), dtype=bool)
+    pos = np.asarray(seq.read_field("observed"), dtype=np.float64)
+    pos[~vis] = np.nan
+    return Capture(marker_names=canonical, positions=pos, visible=vis, fps=float(seq.fps), source=str(path),
+                   labels=names, units="m", up_axis=ds.up_axis or "Z", name=seq.name)

@@ -532,6 +532,32 @@ def _screen_axes(up_axis: str) -> tuple[str, str]:
     return "+X", ("-Y" if up == "-Y" else "+" + up[-1])
 
 
+def _ezc3d_write(c, path) -> None:
+    """``c.write(path)`` without ezc3d's leak: its ``import_numpy_data`` (1.7.2) asks for the camera masks as
+    doubles, and the double copy it makes of the bool masks its writer passes is never released (pyomeca/ezc3d
+    PR 404), 56 bytes a point a frame, so exporting many sequences grew without bound. Passing the masks as doubles
+    already makes no copy (the same bytes are written); a version without the method is left as it is."""
+    from ezc3d import ezc3d as swig
+
+    cls = getattr(swig, "c3d", None)
+    original = getattr(cls, "import_numpy_data", None)
+    if original is None:
+        c.write(path)
+        return
+
+    def import_numpy_data(self, *args):
+        args = list(args)
+        if len(args) >= 3 and isinstance(args[2], np.ndarray):
+            args[2] = np.ascontiguousarray(args[2], dtype=np.float64)
+        return original(self, *args)
+
+    cls.import_numpy_data = import_numpy_data
+    try:
+        c.write(path)
+    finally:
+        cls.import_numpy_data = original
+
+
 def write_c3d(path: str | os.PathLike, points: np.ndarray, labels: Sequence[str], rate: float, *,
               visible: np.ndarray | None = None, units: str = "mm", up_axis: str = "Z",
               descriptions: Sequence[str] | None = None) -> Path:
@@ -576,7 +602,7 @@ def write_c3d(path: str | os.PathLike, points: np.ndarray, labels: Sequence[str]
 
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(path, ".tmp.c3d") as tmp:
-        c.write(tmp)
+        _ezc3d_write(c, tmp)
     return path
 
 
@@ -637,5 +663,5 @@ def write_c3d_patched(path: str | os.PathLike, source: str | os.PathLike, replac
     c["data"]["meta_points"] = meta
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(path, ".tmp.c3d") as tmp:
-        c.write(tmp)
+        _ezc3d_write(c, tmp)
     return path

@@ -3,6 +3,10 @@
 Layout (tab-separated): line 1 blank; line 2 the header ``Frames<TAB>Subject0005:ARIEL X<TAB>... Y<TAB>... Z<TAB><TAB>...``
 (each marker = X, Y, Z columns + one empty separator column); then one row per frame, frame index first. Millimetres,
 Y-up; gaps are exact ``0 0 0`` triplets (non-finite or absurd values count as gaps too). The rate is not in the file: the SFU database records at 120 Hz.
+
+The header declares the markers; every data row must hold their columns, which is checked on all rows before the
+array is allocated (a header naming 32,000 markers over three short rows is a one-line error, not a huge
+allocation).
 """
 from __future__ import annotations
 
@@ -53,11 +57,15 @@ def read_sfu_txt(path: str | os.PathLike, fps: float = SFU_FPS, up_axis: str | N
     if not rows:
         raise InputError(p, "frames", "no data rows")
     idx = np.array([[c, c + 1, c + 2] for c in cols]).ravel()
+    need = int(idx[-1]) + 1
+    for r, ln in enumerate(rows):  # before allocating: every row must hold the header's markers
+        n_cols = ln.count("\t") + 1
+        if n_cols < need:
+            raise InputError(p, f"line {hi + 2 + r}", f"{n_cols} columns, but the header's {len(labels)} markers "
+                                                      f"need at least {need} (a truncated or forged file)")
     data = np.empty((len(rows), len(idx)), dtype=np.float64)
     for r, ln in enumerate(rows):
         cells = ln.split("\t")
-        if len(cells) <= idx[-1]:
-            raise InputError(p, f"line {hi + 2 + r}", f"{len(cells)} columns, expected at least {idx[-1] + 1}")
         try:
             data[r] = [float(cells[k]) if cells[k].strip() else np.nan for k in idx]
         except ValueError:

@@ -4,6 +4,11 @@ Header rows: ``PathFileType 4 (X/Y/Z) name``; a row of keys (DataRate, CameraRat
 OrigDataRate, ...); a row of their values; the marker-name row (``Frame#  Time  M1 <tab><tab> M2 ...``); the
 ``X1 Y1 Z1 X2 ...`` row; then one row per frame. Empty cells (and non-finite or absurd values) are missing
 samples. OpenSim files are Y-up; the up axis is taken from the data's spread of heights, falling back to Y.
+
+Declared sizes are checked against the rows before anything is allocated: a header declaring more frames
+(``NumFrames``) than the file has data rows, or more markers than its rows hold, is a one-line
+:class:`~occlu.core.errors.InputError`. Rows shorter than the marker count are read with the missing trailing cells
+as gaps (as OpenSim reads them), as long as the rows hold at least half of the declared coordinates.
 """
 from __future__ import annotations
 
@@ -55,6 +60,7 @@ def read_trc(path: str | os.PathLike, up_axis: str | None = None) -> Capture:
     if not rows:
         raise InputError(p, "NumFrames", "no data rows")
     M = len(labels)
+    _check_sizes(p, meta.get("NumFrames"), rows, M)
     data = np.full((len(rows), M * 3), np.nan)
     for r, ln in enumerate(rows):
         cells = ln.split("\t")[2:2 + 3 * M]
@@ -69,3 +75,20 @@ def read_trc(path: str | os.PathLike, up_axis: str | None = None) -> Capture:
     pos, vis = finish(xyz, miss, scale, up)
     return Capture(marker_names=normalise_labels(labels), positions=pos, visible=vis, fps=fps, source=str(p),
                    labels=labels, units=units, up_axis=up)
+
+
+def _check_sizes(p: Path, n_frames: str | None, rows: list[str], markers: int) -> None:
+    """InputError unless the data rows hold what the header declares: at least ``NumFrames`` rows, a row reaching
+    the last marker, and at least half of the ``rows x markers x 3`` coordinate cells (so the array allocated for
+    them is never far bigger than the file)."""
+    if n_frames and n_frames.isdigit() and int(n_frames) > len(rows):
+        raise InputError(p, "NumFrames", f"header declares {int(n_frames)} frames, the file holds {len(rows)} data "
+                                         "rows (a truncated or forged file)")
+    widths = [min(ln.count("\t") - 1, 3 * markers) for ln in rows]  # coordinate cells of each row
+    held = -(-max(widths) // 3)
+    if held < markers:
+        raise InputError(p, "NumMarkers", f"{markers} markers declared, but no data row holds more than "
+                                          f"{max(0, held)} (a truncated or forged file)")
+    if 2 * sum(max(0, w) for w in widths) < 3 * markers * len(rows):
+        raise InputError(p, "NumMarkers", f"the {len(rows)} data rows hold fewer than half of the coordinates of the "
+                                          f"{markers} declared markers (a truncated or forged file)")

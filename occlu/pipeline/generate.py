@@ -30,6 +30,8 @@ from occlu.pipeline.sequence import SequenceStats, Stopwatch, run_sequence
 
 __all__ = ["generate", "run_job", "dataset_summary", "GenerateConfig", "expand_motions"]
 
+#: frames of a per-frame dataset :func:`dataset_summary` reads at a time
+SUMMARY_READ_FRAMES = 64 * 1024
 KEEP_MOTION_FRAMES = 200_000  # one worker: motions read while planning are kept for the run up to this many frames
 
 
@@ -246,24 +248,35 @@ def generate(config: GenerateConfig, out: str | os.PathLike, *, resume: bool = F
 
 
 def dataset_summary(path: str | os.PathLike) -> dict:
-    """Occlusion summary of a finished file (read back from disk, so it describes exactly what was written)."""
+    """Occlusion summary of a finished file (read back from disk, so it describes exactly what was written). Read
+    :data:`SUMMARY_READ_FRAMES` frames at a time, then a sequence at a time for the gaps: memory follows the longest
+    sequence. The means are integer counts over the frame count, so they equal whole-file means exactly."""
     from occlu.formats.hdf5 import open_dataset
 
-    ds = open_dataset(path)
-    vis = ds.read_field("visible")
-    cams = ds.read_field("camera_count")
-    shifted = ds.read_field("shifted")
-    names = list(ds.marker_names)
-    per_marker = 1 - vis.mean(axis=0)
+    with open_dataset(path) as ds:
+        names = list(ds.marker_names)
+        n, m = ds.num_frames, len(names)
+        seen = np.zeros(m, np.int64)
+        cams_total = shifted_total = 0
+        for a in range(0, n, SUMMARY_READ_FRAMES):
+            sel = slice(a, min(n, a + SUMMARY_READ_FRAMES))
+            seen += ds.read_field("visible", sel).sum(axis=0, dtype=np.int64)
+            cams_total += int(ds.read_field("camera_count", sel).sum(dtype=np.int64))
+            shifted_total += int(ds.read_field("shifted", sel).sum(dtype=np.int64))
+        longest = 0
+        for seq in ds:
+            longest = max(longest, _longest_gap(seq.read_field("visible")))
+        layouts = sorted(set(str(s) for s in ds.sequence_table()["layout"]))
+        n_seq = len(ds)
+    with np.errstate(invalid="ignore", divide="ignore"):  # an empty file: NaN, as the whole-file means give
+        size = np.float64(n * m)
+        per_marker = 1 - seen.astype(np.float64) / np.float64(n)
+        occluded = 1 - np.float64(seen.sum()) / size
+        cams_mean, shifted_mean = np.float64(cams_total) / size, np.float64(shifted_total) / size
     worst = np.argsort(-per_marker)[:5]
-    longest = 0
-    seqs = ds.file["sequences"]
-    for start, length in zip(seqs["start"][:], seqs["length"][:]):
-        v = vis[start:start + length]
-        longest = max(longest, _longest_gap(v))
-    layouts = sorted(set(s.decode() if isinstance(s, bytes) else str(s) for s in seqs["layout"][:]))
-    return {"sequences": len(ds), "frames": int(vis.shape[0]), "markers": len(names), "occluded_pct": round(100 * float(1 - vis.mean()), 3),
-            "mean_cameras_per_marker": round(float(cams.mean()), 3), "shifted_pct": round(100 * float(shifted.mean()), 3),
+    return {"sequences": n_seq, "frames": int(n), "markers": len(names),
+            "occluded_pct": round(100 * float(occluded), 3),
+            "mean_cameras_per_marker": round(float(cams_mean), 3), "shifted_pct": round(100 * float(shifted_mean), 3),
             "longest_gap_frames": int(longest), "layouts": layouts,
             "most_occluded": [(names[i], round(100 * float(per_marker[i]), 2)) for i in worst]}
 
