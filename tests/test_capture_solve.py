@@ -121,7 +121,7 @@ def test_skeleton_fill_is_masked_where_the_fit_does_not_hold_the_segment():
 def test_a_long_gap_of_a_rarely_seen_marker_defers_to_a_trusted_skeleton():
     truth = _take(t=200, n=3)
     vis = np.ones(truth.shape[:2], bool)
-    vis[:150, 0] = False           # marker 0 seen in 50 frames, missing for 150: longer than all its evidence
+    vis[:170, 0] = False           # marker 0 seen in 30 frames, missing for 170: scarce evidence
     vis[60:80, 1] = False          # marker 1: an ordinary gap
     hidden = np.zeros_like(vis)
     hidden[100:140, 2] = True
@@ -132,13 +132,13 @@ def test_a_long_gap_of_a_rarely_seen_marker_defers_to_a_trusted_skeleton():
     res = choose_per_gap(obs, vis, {DEFAULT_METHOD: off}, scores, 100.0)
     n = defer_to_skeleton(res, skel, vis)
     assert n == 1
-    assert (res.method[:150, 0] == "kinematic").all() and (res.method[60:80, 1] == DEFAULT_METHOD).all()
-    np.testing.assert_array_equal(res.positions[:150, 0], skel[:150, 0])
+    assert (res.method[:170, 0] == "kinematic").all() and (res.method[60:80, 1] == DEFAULT_METHOD).all()
+    np.testing.assert_array_equal(res.positions[:170, 0], skel[:170, 0])
     assert [g["method"] for g in res.per_gap] == ["kinematic", DEFAULT_METHOD]
     # an untrusted skeleton (NaN across the gap, as mask_unsupported leaves it) changes nothing
     res2 = choose_per_gap(obs, vis, {DEFAULT_METHOD: off}, scores, 100.0)
-    skel[:150, 0] = np.nan
-    assert defer_to_skeleton(res2, skel, vis) == 0 and (res2.method[:150, 0] == DEFAULT_METHOD).all()
+    skel[:170, 0] = np.nan
+    assert defer_to_skeleton(res2, skel, vis) == 0 and (res2.method[:170, 0] == DEFAULT_METHOD).all()
 
 
 def test_stack_weights_find_the_least_squares_mix():

@@ -48,6 +48,8 @@ MAX_NEIGHBOUR_RESIDUAL = 0.005
 #: a trusted skeleton fill replaces the chosen fill of a gap that lies further than this from it (metres;
 #: :func:`defer_to_skeleton`)
 MAX_DISAGREEMENT = 0.03
+#: ... across a gap whose marker is measured in fewer frames than this share of the gap's length
+SCARCE = 0.25
 
 
 def length_class(frames: np.ndarray | int, fps: float) -> np.ndarray:
@@ -343,14 +345,17 @@ def mask_unsupported(candidate: np.ndarray, positions: np.ndarray, visible: np.n
 
 def defer_to_skeleton(auto: AutoFill, skeleton: np.ndarray, visible: np.ndarray,
                       max_disagreement: float = MAX_DISAGREEMENT, name: str = "kinematic") -> int:
-    """For a gap longer than all the frames its marker is measured in: where the skeleton's fill is trusted
+    """For a gap more than 1 / :data:`SCARCE` times longer than all the frames its marker is measured in: where
+    the skeleton's fill is trusted
     (``skeleton`` finite there: :func:`mask_unsupported` has removed the gaps the fit does not hold) and the
     chosen fill lies more than ``max_disagreement`` metres from it on average over the gap, the skeleton's fill
     replaces it (in ``auto``, in place). The CV holes cannot contain this case: the donors of a rigid or pattern
     fill chosen on a few frames and carried across a long gap (on the real captures' hold-out, a marker seen in 13
-    frames rebuilt across 310 was 17 cm off by the rigid fill, 1.4 cm by the skeleton). Elsewhere the CV-chosen
-    fill stays: on takes where both are measured often, a skeleton that disagrees by more than 3 cm was the one that
-    was wrong more often (85_02, HDM05). Returns the number of gaps replaced."""
+    frames rebuilt across 310 was 17 cm off by the rigid fill, 1.4 cm by the skeleton; its gap's fill 9 cm off
+    after blending, 2.4 cm by the skeleton). Elsewhere the CV-chosen fill stays: where the marker is measured
+    often, a skeleton that disagreed by more than 3 cm was the one that was wrong (85_02, HDM05; FunctionalWalk, a
+    marker seen in 209 frames missing for 229: rigid 4 mm, skeleton 36 mm). Returns the number of gaps
+    replaced."""
     sk = np.asarray(skeleton, dtype=np.float64)
     vis = np.asarray(visible, dtype=bool)
     seen = vis.sum(axis=0)
@@ -358,7 +363,8 @@ def defer_to_skeleton(auto: AutoFill, skeleton: np.ndarray, visible: np.ndarray,
     for i, g in enumerate(find_gaps(vis)):
         sl = (slice(g.start, g.stop), g.marker)
         s, cur = sk[sl], auto.positions[sl]
-        if seen[g.marker] >= g.stop - g.start or not np.isfinite(s).all() or auto.per_gap[i]["method"] == name:
+        if seen[g.marker] >= SCARCE * (g.stop - g.start) or not np.isfinite(s).all() or \
+                auto.per_gap[i]["method"] == name:
             continue
         both = np.isfinite(cur).all(-1)
         d = np.linalg.norm(cur[both] - s[both], axis=-1).mean() if both.any() else np.inf
