@@ -49,13 +49,18 @@ def main():
 @click.option("--no-chain", is_flag=True, help="Ablation: no marker-joint chain.")
 @click.option("--no-decouple", is_flag=True, help="Ablation: one network, alignment from raw reference markers.")
 @click.option("--no-augment", is_flag=True, help="No rotation/occlusion/shift augmentation.")
+@click.option("--no-shuffle", is_flag=True, help="Frames in file order, unshuffled (deterministic checks).")
 @click.option("--max-steps", type=int, default=None, help="Stop after this many optimiser steps.")
 @force_option
 @quiet_option
 @user_errors
 def train_cmd(data, out, val, val_fraction, epochs, batch_size, lr, weight_decay, seed, workers, device, resume,
-              d_model, heads, pos_layers, rot_layers, no_chain, no_decouple, no_augment, max_steps, force, quiet):
-    """Train the solver on DATA (an HDF5 dataset from `cmu-occlu generate`) and write a checkpoint."""
+              d_model, heads, pos_layers, rot_layers, no_chain, no_decouple, no_augment, no_shuffle, max_steps, force,
+              quiet):
+    """Train the solver on DATA (an HDF5 dataset from `cmu-occlu generate`) and write a checkpoint.
+
+    Data-parallel on N processes: `torchrun --standalone --nproc_per_node N --no-python mocap-solve train DATA
+    --out model.pt` (gloo on CPU, nccl on CUDA; each rank reads its share of the sequences, rank 0 writes)."""
     from solver.model import SolverConfig
     from solver.train import TrainConfig, train
 
@@ -68,12 +73,15 @@ def train_cmd(data, out, val, val_fraction, epochs, batch_size, lr, weight_decay
                         chain=not no_chain, decouple=not no_decouple)
     cfg = TrainConfig(data=data, out=out, val=val, val_fraction=val_fraction, epochs=epochs, batch_size=batch_size,
                       lr=lr, weight_decay=weight_decay, seed=seed, workers=workers, device=device, resume=resume,
-                      augment=not no_augment, max_steps=max_steps, model=mcfg)
+                      augment=not no_augment, shuffle=not no_shuffle, max_steps=max_steps, model=mcfg)
     res = train(cfg, progress=not quiet)
+    if res["rank"] != 0:  # under torchrun rank 0 reports
+        return
     v = res["validation"]
     tail = f", val JPE {v['jpe_cm']:.3f} cm, JOE {v['joe_deg']:.2f} deg" if v else ""
+    ranks = f" x {res['world_size']} ranks" if res["world_size"] > 1 else ""
     click.echo(f"wrote {out}: {res['epochs']} epochs, {res['steps']} steps, {res['seconds']:.0f} s on "
-               f"{res['device']}{tail}")
+               f"{res['device']}{ranks}{tail}")
 
 
 @click.command("eval")

@@ -189,12 +189,13 @@ class FrameStream(IterableDataset):
 
     Each worker opens the file itself and reads its share of chunk-aligned blocks. With ``shuffle`` the block order
     and the frames inside a buffer of ``buffer_blocks`` blocks are permuted by a Generator seeded from
-    (seed, epoch, worker id); call :meth:`set_epoch` before each epoch. Yields dicts of torch tensors.
+    (seed, epoch, worker id), and (seed, epoch, rank, worker id) when a data-parallel ``rank`` is given (each rank
+    streams its own ranges); call :meth:`set_epoch` before each epoch. Yields dicts of torch tensors.
     """
 
     def __init__(self, path, ranges: list[tuple[int, int]], batch_size: int = 256, shuffle: bool = True,
                  seed: int = 0, augment: Augment | None = None, block: int = 1024, buffer_blocks: int = 8,
-                 drop_last: bool = False):
+                 drop_last: bool = False, rank: int | None = None):
         self.path = str(path)
         self.ranges = list(ranges)
         self.batch_size = int(batch_size)
@@ -205,6 +206,7 @@ class FrameStream(IterableDataset):
         self.buffer_blocks = int(buffer_blocks)
         self.drop_last = drop_last
         self.epoch = 0
+        self.rank = rank
         self.n_frames = sum(b - a for a, b in self.ranges)
 
     def set_epoch(self, epoch: int) -> None:
@@ -222,7 +224,8 @@ class FrameStream(IterableDataset):
     def __iter__(self):
         wi = get_worker_info()
         wid, nw = (0, 1) if wi is None else (wi.id, wi.num_workers)
-        rng = np.random.default_rng([self.seed, self.epoch, wid])
+        key = [self.seed, self.epoch, wid] if self.rank is None else [self.seed, self.epoch, self.rank, wid]
+        rng = np.random.default_rng(key)
         blocks = _blocks(self.ranges, self.block)
         if self.shuffle:
             order = np.random.default_rng([self.seed, self.epoch]).permutation(len(blocks))

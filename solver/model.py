@@ -202,25 +202,43 @@ class OpenMoCapSolver(nn.Module):
                 "markers_n": markers_n, "joints_n": joints_n}
 
 
+def loss_counts(batch: dict[str, torch.Tensor]) -> list[float]:
+    """The denominators of :func:`solver_loss`'s means for one batch: occluded, shifted and clean marker-frames,
+    and frames. Data-parallel training sums them over the ranks (see ``denominators``)."""
+    vis = batch["visible"].bool()
+    shifted = batch["shifted"].bool() & vis
+    return [float((~vis).sum()), float(shifted.sum()), float((vis & ~shifted).sum()), float(len(vis))]
+
+
 def solver_loss(out: dict[str, torch.Tensor], batch: dict[str, torch.Tensor], scale: torch.Tensor,
-                w_visible: float = 1.0, w_joint: float = 2.0, w_rot: float = 1.0) -> dict[str, torch.Tensor]:
+                w_visible: float = 1.0, w_joint: float = 2.0, w_rot: float = 1.0,
+                denominators: list[float] | None = None) -> dict[str, torch.Tensor]:
     """L_P = L_Mocc + L_Mshift + w_visible·L_Mvis + 2·L_J (mean Euclidean distances, in units of the data scale)
     and the per-joint rotation loss L_R = mean Frobenius distance ||R - R_gt|| (no hierarchy weighting).
     ``total = L_P + w_rot·L_R``. L_Mvis (visible, unshifted markers) is our addition: the filled-marker output
-    must keep good markers where they are."""
+    must keep good markers where they are.
+
+    ``denominators`` (data-parallel training): the four :func:`loss_counts` summed over the global batch of all
+    ranks, divided by the number of ranks. Each mean is then this rank's sum over that, so the ranks' average
+    (what DistributedDataParallel's gradient averaging takes) is the loss of the whole global batch, exactly as
+    one process would compute it on the concatenated batches. None: this batch's own counts."""
     vis = batch["visible"].bool()
     shifted = batch["shifted"].bool() & vis
     occ = ~vis
     clean = vis & ~shifted
     em = (out["markers"] - batch["markers"]).norm(dim=-1) / scale
+    d_occ, d_shift, d_clean, d_frames = (None,) * 4 if denominators is None else denominators
 
-    def masked(e, m):
+    def masked(e, m, d):
         m = m.to(e.dtype)
-        return (e * m).sum() / m.sum().clamp_min(1.0)
+        return (e * m).sum() / (m.sum().clamp_min(1.0) if d is None else (d if d > 0 else 1.0))
 
-    l_occ, l_shift, l_vis = masked(em, occ), masked(em, shifted), masked(em, clean)
-    l_j = ((out["joints"] - batch["joints"]).norm(dim=-1) / scale).mean()
-    l_r = (out["rotations"] - batch["joint_rotations"]).flatten(-2).norm(dim=-1).mean()
+    def mean_per_frame(e, d):  # e (B, K): the mean over frames and K
+        return e.mean() if d is None else e.mean(-1).sum() / (d if d > 0 else 1.0)
+
+    l_occ, l_shift, l_vis = masked(em, occ, d_occ), masked(em, shifted, d_shift), masked(em, clean, d_clean)
+    l_j = mean_per_frame((out["joints"] - batch["joints"]).norm(dim=-1) / scale, d_frames)
+    l_r = mean_per_frame((out["rotations"] - batch["joint_rotations"]).flatten(-2).norm(dim=-1), d_frames)
     l_p = l_occ + l_shift + w_visible * l_vis + w_joint * l_j
     return {"total": l_p + w_rot * l_r, "pos": l_p, "occ": l_occ, "shift": l_shift, "vis": l_vis, "joint": l_j,
             "rot": l_r}

@@ -1,6 +1,14 @@
 """Training the solver on the HDF5 schema: statistics, the loop, validation, checkpoints and resume.
 
 Library code (no click): :func:`train` takes a :class:`TrainConfig` and returns a summary dict.
+
+Started by ``torchrun`` (``RANK``/``WORLD_SIZE``/``LOCAL_RANK`` in the environment, :mod:`solver.distributed`) it
+trains data-parallel: every rank computes the same statistics and initial weights from the whole training split,
+streams only its own share of the sequences, and DistributedDataParallel averages the gradients. The loss means are
+normalised by the counts of the *global* batch (:func:`solver.model.solver_loss`'s ``denominators``, one small
+all-reduce a step that also tells every rank when any of them has run out of data), so N ranks × batch B take the
+same steps as one process with batch N·B on the same frames. Rank 0 writes the checkpoint (``training.world_size``
+records N); ``--resume`` reloads it on every rank.
 """
 from __future__ import annotations
 
@@ -18,8 +26,9 @@ from occlu.core.errors import InputError
 
 from .checkpoint import make_checkpoint, model_from_checkpoint, read_checkpoint, save_checkpoint
 from .data import Augment, FrameStream, read_info, sample_frames, split_sequences
+from .distributed import Dist, from_env, shard_sequences
 from .infer import pick_device
-from .model import OpenMoCapSolver, SolverConfig, reference_indices, solver_loss
+from .model import OpenMoCapSolver, SolverConfig, loss_counts, reference_indices, solver_loss
 from .rotations import geodesic_angle, procrustes
 
 
@@ -40,6 +49,7 @@ class TrainConfig:
     device: str | None = None  # None: CUDA when available, else CPU
     resume: bool = False
     augment: bool = True
+    shuffle: bool = True  # False: frames in file order, no shuffling (deterministic checks)
     stats_frames: int = 20000
     w_visible: float = 1.0
     w_rot: float = 1.0
@@ -82,11 +92,14 @@ def _to(batch: dict, device) -> dict:
 
 
 @torch.no_grad()
-def validate(model: OpenMoCapSolver, loader, device, max_frames: int | None = None) -> dict:
+def validate(model: OpenMoCapSolver, loader, device, max_frames: int | None = None,
+             dist: Dist | None = None) -> dict:
+    """Mean joint position / orientation errors over ``loader`` (up to ``max_frames``); with several ranks each
+    validates its own share (``loader`` None for a rank without one) and the sums are reduced over the ranks."""
     model.eval()
     jpe = joe = 0.0
     n = 0
-    for batch in loader:
+    for batch in (loader if loader is not None else ()):
         batch = _to(batch, device)
         out = model(batch["observed"], batch["visible"])
         b = len(batch["visible"])
@@ -96,6 +109,8 @@ def validate(model: OpenMoCapSolver, loader, device, max_frames: int | None = No
         if max_frames and n >= max_frames:
             break
     model.train()
+    if dist is not None and dist.enabled:
+        jpe, joe, n = dist.all_sum([jpe, joe, n], device)
     if n == 0:
         return {}
     return {"frames": n, "jpe_cm": 100.0 * jpe / n, "joe_deg": math.degrees(joe / n)}
@@ -122,9 +137,21 @@ def _schedule(total: int, warmup: float):
     return f
 
 
-def train(cfg: TrainConfig, progress: bool = True) -> dict:
-    """Train (or resume) and write the checkpoint to ``cfg.out`` after every epoch. Returns a summary."""
-    device = pick_device(cfg.device)
+def train(cfg: TrainConfig, progress: bool = True, dist: Dist | None = None) -> dict:
+    """Train (or resume) and write the checkpoint to ``cfg.out`` after every epoch. Returns a summary.
+
+    ``dist``: the data-parallel rank (default: from torchrun's environment variables, one process without them);
+    the process group is opened here and closed on return. Only rank 0 shows progress and writes the checkpoint."""
+    dist = from_env() if dist is None else dist
+    device = dist.device(pick_device(cfg.device))
+    dist.start(device)
+    try:
+        return _train(cfg, progress and dist.is_main, dist, device)
+    finally:
+        dist.stop()
+
+
+def _train(cfg: TrainConfig, progress: bool, dist: Dist, device: torch.device) -> dict:
     torch.manual_seed(cfg.seed)
     info = read_info(cfg.data)
     if cfg.val:
@@ -140,6 +167,11 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict:
     n_train = sum(b - a for a, b in train_ranges)
     if n_train == 0:
         raise InputError(cfg.data, "sequences", "no training frames")
+    # each rank streams its own share of whole sequences; statistics and the schedule use the whole split
+    shares = shard_sequences(train_ids, info.sequences["length"], dist.world_size)
+    share_frames = [sum(b - a for a, b in info.ranges(ids)) for ids in shares]
+    my_ranges = info.ranges(shares[dist.rank])
+    my_val_ranges = vinfo.ranges(val_ids[dist.rank::dist.world_size])
 
     resume_ck = None
     if cfg.resume and os.path.exists(cfg.out):
@@ -163,12 +195,26 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict:
         rest_offsets = st["rest_offsets"]
         stats = {"scale_m": st["scale"], "frames_sampled": st["frames"]}
     model.to(device).train()
+    net = model
+    if dist.enabled:  # gradients averaged over the ranks; the buffers (scale, reference shape) are constants
+        import inspect
+
+        from torch.nn.parallel import DistributedDataParallel
+
+        no_sync = ({"forward_sync_buffers": False}  # torch >= 2.13 name; broadcast_buffers before it
+                   if "forward_sync_buffers" in inspect.signature(DistributedDataParallel).parameters
+                   else {"broadcast_buffers": False})
+        net = DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None, **no_sync)
 
     aug = cfg.augment_config if cfg.augment else None
-    stream = FrameStream(cfg.data, train_ranges, cfg.batch_size, shuffle=True, seed=cfg.seed, augment=aug,
-                         drop_last=n_train >= cfg.batch_size)
-    vstream = FrameStream(vinfo.path, val_ranges, max(cfg.batch_size, 512), shuffle=False) if val_ranges else None
-    steps_per_epoch = max(1, len(stream))
+    rank_key = dist.rank if dist.enabled else None
+    stream = FrameStream(cfg.data, my_ranges, cfg.batch_size, shuffle=cfg.shuffle, seed=cfg.seed, augment=aug,
+                         drop_last=min(share_frames) >= cfg.batch_size, rank=rank_key)
+    vstream = (FrameStream(vinfo.path, my_val_ranges, max(cfg.batch_size, 512), shuffle=False)
+               if my_val_ranges else None)
+    # every rank takes the same number of steps: as many as the smallest share gives
+    steps_per_epoch = max(1, min(len(FrameStream(cfg.data, info.ranges(ids), cfg.batch_size,
+                                                 drop_last=stream.drop_last)) for ids in shares))
     total = cfg.epochs * steps_per_epoch
     if cfg.max_steps:
         total = min(total, cfg.max_steps)
@@ -190,6 +236,7 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict:
         "val_frames": sum(b - a for a, b in val_ranges), "val_sequences": [str(vinfo.sequences["name"][i])
                                                                           for i in val_ids],
         "generator_version": info.generator_version,
+        "frames_per_rank": share_frames,
     }
     train_cfg = {k: v for k, v in asdict(cfg).items() if k not in ("model", "augment_config")}
     train_cfg["augment_config"] = asdict(cfg.augment_config)
@@ -204,10 +251,22 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict:
             break
         stream.set_epoch(epoch)
         run_loss, nb = 0.0, 0
-        for batch in _loader(stream, cfg.workers, device):
+        batches = iter(_loader(stream, cfg.workers, device))
+        while True:
+            batch = next(batches, None)
+            denominators = None
+            if dist.enabled:  # does every rank have a batch? and the global batch's loss denominators
+                have, *counts = dist.all_sum([batch is not None, *(loss_counts(batch) if batch is not None
+                                                                   else [0.0] * 4)], device)
+                if have < dist.world_size:
+                    break
+                denominators = [c / dist.world_size for c in counts]
+            elif batch is None:
+                break
             batch = _to(batch, device)
-            out = model(batch["observed"], batch["visible"])
-            losses = solver_loss(out, batch, model.scale, w_visible=cfg.w_visible, w_rot=cfg.w_rot)
+            out = net(batch["observed"], batch["visible"])
+            losses = solver_loss(out, batch, model.scale, w_visible=cfg.w_visible, w_rot=cfg.w_rot,
+                                 denominators=denominators)
             opt.zero_grad(set_to_none=True)
             losses["total"].backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
@@ -223,19 +282,29 @@ def train(cfg: TrainConfig, progress: bool = True) -> dict:
             bar.update(1)
             if step >= total:
                 break
-        if vstream is not None:
-            val_metrics = validate(model, _loader(vstream, cfg.workers, device), device, cfg.val_max_frames)
+        if dist.enabled:  # the global batch's loss is the mean of the ranks' parts
+            run_loss, nb = dist.all_sum([run_loss, nb], device)
+            nb = int(nb)
+        if val_ranges:
+            vcap = math.ceil(cfg.val_max_frames / dist.world_size) if cfg.val_max_frames else None
+            val_metrics = validate(model, _loader(vstream, cfg.workers, device) if vstream else None, device,
+                                   vcap, dist)
         history.append({"epoch": epoch, "step": step, "loss": run_loss / max(nb, 1), **val_metrics})
         if val_metrics:
             bar.set_postfix(loss=f"{run_loss / max(nb, 1):.4f}", jpe=f"{val_metrics['jpe_cm']:.2f}cm",
                             joe=f"{val_metrics['joe_deg']:.1f}deg")
+        if not dist.is_main:
+            continue
         training = {"data": data_summary, "statistics": stats, "epochs": epoch + 1, "steps": step,
-                    "history": history, "validation": val_metrics, "train_config": train_cfg}
+                    "history": history, "validation": val_metrics, "train_config": train_cfg,
+                    "world_size": dist.world_size}
         ck = make_checkpoint(model, marker_names=info.marker_names, joint_names=info.joint_names,
                              joint_parents=info.joint_parents, reference_markers=ref_names,
                              rest_offsets=rest_offsets, training=training,
                              optimizer=opt.state_dict(), scheduler=sched.state_dict(), epoch=epoch, step=step)
         save_checkpoint(cfg.out, ck)
     bar.close()
+    dist.barrier()  # every rank returns after the last checkpoint is in place
     return {"out": cfg.out, "epochs": epoch + 1, "steps": step, "seconds": time.perf_counter() - t0,
-            "history": history, "validation": val_metrics, "device": str(device)}
+            "history": history, "validation": val_metrics, "device": str(device), "rank": dist.rank,
+            "world_size": dist.world_size}
