@@ -45,6 +45,10 @@ FALLBACK_ONLY = ("pattern", "network", "linear")
 #: a skeleton-based fill is not used across a gap where the fit's residual on the neighbouring visible markers
 #: exceeds this (metres; :func:`mask_unsupported`)
 MAX_NEIGHBOUR_RESIDUAL = 0.005
+#: ... counting only neighbour residuals up to this (metres; larger ones are outliers the fit ignores)
+OUTLIER = 0.03
+#: ... and inf (unsupported) when more than this share of them are outliers
+MAX_OUTLIERS = 0.2
 #: a trusted skeleton fill replaces the chosen fill of a gap that lies further than this from it (metres;
 #: :func:`defer_to_skeleton`)
 MAX_DISAGREEMENT = 0.03
@@ -301,9 +305,14 @@ def blend(a: np.ndarray, b: np.ndarray, visible: np.ndarray, weights: np.ndarray
 
 def neighbour_residual(predicted: np.ndarray, positions: np.ndarray, visible: np.ndarray, bones: np.ndarray,
                        parents: np.ndarray) -> list[tuple[int, int, int, float]]:
-    """Per gap of ``visible`` (marker, start, stop, r): ``r`` is the skeleton's mean residual (metres) over the gap's
-    frames on the *visible* markers that ride the gap marker's bone or a bone next to it (parent or child); NaN
-    where none of them is visible in the gap or the marker has no bone.
+    """Per gap of ``visible`` (marker, start, stop, r): ``r`` is the skeleton's mean residual (metres) over the
+    gap's frames on the *visible* markers that ride the gap marker's bone or a bone next to it (parent or child),
+    leaving out residuals over :data:`OUTLIER` (a shifted or mislabelled neighbour, which the fit's robust loss
+    ignores, must not condemn the gap: on the synthetic held-out takes, with 7 % of the samples shifted, the plain
+    mean masked good skeleton fills, occluded-marker error 2.4 -> 3.7 cm); inf when more than :data:`MAX_OUTLIERS`
+    of them are outliers (then the fit does not hold the segment: on the SFU jog, masking those gaps kept the
+    skeleton's fill out where it was bad); NaN where none of them is visible in the gap or the marker has no
+    bone.
 
     This is how well the fit holds the segment while the marker is missing. On the real captures' hold-out the
     error of the skeleton's fill across a gap follows it closely (85_02, runs of 10-60 frames: correlation 0.90
@@ -324,7 +333,13 @@ def neighbour_residual(predicted: np.ndarray, positions: np.ndarray, visible: np
         near = (bones >= 0) & ((bones == b) | (parents[np.maximum(bones, 0)] == b) | (parents[b] == bones))
         near[g.marker] = False
         r = res[g.start:g.stop][:, near]
-        out.append((g.marker, g.start, g.stop, float(np.nanmean(r)) if np.isfinite(r).any() else float("nan")))
+        r = r[np.isfinite(r)]
+        inl = r[r <= OUTLIER]
+        if not r.size:
+            out.append((g.marker, g.start, g.stop, float("nan")))
+        else:
+            out.append((g.marker, g.start, g.stop, float(inl.mean()) if inl.size >= (1.0 - MAX_OUTLIERS) * r.size
+                        else float("inf")))
     return out
 
 
