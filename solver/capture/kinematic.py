@@ -1271,15 +1271,19 @@ def residual_stats(predicted, observed, visible, outlier_mm: float = 30.0) -> di
     vis = vis & np.isfinite(e)
     em = np.where(vis, e, np.nan)
     cnt = vis.sum(0)
+    # only markers with samples: an all-NaN column would warn, and warnings.catch_warnings is not thread-safe
+    # (the two fits of solve_take run side by side)
+    seen = cnt > 0
+    es = em[:, seen]
+    per = {k: np.full(len(cnt), np.nan) for k in ("mean", "median", "p95", "max")}
+    if seen.any():
+        per["mean"][seen] = np.nanmean(es, 0)
+        per["median"][seen] = np.nanmedian(es, 0)
+        per["p95"][seen] = np.nanpercentile(es, 95, axis=0)
+        per["max"][seen] = np.nanmax(es, 0)
+    per["count"] = cnt
     with np.errstate(all="ignore"):
-        import warnings
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            per = {
-                "mean": np.nanmean(em, 0), "median": np.nanmedian(em, 0), "p95": np.nanpercentile(em, 95, axis=0),
-                "max": np.nanmax(em, 0), "count": cnt,
-                "outlier_fraction": np.where(cnt > 0, (em > outlier_mm).sum(0) / np.maximum(cnt, 1), np.nan),
-            }
+        per["outlier_fraction"] = np.where(seen, (em > outlier_mm).sum(0) / np.maximum(cnt, 1), np.nan)
     ev = e[vis]
     return {"mean_mm": float(ev.mean()) if ev.size else float("nan"),
             "median_mm": float(np.median(ev)) if ev.size else float("nan"),
