@@ -16,6 +16,7 @@ COMMANDS = {
     "oversample": "cli.occlu_oversample:oversample",
     "export": "cli.occlu_export:export",
     "render": "cli.occlu_render:render",
+    "view": "cli.occlu_view:view",
     "convert-smpl": "cli.occlu_smpl:convert_smpl_cmd",
     "map-joints": "cli.occlu_joints:map_joints",
 }

@@ -19,6 +19,7 @@ COMMANDS = {
     "train": "cli.solve_cli:train_cmd",
     "eval": "cli.solve_cli:eval_cmd",
     "solve": "cli.solve_cli:solve_cmd",
+    "view": "cli.occlu_view:solve_view",
 }
 DEFAULT_COMMAND = "solve"
 

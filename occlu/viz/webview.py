@@ -1,0 +1,292 @@
+"""A self-contained HTML viewer for a generated sequence (``cmu-occlu view``) or a capture and its solution
+(``mocap-solve view``): one file, no server, no network, its data embedded as base64 float32 / uint8 and drawn by
+the small hand-written canvas renderer in :mod:`occlu.viz.webview_page`.
+
+The scene handed to the page (:class:`ViewScene`, world metres, Z-up):
+
+* ``positions`` (T, M, 3) marker positions, NaN where nothing is drawn; ``state`` (T, M) an index into
+  ``state_names`` / ``state_colors`` (generated data: visible / occluded / shifted; a solved capture: measured /
+  filled by each method / unfilled);
+* optional ``joints`` (T, J, 3) with ``joint_parents`` (the skeleton as lines), ``cameras`` (name, centre and the
+  four corners of a short frustum), ``camera_count`` (T, M) shown on hover.
+
+:func:`dataset_scene` and :func:`capture_scene` build scenes from files, :func:`write_html` writes one atomically.
+No click here.
+"""
+from __future__ import annotations
+
+import base64
+import html
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from occlu.core.errors import InputError
+
+#: the default budget of embedded data; a longer sequence is strided to fit (and the CLI says so)
+DEFAULT_MAX_BYTES = 40_000_000
+FRUSTUM_DEPTH = 0.45  # metres: how far the drawn camera frustums reach
+
+GENERATED_STATES = (("visible", "#3ccf6e"), ("occluded", "#e5484d"), ("shifted", "#f5a524"))
+MEASURED_COLOR = "#3ccf6e"
+UNFILLED = "unfilled"
+#: colours of the solver's fill methods (solver/capture/fills.py, take.py); unknown methods get the spare ones
+METHOD_COLORS = {"rigid": "#4e9af1", "spline": "#b57cf2", "pattern": "#f28bd0", "linear": "#f5a524",
+                 "kinematic": "#2ec4c4", "network": "#ff7a45", "skeleton": "#2ec4c4"}
+SPARE_COLORS = ("#c9d14b", "#8fd18f", "#d18f8f", "#8f8fd1", "#d1b38f")
+
+
+@dataclass
+class ViewScene:
+    """What the page draws; see the module docstring."""
+
+    title: str
+    subtitle: str
+    fps: float
+    frame_numbers: np.ndarray  # (T,) frame numbers in the source
+    labels: list[str]
+    positions: np.ndarray  # (T, M, 3)
+    state: np.ndarray  # (T, M) uint8
+    state_names: list[str]
+    state_colors: list[str]
+    joints: np.ndarray | None = None  # (T, J, 3)
+    joint_parents: list[int] = field(default_factory=list)
+    joint_names: list[str] = field(default_factory=list)
+    cameras: list[dict] = field(default_factory=list)
+    camera_count: np.ndarray | None = None  # (T, M) uint8
+    notes: list[str] = field(default_factory=list)  # what was cut (stride, frame limit), for the CLI to print
+
+    @property
+    def num_frames(self) -> int:
+        return int(self.positions.shape[0])
+
+    @property
+    def num_markers(self) -> int:
+        return int(self.positions.shape[1])
+
+
+def frame_selection(length: int, start: int = 0, max_frames: int | None = None, stride: int | None = None,
+                    bytes_per_frame: int = 1, max_bytes: int = DEFAULT_MAX_BYTES) -> tuple[np.ndarray, list[str]]:
+    """Frame numbers to embed: from ``start`` every ``stride`` frames, at most ``max_frames``; with no stride given,
+    the smallest stride that keeps the data under ``max_bytes``. Returns (frames, notes)."""
+    if length <= 0:
+        raise InputError(None, "frames", "the sequence has no frames")
+    if start < 0 or start >= length:
+        raise InputError(None, "--start", f"frame {start} outside the sequence (0..{length - 1})")
+    if stride is not None and stride < 1:
+        raise InputError(None, "--stride", "must be at least 1")
+    if max_frames is not None and max_frames < 1:
+        raise InputError(None, "--max-frames", "must be at least 1")
+    notes = []
+    frames = np.arange(start, length, stride or 1)
+    if max_frames is not None:
+        frames = frames[:max_frames]
+    budget = max(1, max_bytes // max(1, bytes_per_frame))
+    if stride is None and len(frames) > budget:
+        step = -(-len(frames) // budget)
+        frames = frames[::step]
+        notes.append(f"every {step}th frame embedded to stay under {max_bytes / 1e6:.0f} MB "
+                     "(--stride / --max-frames to choose)")
+    return frames, notes
+
+
+def _bytes_per_frame(m: int, j: int) -> int:
+    return int((m * 3 * 4 + m * 2 + j * 3 * 4) * 4 / 3) + 1  # base64 of float32 positions, states, joints
+
+
+def _frustum(cam, depth: float = FRUSTUM_DEPTH) -> dict:
+    rt = np.asarray(cam.R, np.float64).T
+    centre = cam.position
+    corners = []
+    for u, v in ((0, 0), (cam.width, 0), (cam.width, cam.height), (0, cam.height)):
+        ray = np.array([(u - cam.cx) / cam.fx, (v - cam.cy) / cam.fy, 1.0]) * depth
+        corners.append((centre + rt @ ray).round(4).tolist())
+    return {"name": cam.name, "centre": centre.round(4).tolist(), "corners": corners}
+
+
+def dataset_scene(path: str | os.PathLike, sequence: str | None = None, *, start: int = 0,
+                  max_frames: int | None = None, stride: int | None = None,
+                  max_bytes: int = DEFAULT_MAX_BYTES) -> ViewScene:
+    """A sequence of a generated HDF5 dataset (the first when ``sequence`` is None): markers where the cameras see
+    them (``observed``; shifted ones displaced) or, when occluded, at their clean position; joints; the rig."""
+    from occlu.formats.hdf5 import open_dataset
+    from occlu.viz.render_dataset import sequence_rig
+
+    with open_dataset(path) as ds:
+        if not len(ds):
+            raise InputError(path, "sequences", "the file has no sequences")
+        seq = ds.sequence(ds.sequence_names[0] if sequence is None else sequence)
+        m, j = len(ds.marker_names), len(ds.joint_names)
+        idx, notes = frame_selection(seq.length, start, max_frames, stride, _bytes_per_frame(m, j), max_bytes)
+        lo, hi = int(idx[0]), int(idx[-1]) + 1
+        rows = idx - lo
+
+        def take(name):
+            return ds.read_field(name, slice(seq.start + lo, seq.start + hi))[rows]
+
+        clean, observed = take("markers"), take("observed")
+        visible, shifted = take("visible").astype(bool), take("shifted").astype(bool)
+        count, joints = take("camera_count"), take("joints")
+        try:
+            rig = sequence_rig(ds, seq)
+            cameras = [_frustum(c) for c in rig.cameras]
+            rig_name = rig.name
+        except InputError as err:  # the markers are still worth seeing
+            cameras, rig_name = [], "unknown rig"
+            notes.append(f"cameras not drawn: {err}")
+        state = np.where(visible, np.where(shifted, 2, 0), 1).astype(np.uint8)
+        pos = np.where(np.isfinite(observed).all(-1, keepdims=True) & visible[..., None], observed, clean)
+        lost = 100.0 * float((~visible).mean())
+        return ViewScene(
+            title=f"{seq.name}", subtitle=f"{Path(path).name} · rig {rig_name} · {seq.fps:g} fps · "
+                                          f"{seq.length} frames · {lost:.0f} % of marker samples occluded",
+            fps=float(seq.fps), frame_numbers=idx, labels=list(ds.marker_names), positions=pos.astype(np.float32),
+            state=state, state_names=[s for s, _ in GENERATED_STATES], state_colors=[c for _, c in GENERATED_STATES],
+            joints=joints.astype(np.float32), joint_parents=[int(p) for p in ds.joint_parents],
+            joint_names=list(ds.joint_names), cameras=cameras, camera_count=count.astype(np.uint8), notes=notes)
+
+
+SOLUTION_KEYS = ("markers", "measured", "fill_method", "labels")  # what `mocap-solve --npz` writes (always)
+
+
+def read_solution(path: str | os.PathLike) -> dict[str, np.ndarray]:
+    """The arrays of a ``mocap-solve --npz`` file, checked for the keys and shapes the viewer needs."""
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(p, None, "file not found" if not p.exists() else "not a file")
+    try:
+        with np.load(p, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except (OSError, ValueError, EOFError) as err:
+        raise InputError(p, None, f"not a readable npz file ({err})") from None
+    missing = [k for k in SOLUTION_KEYS if k not in arrays]
+    if missing:
+        raise InputError(p, missing[0], "missing (is this a `mocap-solve --npz` solution?)")
+    mk = arrays["markers"]
+    if mk.ndim != 3 or mk.shape[2] != 3:
+        raise InputError(p, "markers", f"shape {mk.shape}, expected (T, M, 3)")
+    for k in ("measured", "fill_method"):
+        if arrays[k].shape != mk.shape[:2]:
+            raise InputError(p, k, f"shape {arrays[k].shape}, expected {mk.shape[:2]}")
+    if arrays["labels"].shape != mk.shape[1:2]:
+        raise InputError(p, "labels", f"{arrays['labels'].shape[0]} labels for {mk.shape[1]} markers")
+    if "joints" in arrays:
+        jt = arrays["joints"]
+        par = arrays.get("joint_parents")
+        if jt.ndim != 3 or jt.shape[0] != mk.shape[0] or par is None or par.shape != (jt.shape[1],):
+            raise InputError(p, "joints", f"shape {jt.shape} does not fit {mk.shape[0]} frames / joint_parents")
+    return arrays
+
+
+def capture_scene(path: str | os.PathLike, solution: str | os.PathLike | None = None, *, start: int = 0,
+                  max_frames: int | None = None, stride: int | None = None, sequence: str | None = None,
+                  max_bytes: int = DEFAULT_MAX_BYTES) -> ViewScene:
+    """A capture (any format :func:`occlu.formats.load_capture` reads): its measured markers, or with ``solution``
+    (a ``mocap-solve --npz`` file of that capture) the solved markers coloured measured / filled by method, and the
+    solved skeleton."""
+    from occlu.core.units import z_up_to_file
+    from occlu.formats import load_capture
+
+    cap = load_capture(path, sequence=sequence)
+    sol = read_solution(solution) if solution is not None else None
+    t = cap.n_frames
+    if sol is not None and sol["markers"].shape[0] != t:
+        raise InputError(solution, "markers", f"{sol['markers'].shape[0]} frames, but {Path(path).name} has {t}: "
+                                              "not the solution of this capture")
+    m = cap.n_markers if sol is None else sol["markers"].shape[1]
+    j = 0 if sol is None or "joints" not in sol else sol["joints"].shape[1]
+    idx, notes = frame_selection(t, start, max_frames, stride, _bytes_per_frame(m, j), max_bytes)
+    joints, parents, jnames = None, [], []
+    if sol is None:
+        pos = np.where(cap.visible[idx][..., None], cap.positions[idx], np.nan)
+        state = np.zeros(pos.shape[:2], np.uint8)
+        names, colors, labels = ["measured"], [MEASURED_COLOR], list(cap.labels)
+        sub = f"{Path(path).name} · {cap.fps:g} fps · {t} frames · no solution (--solution out.npz)"
+    else:
+        a = z_up_to_file(str(sol.get("up_axis", np.array(cap.up_axis or "Z"))) or "Z")
+        pos = sol["markers"][idx].astype(np.float64) @ a  # file axes -> Z-up (file = A @ zup)
+        measured = sol["measured"][idx].astype(bool)
+        method = sol["fill_method"][idx].astype(str)
+        method = np.where(measured, "measured", method)
+        method = np.where(np.isfinite(pos).all(-1), method, "")
+        found = sorted(set(method.ravel()) - {"measured", ""})
+        names = ["measured", *found, UNFILLED]
+        spare = iter(SPARE_COLORS * 4)
+        colors = [MEASURED_COLOR, *[METHOD_COLORS.get(k) or next(spare) for k in found], "#777777"]
+        lookup = {k: i for i, k in enumerate(names)}
+        lookup[""] = len(names) - 1
+        state = np.vectorize(lookup.__getitem__, otypes=[np.uint8])(method) if method.size else \
+            np.zeros(method.shape, np.uint8)
+        labels = [str(s) for s in sol["labels"]]
+        if "joints" in sol:
+            joints = (sol["joints"][idx].astype(np.float64) @ a).astype(np.float32)
+            parents = [int(p) for p in sol["joint_parents"]]
+            jnames = [str(s) for s in sol.get("joint_names", np.array([f"joint{i}" for i in range(len(parents))]))]
+        filled = int(((~measured) & (state < len(names) - 1)).sum())
+        sub = (f"{Path(path).name} + {Path(solution).name} · {cap.fps:g} fps · {t} frames · "
+               f"{filled} samples filled in the embedded frames")
+    return ViewScene(title=cap.name or Path(path).stem, subtitle=sub, fps=float(cap.fps), frame_numbers=idx,
+                     labels=labels, positions=np.asarray(pos, np.float32), state=state.astype(np.uint8),
+                     state_names=names, state_colors=colors, joints=joints, joint_parents=parents,
+                     joint_names=jnames, notes=notes)
+
+
+def _b64(arr: np.ndarray, dtype: str) -> str:
+    return base64.b64encode(np.ascontiguousarray(arr, dtype=dtype).tobytes()).decode("ascii")
+
+
+def scene_payload(scene: ViewScene) -> dict:
+    """The JSON object embedded in the page (arrays as base64 little-endian float32 / uint8)."""
+    pos = np.asarray(scene.positions, np.float32)
+    pts = [pos.reshape(-1, 3)]
+    if scene.joints is not None:
+        pts.append(np.asarray(scene.joints, np.float32).reshape(-1, 3))
+    allp = np.concatenate(pts)
+    allp = allp[np.isfinite(allp).all(1)]
+    if len(allp):
+        lo, hi = np.percentile(allp, 1, axis=0), np.percentile(allp, 99, axis=0)
+    else:
+        lo, hi = np.array([-1.0, -1, 0]), np.array([1.0, 1, 2])
+    cams = [c["centre"] for c in scene.cameras]
+    reach = np.concatenate([np.stack([lo, hi]), np.asarray(cams).reshape(-1, 3)]) if cams else np.stack([lo, hi])
+    out = {
+        "title": scene.title, "subtitle": scene.subtitle, "fps": scene.fps,
+        "frames": scene.num_frames, "markers": scene.num_markers,
+        "frame_numbers": [int(f) for f in scene.frame_numbers], "labels": list(scene.labels),
+        "state_names": list(scene.state_names), "state_colors": list(scene.state_colors),
+        "positions": _b64(pos, "<f4"), "state": _b64(scene.state, "u1"),
+        "joints": None, "joint_count": 0, "joint_parents": list(scene.joint_parents),
+        "joint_names": list(scene.joint_names), "cameras": scene.cameras, "camera_count": None,
+        "centre": ((lo + hi) / 2).round(4).tolist(),
+        "radius": float(max(0.5, np.linalg.norm(hi - lo) / 2)),
+        "extent": float(max(1.0, np.abs(reach[:, :2]).max())),
+    }
+    if scene.joints is not None:
+        out["joints"] = _b64(scene.joints, "<f4")
+        out["joint_count"] = int(scene.joints.shape[1])
+    if scene.camera_count is not None:
+        out["camera_count"] = _b64(scene.camera_count, "u1")
+    return out
+
+
+def render_html(scene: ViewScene) -> str:
+    """The whole page as text."""
+    from occlu.viz.webview_page import PAGE_TEMPLATE, VIEWER_JS
+
+    data = json.dumps(scene_payload(scene), separators=(",", ":"), allow_nan=False)
+    data = data.replace("</", "<\\/").replace("<!--", "<\\!--")
+    return (PAGE_TEMPLATE.replace("@@TITLE@@", html.escape(scene.title))
+            .replace("@@DATA@@", data).replace("@@SCRIPT@@", VIEWER_JS))
+
+
+def write_html(scene: ViewScene, out: str | os.PathLike) -> Path:
+    """Write the page atomically (nothing at ``out`` unless complete); returns the path."""
+    from occlu.core.atomic import atomic_write
+
+    text = render_html(scene)
+    with atomic_write(out) as fh:
+        fh.write(text)
+    return Path(out)

@@ -1,0 +1,324 @@
+"""The page of the HTML viewer (:mod:`occlu.viz.webview`): markup, style and a small hand-written 2D-canvas
+perspective renderer (no library, no network). ``@@TITLE@@``, ``@@DATA@@`` (the scene JSON) and ``@@SCRIPT@@``
+(:data:`VIEWER_JS`) are filled in by :func:`occlu.viz.webview.render_html`.
+
+Controls: drag to orbit, shift-drag or right-drag to pan, wheel to zoom; the slider / space / arrow keys move in
+time; hover a marker for its label, click it (or pick it in the list) to select it and draw its trajectory, the
+strip under the slider showing its state per frame (gaps in the colour of their state). The address may
+carry ``#frame=N&select=LABEL&labels=1`` (frame index in the embedded frames).
+"""
+from __future__ import annotations
+
+PAGE_TEMPLATE = """<!DOCTYPE html>
+<html lang="en">
+<head>
+<meta charset="utf-8">
+<title>@@TITLE@@</title>
+<style>
+html,body{margin:0;height:100%;background:#16181d;color:#d8dbe2;font:13px system-ui,sans-serif;overflow:hidden}
+#view{position:absolute;left:0;top:0;width:100%;height:calc(100% - 74px);display:block;cursor:grab}
+#top{position:absolute;left:10px;top:8px;pointer-events:none}
+#top h1{font-size:15px;margin:0 0 2px 0;font-weight:600}
+#top div{color:#9aa0ac}
+#legend{position:absolute;right:10px;top:8px;background:#1f2229e0;padding:6px 9px;border-radius:5px}
+#legend label{display:block;white-space:nowrap;margin:1px 0}
+.sw{display:inline-block;width:10px;height:10px;border-radius:50%;margin-right:5px;vertical-align:-1px}
+#bar{position:absolute;left:0;right:0;bottom:0;height:74px;background:#1f2229;padding:6px 10px;box-sizing:border-box}
+#row{display:flex;align-items:center;gap:8px}
+#slider{flex:1}
+#strip{display:block;width:100%;height:14px;margin-top:5px;background:#101216;border-radius:2px}
+#tip{position:absolute;pointer-events:none;background:#000c;padding:3px 6px;border-radius:3px;display:none;
+white-space:nowrap}
+#sel{max-width:170px}
+button{background:#30343d;color:#d8dbe2;border:1px solid #454a55;border-radius:3px;padding:2px 9px}
+#err{position:absolute;left:10px;bottom:82px;color:#ff6b6b;white-space:pre}
+</style>
+</head>
+<body>
+<canvas id="view"></canvas>
+<div id="top"><h1 id="title"></h1><div id="subtitle"></div><div id="status"></div></div>
+<div id="legend"></div>
+<div id="tip"></div>
+<div id="err"></div>
+<div id="bar">
+<div id="row">
+<button id="play" title="play / pause (space)">&#9654;</button>
+<input id="slider" type="range" min="0" max="0" value="0">
+<span id="flabel"></span>
+<select id="sel"><option value="-1">select a marker</option></select>
+<label><input id="showlab" type="checkbox"> labels</label>
+</div>
+<canvas id="strip" height="14"></canvas>
+</div>
+<script id="scene-data" type="application/json">@@DATA@@</script>
+<script>
+@@SCRIPT@@
+</script>
+</body>
+</html>
+"""
+
+VIEWER_JS = r"""
+"use strict";
+(function () {
+  var errBox = document.getElementById("err");
+  window.addEventListener("error", function (e) { errBox.textContent = "viewer error: " + e.message; });
+  var D = JSON.parse(document.getElementById("scene-data").textContent);
+  function b64(s, Type) {
+    var bin = atob(s), n = bin.length, u = new Uint8Array(n);
+    for (var i = 0; i < n; i++) u[i] = bin.charCodeAt(i);
+    return Type === Uint8Array ? u : new Type(u.buffer);
+  }
+  var T = D.frames, M = D.markers, J = D.joint_count;
+  var P = b64(D.positions, Float32Array), S = b64(D.state, Uint8Array);
+  var JP = D.joints ? b64(D.joints, Float32Array) : null;
+  var CC = D.camera_count ? b64(D.camera_count, Uint8Array) : null;
+  var colors = D.state_colors, names = D.state_names;
+  var shown = names.map(function () { return true; });
+
+  var canvas = document.getElementById("view"), ctx = canvas.getContext("2d");
+  var strip = document.getElementById("strip"), sctx = strip.getContext("2d");
+  var slider = document.getElementById("slider"), flabel = document.getElementById("flabel");
+  var playBtn = document.getElementById("play"), sel = document.getElementById("sel");
+  var tip = document.getElementById("tip"), showLab = document.getElementById("showlab");
+  document.getElementById("title").textContent = D.title;
+  document.getElementById("subtitle").textContent = D.subtitle;
+  slider.max = String(Math.max(0, T - 1));
+
+  // camera: orbit about target, Z up
+  var cam = {yaw: -1.2, pitch: 0.35, dist: Math.max(2.5, D.radius * 3.2), target: D.centre.slice(), fov: 0.9};
+  var frame = 0, playing = false, selected = -1, hover = -1, lastT = null, acc = 0;
+  var W = 0, H = 0, dpr = window.devicePixelRatio || 1, proj = [];
+
+  // legend with per-state counts over the embedded frames
+  var counts = names.map(function () { return 0; });
+  for (var i = 0; i < S.length; i++) if (isFinite(P[3 * i])) counts[S[i]]++;
+  var legend = document.getElementById("legend");
+  names.forEach(function (n, k) {
+    var l = document.createElement("label");
+    var cb = document.createElement("input"); cb.type = "checkbox"; cb.checked = true;
+    cb.onchange = function () { shown[k] = cb.checked; draw(); };
+    var sw = document.createElement("span"); sw.className = "sw"; sw.style.background = colors[k];
+    l.appendChild(cb); l.appendChild(sw); l.appendChild(document.createTextNode(n + " (" + counts[k] + ")"));
+    legend.appendChild(l);
+  });
+  function toggle(text, init, fn) {
+    var l = document.createElement("label"), cb = document.createElement("input");
+    cb.type = "checkbox"; cb.checked = init; cb.onchange = function () { fn(cb.checked); draw(); };
+    l.appendChild(cb); l.appendChild(document.createTextNode(text)); legend.appendChild(l);
+  }
+  var showSkel = J > 0, showCams = D.cameras.length > 0, showTraj = true;
+  if (J > 0) toggle("skeleton", true, function (v) { showSkel = v; });
+  if (D.cameras.length) toggle("cameras (" + D.cameras.length + ")", true, function (v) { showCams = v; });
+  toggle("trajectory", true, function (v) { showTraj = v; });
+  D.labels.forEach(function (n, k) {
+    var o = document.createElement("option"); o.value = String(k); o.textContent = n; sel.appendChild(o);
+  });
+
+  function basis() {
+    var cy = Math.cos(cam.yaw), sy = Math.sin(cam.yaw), cp = Math.cos(cam.pitch), sp = Math.sin(cam.pitch);
+    var back = [cy * cp, sy * cp, sp];                 // from target towards the eye
+    var eye = [cam.target[0] + back[0] * cam.dist, cam.target[1] + back[1] * cam.dist,
+               cam.target[2] + back[2] * cam.dist];
+    var right = [-sy, cy, 0];
+    var up = [back[1] * right[2] - back[2] * right[1], back[2] * right[0] - back[0] * right[2],
+              back[0] * right[1] - back[1] * right[0]];
+    return {eye: eye, r: right, u: up, b: back, f: (H / 2) / Math.tan(cam.fov / 2)};
+  }
+  var B = null;
+  function project(x, y, z) {  // -> [sx, sy, depth] or null behind the eye
+    var dx = x - B.eye[0], dy = y - B.eye[1], dz = z - B.eye[2];
+    var d = -(dx * B.b[0] + dy * B.b[1] + dz * B.b[2]);
+    if (!(d > 0.05)) return null;
+    var px = dx * B.r[0] + dy * B.r[1] + dz * B.r[2], py = dx * B.u[0] + dy * B.u[1] + dz * B.u[2];
+    return [W / 2 + B.f * px / d, H / 2 - B.f * py / d, d];
+  }
+  function line(a, b) {
+    var p = project(a[0], a[1], a[2]), q = project(b[0], b[1], b[2]);
+    if (!p || !q) return;
+    ctx.moveTo(p[0], p[1]); ctx.lineTo(q[0], q[1]);
+  }
+  function mk(t, m) { var o = 3 * (t * M + m); return [P[o], P[o + 1], P[o + 2]]; }
+
+  function draw() {
+    B = basis();
+    ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
+    ctx.fillStyle = "#16181d"; ctx.fillRect(0, 0, W, H);
+    // floor grid, 0.5 m
+    var e = Math.ceil(D.extent + 0.5);
+    ctx.strokeStyle = "#2b2f38"; ctx.lineWidth = 1; ctx.beginPath();
+    for (var g = -e; g <= e + 1e-9; g += 0.5) { line([g, -e, 0], [g, e, 0]); line([-e, g, 0], [e, g, 0]); }
+    ctx.stroke();
+    ctx.strokeStyle = "#4a3030"; ctx.beginPath(); line([0, 0, 0], [0.5, 0, 0]); ctx.stroke();
+    ctx.strokeStyle = "#304a30"; ctx.beginPath(); line([0, 0, 0], [0, 0.5, 0]); ctx.stroke();
+    if (showCams) {
+      ctx.strokeStyle = "#5c6a8a"; ctx.beginPath();
+      D.cameras.forEach(function (c) {
+        for (var k = 0; k < 4; k++) { line(c.centre, c.corners[k]); line(c.corners[k], c.corners[(k + 1) % 4]); }
+      });
+      ctx.stroke();
+      ctx.fillStyle = "#7d8bab"; ctx.font = "11px system-ui,sans-serif";
+      D.cameras.forEach(function (c) {
+        var p = project(c.centre[0], c.centre[1], c.centre[2]);
+        if (p) ctx.fillText(c.name, p[0] + 4, p[1] - 4);
+      });
+    }
+    if (showSkel && JP) {
+      ctx.strokeStyle = "#e8e8e8"; ctx.lineWidth = 2; ctx.beginPath();
+      var o = frame * J * 3;
+      for (var j = 0; j < J; j++) {
+        var pa = D.joint_parents[j];
+        if (pa < 0) continue;
+        var a = [JP[o + 3 * j], JP[o + 3 * j + 1], JP[o + 3 * j + 2]];
+        var b = [JP[o + 3 * pa], JP[o + 3 * pa + 1], JP[o + 3 * pa + 2]];
+        if (isFinite(a[0]) && isFinite(b[0])) line(a, b);
+      }
+      ctx.stroke();
+    }
+    if (selected >= 0 && showTraj) drawTrajectory(selected);
+    // markers, far first
+    proj = [];
+    for (var m = 0; m < M; m++) {
+      var s = S[frame * M + m], x = mk(frame, m);
+      if (!shown[s] || !isFinite(x[0])) continue;
+      var p = project(x[0], x[1], x[2]);
+      if (p) proj.push([p[0], p[1], p[2], m, s]);
+    }
+    proj.sort(function (a, b) { return b[2] - a[2]; });
+    ctx.font = "11px system-ui,sans-serif";
+    proj.forEach(function (q) {
+      var r = Math.max(2.5, Math.min(9, 0.018 * B.f / q[2]));
+      ctx.beginPath(); ctx.arc(q[0], q[1], r, 0, 2 * Math.PI);
+      ctx.fillStyle = colors[q[4]]; ctx.fill();
+      if (q[3] === selected || q[3] === hover) { ctx.lineWidth = 2; ctx.strokeStyle = "#ffffff"; ctx.stroke(); }
+      if (showLab.checked || q[3] === selected) { ctx.fillStyle = "#c8ccd4"; ctx.fillText(D.labels[q[3]], q[0] + r + 2, q[1] + 3); }
+    });
+    slider.value = String(frame);
+    flabel.textContent = "frame " + D.frame_numbers[frame] + "  " + (D.frame_numbers[frame] / D.fps).toFixed(2) + " s";
+    drawStrip();
+    document.body.setAttribute("data-drawn", String(proj.length));
+  }
+
+  function drawTrajectory(m) {  // the selected marker over the embedded frames; samples not in state 0 are gaps
+    var prev = null;
+    ctx.lineWidth = 1.5;
+    for (var t = 0; t < T; t++) {
+      var x = mk(t, m), s = S[t * M + m];
+      var p = isFinite(x[0]) ? project(x[0], x[1], x[2]) : null;
+      if (p && prev) {
+        ctx.beginPath(); ctx.strokeStyle = s === 0 && prev[3] === 0 ? "#9fb3d9" : colors[s];
+        ctx.setLineDash(s === 0 && prev[3] === 0 ? [] : [4, 3]);
+        ctx.moveTo(prev[0], prev[1]); ctx.lineTo(p[0], p[1]); ctx.stroke();
+      }
+      prev = p ? [p[0], p[1], p[2], s] : null;
+    }
+    ctx.setLineDash([]);
+  }
+
+  function drawStrip() {
+    var w = strip.clientWidth, h = 14;
+    if (strip.width !== Math.round(w * dpr)) { strip.width = Math.round(w * dpr); strip.height = Math.round(h * dpr); }
+    sctx.setTransform(dpr, 0, 0, dpr, 0, 0);
+    sctx.fillStyle = "#101216"; sctx.fillRect(0, 0, w, h);
+    var bw = w / Math.max(1, T);
+    if (selected >= 0) {
+      for (var t = 0; t < T; t++) {
+        var x = P[3 * (t * M + selected)];
+        sctx.fillStyle = isFinite(x) ? colors[S[t * M + selected]] : "#000000";
+        sctx.fillRect(t * bw, 2, Math.max(1, bw + 0.5), h - 4);
+      }
+    } else {
+      sctx.fillStyle = "#6b7280"; sctx.fillText("select a marker to see its gaps", 4, 11);
+    }
+    sctx.fillStyle = "#ffffff"; sctx.fillRect(frame * bw, 0, Math.max(1.5, bw), h);
+  }
+
+  function resize() {
+    var r = canvas.getBoundingClientRect();
+    W = r.width; H = r.height;
+    canvas.width = Math.round(W * dpr); canvas.height = Math.round(H * dpr);
+    draw();
+  }
+
+  function pick(ev) {
+    var r = canvas.getBoundingClientRect(), x = ev.clientX - r.left, y = ev.clientY - r.top, best = -1, bd = 100;
+    proj.forEach(function (q) { var d = (q[0] - x) * (q[0] - x) + (q[1] - y) * (q[1] - y); if (d < bd) { bd = d; best = q[3]; } });
+    return best;
+  }
+  function setFrame(f) { frame = Math.max(0, Math.min(T - 1, f)); draw(); }
+  function select(m) { selected = m; sel.value = String(m); draw(); }
+
+  var drag = null;
+  canvas.addEventListener("contextmenu", function (e) { e.preventDefault(); });
+  canvas.addEventListener("mousedown", function (e) { drag = {x: e.clientX, y: e.clientY, pan: e.shiftKey || e.button === 2, moved: false}; });
+  window.addEventListener("mouseup", function (e) {
+    if (drag && !drag.moved && e.target === canvas) select(pick(e));
+    drag = null;
+  });
+  canvas.addEventListener("mousemove", function (e) {
+    if (drag) {
+      var dx = e.clientX - drag.x, dy = e.clientY - drag.y;
+      if (Math.abs(dx) + Math.abs(dy) > 2) drag.moved = true;
+      drag.x = e.clientX; drag.y = e.clientY;
+      if (drag.pan) {
+        var k = cam.dist / B.f;
+        for (var i = 0; i < 3; i++) cam.target[i] += (-dx * B.r[i] + dy * B.u[i]) * k;
+      } else {
+        cam.yaw -= dx * 0.008;
+        cam.pitch = Math.max(-1.45, Math.min(1.45, cam.pitch + dy * 0.008));
+      }
+      draw(); return;
+    }
+    var h = pick(e);
+    if (h !== hover) { hover = h; draw(); }
+    if (h >= 0) {
+      var s = S[frame * M + h], txt = D.labels[h] + " · " + names[s];
+      if (CC) txt += " · seen by " + CC[frame * M + h] + " cameras";
+      tip.textContent = txt; tip.style.display = "block";
+      tip.style.left = (e.clientX + 12) + "px"; tip.style.top = (e.clientY + 10) + "px";
+    } else tip.style.display = "none";
+  });
+  canvas.addEventListener("wheel", function (e) {
+    e.preventDefault(); cam.dist = Math.max(0.3, Math.min(200, cam.dist * Math.exp(e.deltaY * 0.001))); draw();
+  }, {passive: false});
+  slider.addEventListener("input", function () { setFrame(parseInt(slider.value, 10)); });
+  sel.addEventListener("change", function () { select(parseInt(sel.value, 10)); });
+  showLab.addEventListener("change", draw);
+  strip.addEventListener("mousedown", function (e) {
+    var r = strip.getBoundingClientRect(); setFrame(Math.floor((e.clientX - r.left) / r.width * T));
+  });
+  function togglePlay() {
+    playing = !playing; playBtn.innerHTML = playing ? "&#10074;&#10074;" : "&#9654;"; lastT = null;
+    if (playing) requestAnimationFrame(tick);
+  }
+  playBtn.addEventListener("click", togglePlay);
+  window.addEventListener("keydown", function (e) {
+    if (e.target.tagName === "SELECT") return;
+    if (e.key === " ") { e.preventDefault(); togglePlay(); }
+    else if (e.key === "ArrowRight") setFrame(frame + 1);
+    else if (e.key === "ArrowLeft") setFrame(frame - 1);
+  });
+  var step = D.frame_numbers.length > 1 ? D.frame_numbers[1] - D.frame_numbers[0] : 1;
+  function tick(now) {
+    if (!playing) return;
+    if (lastT !== null) {
+      acc += (now - lastT) / 1000 * D.fps / step;
+      if (acc >= 1) { var n = Math.floor(acc); acc -= n; frame = (frame + n) % T; draw(); }
+    }
+    lastT = now;
+    requestAnimationFrame(tick);
+  }
+  window.addEventListener("resize", resize);
+  // #frame=N&select=LABEL&labels=1 in the address: a shareable view
+  location.hash.replace(/^#/, "").split("&").forEach(function (kv) {
+    var p = kv.split("="), v = decodeURIComponent(p[1] || "");
+    if (p[0] === "frame") frame = Math.max(0, Math.min(T - 1, parseInt(v, 10) || 0));
+    if (p[0] === "select") selected = D.labels.indexOf(v);
+    if (p[0] === "labels") showLab.checked = v === "1";
+  });
+  sel.value = String(selected);
+  resize();
+  document.title = D.title + " · viewer";
+  console.log("viewer ready: " + T + " frames, " + M + " markers");
+})();
+"""
