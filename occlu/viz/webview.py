@@ -35,7 +35,7 @@ MEASURED_COLOR = "#3ccf6e"
 UNFILLED = "unfilled"
 #: colours of the solver's fill methods (solver/capture/fills.py, take.py); unknown methods get the spare ones
 METHOD_COLORS = {"rigid": "#4e9af1", "spline": "#b57cf2", "pattern": "#f28bd0", "linear": "#f5a524",
-                 "kinematic": "#2ec4c4", "network": "#ff7a45", "skeleton": "#2ec4c4"}
+                 "kinematic": "#2ec4c4", "network": "#ff7a45", "blend": "#d6c84a"}
 SPARE_COLORS = ("#c9d14b", "#8fd18f", "#d18f8f", "#8f8fd1", "#d1b38f")
 
 
@@ -187,7 +187,7 @@ def capture_scene(path: str | os.PathLike, solution: str | os.PathLike | None = 
     """A capture (any format :func:`occlu.formats.load_capture` reads): its measured markers, or with ``solution``
     (a ``mocap-solve --npz`` file of that capture) the solved markers coloured measured / filled by method, and the
     solved skeleton."""
-    from occlu.core.units import z_up_to_file
+    from occlu.core.units import to_z_up
     from occlu.formats import load_capture
 
     cap = load_capture(path, sequence=sequence)
@@ -206,8 +206,12 @@ def capture_scene(path: str | os.PathLike, solution: str | os.PathLike | None = 
         names, colors, labels = ["measured"], [MEASURED_COLOR], list(cap.labels)
         sub = f"{Path(path).name} · {cap.fps:g} fps · {t} frames · no solution (--solution out.npz)"
     else:
-        a = z_up_to_file(str(sol.get("up_axis", np.array(cap.up_axis or "Z"))) or "Z")
-        pos = sol["markers"][idx].astype(np.float64) @ a  # file axes -> Z-up (file = A @ zup)
+        up = str(sol["up_axis"]) if "up_axis" in sol else (cap.up_axis or "Z")
+        try:
+            to_z_up(np.zeros(3), up)
+        except ValueError:
+            raise InputError(solution, "up_axis", f"unsupported up axis {up!r}") from None
+        pos = to_z_up(sol["markers"][idx].astype(np.float64), up)  # the npz is in the input's axes
         measured = sol["measured"][idx].astype(bool)
         method = sol["fill_method"][idx].astype(str)
         method = np.where(measured, "measured", method)
@@ -222,7 +226,7 @@ def capture_scene(path: str | os.PathLike, solution: str | os.PathLike | None = 
             np.zeros(method.shape, np.uint8)
         labels = [str(s) for s in sol["labels"]]
         if "joints" in sol:
-            joints = (sol["joints"][idx].astype(np.float64) @ a).astype(np.float32)
+            joints = to_z_up(sol["joints"][idx].astype(np.float64), up).astype(np.float32)
             parents = [int(p) for p in sol["joint_parents"]]
             jnames = [str(s) for s in sol.get("joint_names", np.array([f"joint{i}" for i in range(len(parents))]))]
         filled = int(((~measured) & (state < len(names) - 1)).sum())

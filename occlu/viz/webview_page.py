@@ -206,7 +206,7 @@ VIEWER_JS = r"""
       var x = mk(t, m), s = S[t * M + m];
       var p = isFinite(x[0]) ? project(x[0], x[1], x[2]) : null;
       if (p && prev) {
-        ctx.beginPath(); ctx.strokeStyle = s === 0 && prev[3] === 0 ? "#9fb3d9" : colors[s];
+        ctx.beginPath(); ctx.strokeStyle = s === 0 && prev[3] === 0 ? "#c9ced8" : colors[s];
         ctx.setLineDash(s === 0 && prev[3] === 0 ? [] : [4, 3]);
         ctx.moveTo(prev[0], prev[1]); ctx.lineTo(p[0], p[1]); ctx.stroke();
       }
