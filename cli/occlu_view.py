@@ -7,8 +7,11 @@ import click
 from cli.common import force_option, refuse_overwrite, user_errors
 
 frame_options = [
-    click.option("--html", "html_out", type=click.Path(dir_okay=False), required=True,
+    click.option("--html", "html_out", type=click.Path(dir_okay=False), default=None,
                  help="The HTML page to write (self-contained: open it in any browser, no server)."),
+    click.option("--serve", is_flag=True, help="Serve a live view (needs viser: pip install 'cmu-occlu[view]')."),
+    click.option("--host", default="127.0.0.1", show_default=True, help="With --serve: the address to listen on."),
+    click.option("--port", type=int, default=8080, show_default=True, help="With --serve: the port."),
     click.option("--start", type=int, default=0, show_default=True, help="First frame embedded."),
     click.option("--max-frames", type=int, default=None, help="Embed at most this many frames."),
     click.option("--stride", type=int, default=None,
@@ -21,6 +24,34 @@ def with_frame_options(fn):
     for opt in reversed(frame_options):
         fn = opt(fn)
     return fn
+
+
+def check_outputs(html_out, serve, force) -> None:
+    """One of --html / --serve; --serve's optional dependency checked before any reading."""
+    from occlu.core.errors import InputError
+
+    if html_out is None and not serve:
+        raise InputError(None, "--html", "give --html page.html (a static page) and/or --serve (a live view)")
+    refuse_overwrite(force, html_out, option="--html")
+    if serve:
+        from occlu.viz.webview_serve import import_viser
+
+        import_viser()
+
+
+def finish(scene, html_out, serve, host, port) -> None:
+    """Write the page, then serve if asked."""
+    from occlu.viz.webview import write_html
+
+    if html_out is not None:
+        write_html(scene, html_out)
+        report(scene, html_out)
+    if serve:
+        from occlu.viz.webview_serve import serve as serve_scene
+
+        for note in scene.notes if html_out is None else ():
+            click.echo(f"note: {note}")
+        serve_scene(scene, host, port, announce=click.echo)
 
 
 def report(scene, out) -> None:
@@ -39,14 +70,13 @@ def report(scene, out) -> None:
 @with_frame_options
 @force_option
 @user_errors
-def view(path, sequence, html_out, start, max_frames, stride, force):
-    """A generated sequence (markers by state, skeleton, the rig's cameras) as an HTML viewer page."""
-    from occlu.viz.webview import dataset_scene, write_html
+def view(path, sequence, html_out, serve, host, port, start, max_frames, stride, force):
+    """A generated sequence (markers by state, skeleton, the rig's cameras) as an HTML viewer page or a live view."""
+    from occlu.viz.webview import dataset_scene
 
-    refuse_overwrite(force, html_out, option="--html")
+    check_outputs(html_out, serve, force)
     scene = dataset_scene(path, sequence, start=start, max_frames=max_frames, stride=stride)
-    write_html(scene, html_out)
-    report(scene, html_out)
+    finish(scene, html_out, serve, host, port)
 
 
 @click.command("view")
@@ -58,11 +88,10 @@ def view(path, sequence, html_out, start, max_frames, stride, force):
 @with_frame_options
 @force_option
 @user_errors
-def solve_view(path, solution, sequence, html_out, start, max_frames, stride, force):
-    """A capture (and its solution) as an HTML viewer page."""
-    from occlu.viz.webview import capture_scene, write_html
+def solve_view(path, solution, sequence, html_out, serve, host, port, start, max_frames, stride, force):
+    """A capture (and its solution) as an HTML viewer page or a live view."""
+    from occlu.viz.webview import capture_scene
 
-    refuse_overwrite(force, html_out, option="--html")
+    check_outputs(html_out, serve, force)
     scene = capture_scene(path, solution, start=start, max_frames=max_frames, stride=stride, sequence=sequence)
-    write_html(scene, html_out)
-    report(scene, html_out)
+    finish(scene, html_out, serve, host, port)

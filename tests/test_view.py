@@ -211,3 +211,37 @@ def test_pages_render_in_headless_chromium(dataset, solved, tmp_path):
         assert not errors, errors
         differs, green = not_blank(png, (800, 600))
         assert differs > 0.01 and green > 20, (name, differs, green)
+
+
+def test_neither_html_nor_serve_is_an_error(dataset):
+    r = run(occlu_main, ["view", dataset])
+    assert r.exit_code == 2 and "--serve" in r.output
+
+
+def test_serve_without_viser_says_how_to_install(dataset, tmp_path, monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "viser", None)  # import viser -> ImportError
+    r = run(occlu_main, ["view", dataset, "--serve", "--html", tmp_path / "v.html"])
+    assert r.exit_code == 2 and "cmu-occlu[view]" in r.output and not (tmp_path / "v.html").exists()
+
+
+def test_live_view_builds_and_steps(dataset, solved):
+    pytest.importorskip("viser", reason="the live view's optional dependency (pip install 'cmu-occlu[view]')")
+    import socket
+
+    from occlu.viz.webview import capture_scene, dataset_scene
+    from occlu.viz.webview_serve import build_live_view
+
+    for scene in (dataset_scene(dataset), capture_scene(*solved)):
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+        view = build_live_view(scene, "127.0.0.1", port)
+        try:
+            view.marker.value = scene.labels[3]
+            view.show(5)
+            view.step()
+            assert view.frame == 6 and view.server.get_port() == port
+        finally:
+            view.server.stop()

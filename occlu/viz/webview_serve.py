@@ -1,0 +1,136 @@
+"""The live view (``--serve``): the same :class:`occlu.viz.webview.ViewScene` served by viser (an optional
+dependency: ``pip install 'cmu-occlu[view]'``), which ships its own three.js client and needs no network. A frame
+slider, play, a marker list that selects one marker (its label and its trajectory, coloured by state through its
+gaps), checkboxes for labels / skeleton / cameras; markers coloured as in the HTML page.
+
+:func:`build_live_view` makes the server and returns a :class:`LiveView`; :func:`serve` blocks until Ctrl-C.
+No click here.
+"""
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+
+from occlu.core.errors import InputError
+
+MARKER_SIZE = 0.022  # metres
+
+
+def _rgb(hex_colors) -> np.ndarray:
+    return np.array([[int(h[i:i + 2], 16) for i in (1, 3, 5)] for h in hex_colors], dtype=np.uint8)
+
+
+def import_viser():
+    """viser, or an InputError saying how to install it."""
+    try:
+        import viser
+    except ImportError:
+        raise InputError(None, "--serve", "the live view needs viser: pip install 'cmu-occlu[view]' "
+                                          "(or write a static page with --html)") from None
+    return viser
+
+
+class LiveView:
+    """A viser server showing one scene; :meth:`show` draws a frame."""
+
+    def __init__(self, server, scene):
+        self.server, self.scene = server, scene
+        self.colors = _rgb(scene.state_colors)
+        self.frame = 0
+        gui = server.gui
+        gui.add_markdown(f"**{scene.title}**  \n{scene.subtitle}")
+        self.slider = gui.add_slider("frame", 0, max(0, scene.num_frames - 1), 1, 0)
+        self.play = gui.add_checkbox("play", False)
+        self.marker = gui.add_dropdown("marker", ["(none)", *scene.labels], initial_value="(none)")
+        self.labels = gui.add_checkbox("all labels", False)
+        self.skeleton = gui.add_checkbox("skeleton", scene.joints is not None, visible=scene.joints is not None)
+        self.cams = gui.add_checkbox("cameras", bool(scene.cameras), visible=bool(scene.cameras))
+        gui.add_markdown("  \n".join(f"<span style='color:{c}'>●</span> {n}"
+                                     for n, c in zip(scene.state_names, scene.state_colors)))
+        server.scene.add_grid("/floor", 10.0, 10.0, cell_size=0.5, section_size=1.0)
+        if scene.cameras:
+            seg = []
+            for c in scene.cameras:
+                corners = np.asarray(c["corners"])
+                for k in range(4):
+                    seg += [[c["centre"], corners[k]], [corners[k], corners[(k + 1) % 4]]]
+            self.cam_lines = server.scene.add_line_segments("/cameras", np.asarray(seg, np.float32),
+                                                            (120, 135, 170), thickness=2.0,
+                                                            thickness_units="screen")
+            for c in scene.cameras:
+                server.scene.add_label(f"/camera_names/{c['name']}", c["name"], position=tuple(c["centre"]))
+        for handle in (self.slider, self.marker, self.labels, self.skeleton, self.cams):
+            handle.on_update(lambda _event: self.show(int(self.slider.value)))
+        self.show(0)
+
+    def show(self, frame: int) -> None:
+        """Draw frame ``frame`` (an index among the scene's frames)."""
+        sc, api = self.scene, self.server.scene
+        t = max(0, min(sc.num_frames - 1, int(frame)))
+        self.frame = t
+        pos, state = sc.positions[t], sc.state[t]
+        ok = np.isfinite(pos).all(1)
+        api.add_point_cloud("/markers", pos[ok].astype(np.float32), self.colors[state[ok]], point_size=MARKER_SIZE,
+                            point_shape="circle")
+        if sc.joints is not None:
+            par = np.asarray(sc.joint_parents)
+            child = np.nonzero(par >= 0)[0]
+            seg = np.stack([sc.joints[t][child], sc.joints[t][par[child]]], 1)
+            seg = seg[np.isfinite(seg).all((1, 2))]
+            api.add_line_segments("/skeleton", seg.astype(np.float32), (50, 50, 50), thickness=3.0,
+                                  thickness_units="screen", visible=bool(self.skeleton.value))
+        if sc.cameras:
+            self.cam_lines.visible = bool(self.cams.value)
+        sel = sc.labels.index(self.marker.value) if self.marker.value in sc.labels else -1
+        for m, name in enumerate(sc.labels):
+            show = ok[m] and (bool(self.labels.value) or m == sel)
+            api.add_label(f"/labels/{m}", name, position=tuple(pos[m]) if ok[m] else (0.0, 0.0, 0.0),
+                          visible=bool(show))
+        if sel >= 0:
+            track, st = sc.positions[:, sel], sc.state[:, sel]
+            good = np.isfinite(track).all(1)
+            pair = good[1:] & good[:-1]
+            seg = np.stack([track[:-1], track[1:]], 1)[pair]
+            col = self.colors[np.maximum(st[:-1], st[1:])[pair]]
+            if len(seg):
+                api.add_line_segments("/trajectory", seg.astype(np.float32), np.repeat(col[:, None], 2, 1),
+                                      thickness=2.0, thickness_units="screen")
+        else:
+            api.add_line_segments("/trajectory", np.zeros((0, 2, 3), np.float32), (0, 0, 0), visible=False)
+
+    def step(self) -> None:
+        """Advance one frame (play)."""
+        nxt = (self.frame + 1) % max(1, self.scene.num_frames)
+        self.slider.value = nxt  # viser may or may not run the update callback for a value set here
+        if self.frame != nxt:
+            self.show(nxt)
+
+
+def build_live_view(scene, host: str = "127.0.0.1", port: int = 8080) -> LiveView:
+    """Start the viser server for ``scene`` (returns at once; the server runs in background threads)."""
+    viser = import_viser()
+    try:
+        server = viser.ViserServer(host=host, port=port, verbose=False)
+    except OSError as err:
+        raise InputError(None, "--port", f"cannot listen on {host}:{port} ({err.strerror or err})") from None
+    return LiveView(server, scene)
+
+
+def serve(scene, host: str = "127.0.0.1", port: int = 8080, announce=print) -> None:
+    """Serve ``scene`` until Ctrl-C; ``announce`` gets the URL."""
+    view = build_live_view(scene, host, port)
+    announce(f"viewing {scene.title} at http://{host}:{view.server.get_port()}  (Ctrl-C to stop)")
+    step = scene.frame_numbers[1] - scene.frame_numbers[0] if scene.num_frames > 1 else 1
+    period = max(1.0 / 60.0, float(step) / max(scene.fps, 1e-3))
+    stop = threading.Event()
+    try:
+        while not stop.is_set():
+            if view.play.value:
+                view.step()
+            time.sleep(period)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        view.server.stop()
