@@ -63,6 +63,12 @@ def _parse_kv(values: tuple[str, ...]) -> dict:
 @click.option("--smpl-gender", default="neutral", show_default=True, help="Model gender for --smpl-model folders.")
 @click.option("--on-error", type=click.Choice(["skip", "stop"]), default="skip", show_default=True)
 @click.option("--workers", type=int, default=1, show_default=True, help="Worker processes.")
+@click.option("--dask", "dask", default=None, metavar="local:N|tcp://HOST:8786|FILE.json",
+              help="Run the sequences on a Dask cluster: N local worker processes, an existing scheduler's "
+                   "address, or its scheduler file. Same file as --workers 1. Needs pip install 'cmu-occlu[dask]'.")
+@click.option("--dask-shared-dir", type=click.Path(file_okay=False), default=None,
+              help="With --dask: a folder the workers can write and this machine can read; finished sequences are "
+                   "written there (and resumed from there) instead of being sent back.")
 @click.option("--resume", is_flag=True, help="Keep sequences finished by an interrupted run with the same settings.")
 @click.option("--force", is_flag=True, help="Replace --out if it exists.")
 @click.option("--json", "json_out", type=click.Path(dir_okay=False), default=None, help="Write the summary as JSON.")
@@ -70,8 +76,8 @@ def _parse_kv(values: tuple[str, ...]) -> dict:
 @user_errors
 def generate(layouts, motions, out, marker_layout, bodies, body_categories, placement_jitter, fps, window, stride,
              seed, backend, occlusion, layout_mode, random_heading, centre, min_cameras, merge_px, corruption,
-             retarget_map, smpl_model, smpl_betas_sigma, smpl_gender, on_error, workers, resume, force, json_out,
-             quiet):
+             retarget_map, smpl_model, smpl_betas_sigma, smpl_gender, on_error, workers, dask, dask_shared_dir, resume,
+             force, json_out, quiet):
     """Generate a ray-traced occlusion dataset (HDF5) from motion files."""
     from occlu.pipeline.generate import GenerateConfig, generate as run
 
@@ -83,7 +89,8 @@ def generate(layouts, motions, out, marker_layout, bodies, body_categories, plac
                             merge_px=merge_px, corruption=_parse_kv(corruption), retarget_map=retarget_map,
                             smpl_model=smpl_model, smpl_betas_sigma=smpl_betas_sigma, smpl_gender=smpl_gender,
                             on_error=on_error)
-    summary = run(config, out, resume=resume, force=force, workers=workers, quiet=quiet)
+    summary = run(config, out, resume=resume, force=force, workers=workers, quiet=quiet, dask=dask,
+                  dask_shared_dir=dask_shared_dir)
     for e in summary["errors"]:
         click.echo(f"skipped: {e['error']}", err=True)
     click.echo(format_summary(out, summary))

@@ -7,17 +7,21 @@ same result whichever process or machine runs it, and in whatever order. Each fi
 file (``<out>.parts-<config hash>/``); the final HDF5 is merged from the parts in the planned order and renamed into
 place, so an interrupted run resumes (``--resume``) without redoing or losing anything.
 
-This module is the orchestration (worker pool, resume, merge, summary). The pieces live beside it:
+This module is the orchestration (worker pool or Dask cluster, resume, merge, summary). The pieces live beside it:
 :mod:`occlu.pipeline.plan` (the config, the motion sources, the jobs and their seeds),
-:mod:`occlu.pipeline.resources` (what a worker loads once) and :mod:`occlu.pipeline.sequence` (one sequence
-through the stages). ``GenerateConfig`` and ``expand_motions`` are importable from here too.
+:mod:`occlu.pipeline.resources` (what a worker loads once), :mod:`occlu.pipeline.sequence` (one sequence
+through the stages) and :mod:`occlu.pipeline.cluster` (the Dask client side: the same jobs as tasks, their part
+files sent back as bytes or written to a shared folder). ``GenerateConfig`` and ``expand_motions`` are
+importable from here too.
 """
 from __future__ import annotations
 
 import json
 import os
 import shutil
+import threading
 import time
+from contextlib import ExitStack
 from pathlib import Path
 
 import numpy as np
@@ -90,13 +94,101 @@ def _worker_run(job: Job, parts_dir: str, timed: bool = False):
     return (stats, timings) if timed else stats
 
 
+# --------------------------------------------------------------------------------------------------- Dask tasks
+# They run on a Dask worker, maybe another machine: relative paths are taken from the client's folder ``cwd``;
+# what a sequence records (its ``source``) is the path as the user gave it, as with --workers.
+# Resources per (config, rigs), reused by whichever worker thread runs the next job (Dask may retire and start
+# threads); one is never used by two threads at once (its vertex buffer and tracers are not shared)
+_DASK_FREE: dict[tuple, list[Resources]] = {}
+_DASK_LOCK = threading.Lock()
+
+
+def _on_worker(src: str, cwd: str) -> str:
+    return src if src.startswith(BUILTIN_PREFIX) or os.path.isabs(src) else os.path.join(cwd, src)
+
+
+def _dask_count(args: tuple[str, float | None, str]):
+    src, fps, cwd = args
+    _src, n, err = _count_frames((_on_worker(src, cwd), fps))
+    return src, n, err
+
+
+def _dask_resources(key: tuple) -> Resources:
+    with _DASK_LOCK:
+        for other in [k for k in _DASK_FREE if k != key]:  # another run's: memory stays bounded
+            del _DASK_FREE[other]
+        free = _DASK_FREE.setdefault(key, [])
+        if free:
+            return free.pop()
+    config_json, rigs = key
+    return Resources(GenerateConfig(**json.loads(config_json)), dict(rigs))
+
+
+def _dask_release(key: tuple, res: Resources) -> None:
+    with _DASK_LOCK:
+        _DASK_FREE.setdefault(key, []).append(res)
+
+
+def _dask_job(job: Job, config_json: str, rig_specs: dict[str, str], cwd: str, shared_parts: str | None,
+              threads: int, timed: bool):
+    """One job on a Dask worker → ``(stats, {sequence id: part file bytes}, timings, InputError or None)``. With
+    ``shared_parts`` the parts are written there (a folder the client reads too) and no bytes travel. A job that
+    fails part-way returns the parts it finished, as the other runners keep them."""
+    import tempfile
+
+    import numba
+
+    from occlu.pipeline.parts import part_path
+
+    numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
+    key = (config_json, tuple(sorted(rig_specs.items())))
+    res = _dask_resources(key)
+    timings = {} if timed else None
+    stats: list[SequenceStats] = []
+    error = None
+    with tempfile.TemporaryDirectory(prefix="occlu-parts-") as tmp:
+        parts_dir = Path(shared_parts) if shared_parts else Path(tmp)
+        try:
+            tick = Stopwatch(timings)
+            path = _on_worker(job.source, cwd)
+            motion = load_source(path, res.config.fps)
+            if path != job.source and isinstance(motion.source, str):
+                motion.source = motion.source.replace(path, job.source)
+            tick("read")
+            res.motions = {job.source: motion}
+            stats = run_job(res, job, parts_dir, timings=timings)
+        except InputError as err:
+            error = err
+        finally:
+            res.motions = {}
+            _dask_release(key, res)
+        sent = {} if shared_parts else {sid: part_path(parts_dir, sid).read_bytes() for sid, *_ in job.sequences
+                                        if part_path(parts_dir, sid).is_file()}
+    return stats, sent, timings, error
+
+
+def _rig_specs(rig_paths: dict[str, str]) -> dict[str, str]:
+    """What a worker elsewhere loads each rig from: a packaged preset by name, a user's file by absolute path."""
+    from occlu.cameras.rig import RIG_PRESET_DIR
+
+    return {name: (Path(p).stem if Path(p).resolve().parent == RIG_PRESET_DIR else str(Path(p).resolve()))
+            for name, p in rig_paths.items()}
+
+
 def generate(config: GenerateConfig, out: str | os.PathLike, *, resume: bool = False, force: bool = False,
-             workers: int = 1, quiet: bool = False, timings: dict | None = None) -> dict:
+             workers: int = 1, quiet: bool = False, timings: dict | None = None, dask: str | None = None,
+             dask_shared_dir: str | os.PathLike | None = None) -> dict:
     """Run the whole generation; returns a summary dict (also written into the file's ``config`` attribute).
+
+    ``workers``: processes on this machine. ``dask``: run the jobs on a Dask cluster instead
+    (:func:`occlu.pipeline.cluster.parse_spec`: ``local:N``, a scheduler address or a scheduler file); the
+    workers read the motion files by path (relative ones from this folder), and each finished part comes back to
+    this process, or, with ``dask_shared_dir`` (a folder the workers can write and this process can read), is
+    written there and the resume folder lives there.
 
     ``timings``: when a dict is given, seconds per stage are added to it: ``plan`` (reading every motion once
     for its frame count), the per-sequence stages of :func:`run_job` (summed over workers: CPU-seconds, not
-    wall time, when ``workers > 1``) and ``merge`` (parts → final HDF5)."""
+    wall time, when ``workers > 1`` or on a cluster) and ``merge`` (parts → final HDF5)."""
     from tqdm import tqdm
 
     from occlu.cameras.rig import load_rig, resolve_layout
@@ -112,6 +204,18 @@ def generate(config: GenerateConfig, out: str | os.PathLike, *, resume: bool = F
         raise InputError(out, "--out", f"folder {out.parent} does not exist")
     if workers < 1:
         raise InputError(None, "--workers", "must be at least 1")
+    cluster_spec = None
+    if dask is not None:
+        from occlu.pipeline.cluster import parse_spec
+
+        if workers > 1:
+            raise InputError(None, "--dask", "give --workers or --dask, not both (local:N starts N workers)")
+        cluster_spec = parse_spec(dask)
+    if dask_shared_dir is not None:
+        if cluster_spec is None:
+            raise InputError(dask_shared_dir, "--dask-shared-dir", "only with --dask")
+        if not Path(dask_shared_dir).is_dir():
+            raise InputError(dask_shared_dir, "--dask-shared-dir", "not an existing folder")
 
     # everything that can be wrong with the inputs is checked before any work starts
     rig_paths: dict[str, str] = {}
@@ -137,13 +241,23 @@ def generate(config: GenerateConfig, out: str | os.PathLike, *, resume: bool = F
 
     # with several workers, start them now: their imports and start-up overlap the planning below
     pool = _start_pool(config, rig_paths, workers) if workers > 1 else None
+    stack = ExitStack()  # the Dask client (and a local cluster), closed when the jobs are done or on any error
+    client = None
     try:
+        if cluster_spec is not None:
+            from occlu.pipeline.cluster import open_cluster
+
+            client = stack.enter_context(open_cluster(cluster_spec))
         # frame counts (after resampling) drive the plan; unreadable files are reported here
         tick = Stopwatch(timings)
         counts, failed = {}, []
         kept: dict[str, object] = {}  # with one worker, motions read here are not read again (up to a frame budget)
         kept_frames = 0
-        if pool is None:
+        if client is not None:  # the cluster's workers read the files and send back frame counts only
+            from occlu.pipeline.cluster import map_in_order
+
+            reads = map_in_order(client, _dask_count, [(src, config.fps, os.getcwd()) for src in sources])
+        elif pool is None:
             def read_all():
                 for src in sources:
                     try:
@@ -162,7 +276,7 @@ def generate(config: GenerateConfig, out: str | os.PathLike, *, resume: bool = F
                 continue
             n = motion if isinstance(motion, int) else motion.num_frames
             counts[src] = n
-            if pool is None and kept_frames + n <= KEEP_MOTION_FRAMES:
+            if pool is None and client is None and kept_frames + n <= KEEP_MOTION_FRAMES:
                 kept[src] = motion
                 kept_frames += n
         sources = [s for s in sources if s in counts]
@@ -173,7 +287,8 @@ def generate(config: GenerateConfig, out: str | os.PathLike, *, resume: bool = F
         seq_ids = [s[0] for j in jobs for s in j.sequences]
         frames_planned = sum(b - a for j in jobs for _, a, b, _ in j.sequences)
 
-        parts = out.with_name(f"{out.name}.parts-{config.digest()}")
+        parts = (Path(dask_shared_dir) if dask_shared_dir is not None else out.parent) / \
+            f"{out.name}.parts-{config.digest()}"
         if parts.exists() and not resume:
             shutil.rmtree(parts)
         parts.mkdir(exist_ok=True)
@@ -187,6 +302,7 @@ def generate(config: GenerateConfig, out: str | os.PathLike, *, resume: bool = F
     except BaseException:
         if pool is not None:
             pool.terminate()
+        stack.close()
         raise
 
     def handle(job, result_or_exc):
@@ -197,7 +313,30 @@ def generate(config: GenerateConfig, out: str | os.PathLike, *, resume: bool = F
         else:
             stats.extend(result_or_exc)
 
-    if workers == 1:
+    if client is not None:
+        from occlu.pipeline.cluster import run_jobs
+        from occlu.pipeline.parts import write_part_bytes
+
+        with stack:
+            todo = [Job(j.source, [s for s in j.sequences if not part_exists(parts, s[0])]) for j in jobs]
+            todo = [j for j in todo if j.sequences]
+            threads = max(1, (os.cpu_count() or 1) // cluster_spec.workers) if cluster_spec.is_local else 1
+            args = (config.to_json(), _rig_specs(rig_paths), os.getcwd(),
+                    str(parts.resolve()) if dask_shared_dir is not None else None, threads, timings is not None)
+            for job, result in run_jobs(client, _dask_job, todo, args):
+                if isinstance(result, InputError):
+                    handle(job, result)
+                else:
+                    job_stats, sent, job_times, error = result
+                    for sid, data in sent.items():
+                        write_part_bytes(parts, sid, data)
+                    for k, v in (job_times or {}).items():
+                        timings[k] = timings.get(k, 0.0) + v
+                    handle(job, job_stats)
+                    if error is not None:
+                        handle(job, error)
+                bar.update(sum(b - a for _, a, b, _ in job.sequences))
+    elif workers == 1:
         res = Resources(config, rig_paths)
         res.motions = kept
         for job in jobs:

@@ -1,7 +1,8 @@
 """Resumable generation: each finished sequence saved as a *part* file, and the final dataset merged from them.
 
 A part is ``<parts_dir>/<safe sequence id>-<hash>.npz`` (:func:`part_path`), written atomically by
-:func:`write_part` (temp file + rename, so a part is either complete or absent); :func:`part_exists` tells a
+:func:`write_part` (temp file + rename, so a part is either complete or absent); a part made on another machine
+arrives as the bytes of that file and is saved by :func:`write_part_bytes`; :func:`part_exists` tells a
 resumed run what is already done, and :func:`merge_parts` writes the final HDF5 file
 (:mod:`occlu.formats.hdf5`) from the parts in a deterministic order.
 """
@@ -45,6 +46,26 @@ def write_part(parts_dir: str | os.PathLike, sequence_id: str, rec: SequenceReco
             "fps": float(rec.fps), "seed": int(rec.seed), "sequence_id": sequence_id}
     with atomic_path(target, ".tmp") as tmp, open(tmp, "wb") as fh:
         np.savez(fh, meta=np.array(json.dumps(meta, sort_keys=True)), **arrays)
+        fh.flush()
+        os.fsync(fh.fileno())
+    return target
+
+
+def write_part_bytes(parts_dir: str | os.PathLike, sequence_id: str, data: bytes) -> Path:
+    """Save a part that another machine wrote (the bytes of its :func:`write_part` file), atomically as
+    :func:`write_part` does. The bytes are checked to be a readable part of that sequence first."""
+    import io
+
+    target = part_path(parts_dir, sequence_id)
+    try:
+        with np.load(io.BytesIO(data), allow_pickle=False) as z:
+            if json.loads(str(z["meta"])).get("sequence_id") != sequence_id:
+                raise ValueError("part of another sequence")
+    except (OSError, ValueError, KeyError) as err:
+        raise InputError(target, None, f"received an unreadable sequence part ({err})") from None
+    target.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(target, ".tmp") as tmp, open(tmp, "wb") as fh:
+        fh.write(data)
         fh.flush()
         os.fsync(fh.fileno())
     return target
