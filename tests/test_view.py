@@ -245,3 +245,16 @@ def test_live_view_builds_and_steps(dataset, solved):
             assert view.frame == 6 and view.server.get_port() == port
         finally:
             view.server.stop()
+
+
+def test_hostile_labels_stay_inside_the_data(tmp_path):
+    from occlu.viz.webview import ViewScene, write_html
+
+    evil = "</script><script>alert(1)</script><!--"
+    scene = ViewScene(title=evil, subtitle="s", fps=60.0, frame_numbers=np.arange(2), labels=[evil, "b"],
+                      positions=np.zeros((2, 2, 3), np.float32), state=np.zeros((2, 2), np.uint8),
+                      state_names=["measured"], state_colors=["#00ff00"])
+    out = write_html(scene, tmp_path / "e.html")
+    text = out.read_text()
+    assert "<script>alert(1)" not in text and text.count("<script") == 2
+    assert page_data(out)["labels"][0] == evil

@@ -281,7 +281,7 @@ def render_html(scene: ViewScene) -> str:
     from occlu.viz.webview_page import PAGE_TEMPLATE, VIEWER_JS
 
     data = json.dumps(scene_payload(scene), separators=(",", ":"), allow_nan=False)
-    data = data.replace("</", "<\\/").replace("<!--", "<\\!--")
+    data = data.replace("<", "\\u003c")  # nothing in the data can close or confuse the <script> element
     return (PAGE_TEMPLATE.replace("@@TITLE@@", html.escape(scene.title))
             .replace("@@DATA@@", data).replace("@@SCRIPT@@", VIEWER_JS))
 
