@@ -84,8 +84,11 @@ def open_cluster(spec: ClusterSpec):
         if spec.is_local:
             import dask
 
-            # the workers' statistical profiler (a stack sample every 10 ms) costs ~15 % of the CPU here
-            with dask.config.set({"distributed.worker.profile.enabled": False}):
+            # the workers' statistical profiler (a stack sample every 10 ms) costs several per cent of the CPU, and
+            # the nanny's MALLOC_TRIM_THRESHOLD_ (which fixes glibc's thresholds: every large array is mmapped and
+            # faulted in afresh) makes the numpy-heavy stages ~1.7x slower (None unsets it); BLAS limits stay
+            with dask.config.set({"distributed.worker.profile.enabled": False,
+                                  "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
                 cluster = distributed.LocalCluster(n_workers=spec.workers, threads_per_worker=1, processes=True,
                                                    dashboard_address=None, silence_logs=logging.ERROR)
             client = distributed.Client(cluster)
