@@ -1,23 +1,31 @@
 """End-to-end generation benchmark: read → retarget → skin → markers → visibility → corruption → HDF5.
 
-    python benchmarks/generate.py [--motions PATH ...] [--layout rig8] [--workers 1,2] [--max-files N]
-                                  [--fps F] [--profile N] [--keep DIR] [--json OUT]
+    python benchmarks/generate.py [--motions PATH ...] [--layout rig8] [--workers 1,2] [--dask local:2 ...]
+                                  [--rows before,after,warm] [--max-files N] [--fps F] [--profile N]
+                                  [--keep DIR] [--json OUT]
 
-Default motions: the CMU BVH in ../shared/data/bvh (cmu/ and cmu-iclone/). For every worker count it runs
-``occlu.pipeline.generate.generate`` into a temporary folder (never the repository) and prints wall-clock frames/s of the
-whole call (planning and the final HDF5 merge included) and the share of each stage; with several workers the
-stage seconds are summed over the workers (CPU-seconds). ``--profile N`` runs the one-worker case under cProfile
-and prints the N most expensive functions (cumulative). The machine's load average is printed too: other
-processes on the same cores slow everything down.
+Default motions: the CMU BVH in ../shared/data/bvh (cmu/ and cmu-iclone/). Rows, each for every worker count:
+``before`` (``--occluder full``, no motion cache: the generator before issue 13), ``after`` (``--occluder low``,
+the motion cache empty at the start), ``warm`` (the same again: a second run over the same files finds them in
+the cache); each ``--dask`` cluster gets an ``after`` and a ``warm`` row. Every row runs
+``occlu.pipeline.generate.generate`` in a fresh subprocess, into a temporary folder (never the repository; the
+cache too), so its CPU seconds (the process and its workers) and peak resident memory (the main process; the
+largest worker process) are its own. Printed per row: wall-clock frames/s of the whole call (planning and the final
+HDF5 merge included), CPU-seconds per 1,000 frames, peak RSS and the share of each stage (with several workers the
+stage seconds are summed over the workers: CPU-seconds). The visibility flags of every row are compared with the
+first ``before`` row (the full-resolution body) frame by frame: the share of identical
+``camera_count >= min_cameras`` flags (what the ray tracing decides), overall and for the worst sequence. ``--profile N`` runs one extra
+one-worker row under cProfile and prints the N most expensive functions (cumulative); for a sampling profile use
+py-spy on a row: ``py-spy record --subprocesses -o prof.svg -- python benchmarks/generate.py --workers 1``.
+The machine's load average is printed too: other processes on the same cores slow everything down.
 """
 from __future__ import annotations
 
 import argparse
-import cProfile
 import json
 import os
-import pstats
 import shutil
+import subprocess
 import sys
 import tempfile
 import time
@@ -29,28 +37,36 @@ SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "bvh"
 STAGES = ("plan", "read", "retarget", "skin", "markers", "visibility", "corruption", "write", "merge")
 
 
-def run_once(config: GenerateConfig, workers: int, out_dir: Path, profile: int = 0):
-    out = out_dir / f"bench-w{workers}.h5"
-    if out.exists():
-        out.unlink()
+def run_row(config: dict, out: str, workers: int, dask: str | None, profile: int = 0) -> dict:
+    """One generate call in this process (the subprocess of a row): wall, CPU, peak RSS, stage seconds."""
+    import resource
+
+    cfg = GenerateConfig(**config)
+    generate(GenerateConfig(**{**config, "motions": config["motions"][:1]}), out + ".warm.h5", quiet=True,
+             force=True)  # numba compile / cache load, bank load
+    Path(out + ".warm.h5").unlink()
     timings: dict[str, float] = {}
-    prof = cProfile.Profile() if profile else None
+    prof = None
+    if profile:
+        import cProfile
+        prof = cProfile.Profile()
+        prof.enable()
     cpu0 = _cpu()
     t0 = time.perf_counter()
-    if prof:
-        prof.enable()
-    try:
-        summary = generate(config, out, workers=workers, quiet=True, force=True, timings=timings)
-    except TypeError:  # an older occlu without per-stage timings (for before/after comparisons)
-        summary = generate(config, out, workers=workers, quiet=True, force=True)
-    if prof:
-        prof.disable()
+    kw = {"dask": dask} if dask else {}
+    summary = generate(cfg, out, workers=workers, quiet=True, force=True, timings=timings, **kw)
     wall = time.perf_counter() - t0
-    timings["cpu_s"] = _cpu() - cpu0
+    cpu = _cpu() - cpu0
     if prof:
-        print(f"\n--- cProfile, {workers} worker(s), top {profile} by cumulative time ---")
-        pstats.Stats(prof, stream=sys.stdout).sort_stats("cumulative").print_stats(profile)
-    return summary, timings, wall, out
+        import pstats
+        prof.disable()
+        print(f"\n--- cProfile, {workers} worker(s), top {profile} by cumulative time ---", file=sys.stderr)
+        pstats.Stats(prof, stream=sys.stderr).sort_stats("cumulative").print_stats(profile)
+    kib = 1 if sys.platform != "darwin" else 1024
+    return {"frames": summary["frames"], "wall_s": wall, "cpu_s": cpu, "stage_s": timings, "summary": summary,
+            "rss_main_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024 / kib,
+            "rss_worker_mib": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024 / kib,
+            "bytes": Path(out).stat().st_size}
 
 
 def _cpu() -> float:
@@ -59,57 +75,127 @@ def _cpu() -> float:
     return t.user + t.system + t.children_user + t.children_system
 
 
+def flag_agreement(path: str, ref: str) -> dict:
+    """Share of identical ray-traced visibility flags (camera_count >= the rig's min_cameras) against ``ref``,
+    whole file and worst sequence, plus the camera counts' agreement."""
+    import h5py
+    import numpy as np
+
+    from occlu.cameras.rig import load_rig
+
+    with h5py.File(path) as a, h5py.File(ref) as b:
+        if a["camera_count"].shape != b["camera_count"].shape:
+            return {}
+        starts, lengths = b["sequences/start"][:], b["sequences/length"][:]
+        layouts = [x.decode() if isinstance(x, bytes) else str(x) for x in b["sequences/layout"][:]]
+        same = total = same_count = 0
+        worst = 1.0
+        for s, n, lay in zip(starts, lengths, layouts):
+            k = load_rig(lay).min_cameras
+            ca, cb = a["camera_count"][s:s + n], b["camera_count"][s:s + n]
+            eq = int(((ca >= k) == (cb >= k)).sum())
+            same, total, same_count = same + eq, total + ca.size, same_count + int((ca == cb).sum())
+            worst = min(worst, eq / max(ca.size, 1))
+    return {"flags_identical_pct": 100 * same / total, "worst_sequence_pct": 100 * worst,
+            "counts_identical_pct": 100 * same_count / total}
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--motions", nargs="*", default=[str(SHARED / "cmu"), str(SHARED / "cmu-iclone")])
     ap.add_argument("--layout", default="rig8")
     ap.add_argument("--workers", default="1,2", help="comma-separated worker counts")
+    ap.add_argument("--dask", action="append", default=[], help="also a row on this cluster (e.g. local:2)")
+    ap.add_argument("--rows", default="before,after,warm", help="which of before, after, warm (see above)")
     ap.add_argument("--max-files", type=int, default=None, help="only the first N motion files")
     ap.add_argument("--fps", type=float, default=None)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--occlusion", default="both")
-    ap.add_argument("--profile", type=int, default=0, help="cProfile the 1-worker run, print top N")
+    ap.add_argument("--profile", type=int, default=0, help="an extra cProfile 1-worker row, print top N")
     ap.add_argument("--keep", default=None, help="keep the output files in this folder (not the repository!)")
     ap.add_argument("--json", default=None, help="write the results as JSON")
+    ap.add_argument("--row", default=None, help=argparse.SUPPRESS)  # internal: run one row, print JSON
     args = ap.parse_args(argv)
+
+    if args.row:
+        spec = json.loads(args.row)
+        res = run_row(spec["config"], spec["out"], spec["workers"], spec["dask"], spec.get("profile", 0))
+        print("ROW " + json.dumps(res))
+        return
 
     files = expand_motions(args.motions)
     if args.max_files:
         files = files[: args.max_files]
-    config = GenerateConfig(layouts=[args.layout], motions=files, fps=args.fps, seed=args.seed,
-                            occlusion=args.occlusion)
+    base = dict(layouts=[args.layout], motions=files, fps=args.fps, seed=args.seed, occlusion=args.occlusion)
+    kinds = args.rows.split(",")
     out_dir = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="bench-generate-"))
     out_dir.mkdir(parents=True, exist_ok=True)
     print(f"{len(files)} motion files, layout {args.layout}, occlusion {args.occlusion}, cpu_count {os.cpu_count()}, "
           f"load average before {os.getloadavg()[0]:.2f}")
+    plan = [(k, w, None) for w in [int(x) for x in args.workers.split(",")] for k in kinds]
+    plan += [(k, 1, d) for d in args.dask for k in kinds if k != "before"]
+    if args.profile:
+        plan.append((kinds[0], 1, "profile"))
     rows = []
     try:
-        generate(GenerateConfig(**{**config.__dict__, "motions": files[:1]}), out_dir / "warm.h5", quiet=True,
-                 force=True)  # numba compile / cache load, bank load
-        for w in [int(x) for x in args.workers.split(",")]:
-            summary, timings, wall, out = run_once(config, w, out_dir, args.profile if w == 1 else 0)
-            frames = summary["frames"]
-            cpu = timings.pop("cpu_s")
-            total = sum(timings.values())
-            rows.append({"workers": w, "frames": frames, "wall_s": round(wall, 2),
-                         "frames_per_s": round(frames / wall, 1), "cpu_s": round(cpu, 1),
-                         "frames_per_cpu_s": round(frames / cpu, 1), "load_avg": round(os.getloadavg()[0], 2),
-                         "stage_s": {k: round(timings.get(k, 0.0), 3) for k in STAGES},
-                         "stage_pct": {k: round(100 * timings.get(k, 0.0) / max(total, 1e-9), 1) for k in STAGES},
-                         "summary": summary, "bytes": out.stat().st_size})
+        for kind, w, dask in plan:
+            config = {**base, "occluder": "full" if kind == "before" else "low"}
+            name = f"{kind}-w{w}" + (f"-{dask.replace(':', '')}" if dask else "")
+            out = str(out_dir / f"{name}.h5")
+            cache = out_dir / f"cache-w{w}-{(dask or '').replace(':', '')}"
+            if kind == "after":
+                shutil.rmtree(cache, ignore_errors=True)
+            env = {**os.environ, "CMU_OCCLU_MOTION_CACHE": "off" if kind == "before" else str(cache)}
+            spec = {"config": config, "out": out, "workers": w, "dask": None if dask == "profile" else dask,
+                    "profile": args.profile if dask == "profile" else 0}
+            r = subprocess.run([sys.executable, __file__, "--row", json.dumps(spec)], capture_output=True, text=True,
+                               env=env)
+            if r.returncode != 0:
+                sys.exit(f"row {name} failed:\n{r.stderr[-3000:]}")
+            if dask == "profile":
+                print(r.stderr[-20000:])
+                continue
+            res = json.loads(next(line[4:] for line in r.stdout.splitlines() if line.startswith("ROW ")))
+            t = res["stage_s"]
+            total = sum(t.get(k, 0.0) for k in STAGES)
+            rows.append({"row": kind, "occluder": config["occluder"], "workers": dask or w, "frames": res["frames"],
+                         "wall_s": round(res["wall_s"], 2), "frames_per_s": round(res["frames"] / res["wall_s"], 1),
+                         "cpu_s": round(res["cpu_s"], 1),
+                         "cpu_s_per_1000": round(1000 * res["cpu_s"] / res["frames"], 3),
+                         "rss_main_mib": round(res["rss_main_mib"]), "rss_worker_mib": round(res["rss_worker_mib"]),
+                         "load_avg": round(os.getloadavg()[0], 2),
+                         "stage_pct": {k: round(100 * t.get(k, 0.0) / max(total, 1e-9), 1) for k in STAGES},
+                         "summary": res["summary"], "bytes": res["bytes"], "out": out})
+        ref = next((r for r in rows if r["occluder"] == "full"), None)
+        for r in rows:
+            r["agreement"] = flag_agreement(r["out"], ref["out"]) if ref else {}
     finally:
         if not args.keep:
             shutil.rmtree(out_dir, ignore_errors=True)
 
-    print(f"\n{'workers':>7} {'frames':>8} {'wall s':>7} {'frames/s':>9} {'cpu s':>6} {'fr/cpu-s':>8} {'load':>5}  "
+    print(f"\n{'row':>6} {'occluder':>8} {'workers':>8} {'frames':>7} {'wall s':>7} {'frames/s':>9} {'cpu s':>6} "
+          f"{'cpu-s/1k fr':>11} {'RSS main':>8} {'RSS wkr':>7} {'load':>5} {'flags=':>8}  "
           + " ".join(f"{k:>10}" for k in STAGES))
     for r in rows:
-        print(f"{r['workers']:>7} {r['frames']:>8} {r['wall_s']:>7.1f} {r['frames_per_s']:>9.0f} {r['cpu_s']:>6.1f} "
-              f"{r['frames_per_cpu_s']:>8.0f} {r['load_avg']:>5.2f}  "
+        ag = r.get("agreement", {}).get("flags_identical_pct")
+        print(f"{r['row']:>6} {r['occluder']:>8} {str(r['workers']):>8} {r['frames']:>7} {r['wall_s']:>7.1f} "
+              f"{r['frames_per_s']:>9.0f} {r['cpu_s']:>6.1f} {r['cpu_s_per_1000']:>11.3f} "
+              f"{r['rss_main_mib']:>6}MB {r['rss_worker_mib']:>5}MB {r['load_avg']:>5.2f} "
+              f"{(f'{ag:.3f}%' if ag is not None else '-'):>8}  "
               + " ".join(f"{r['stage_pct'][k]:>9.1f}%" for k in STAGES))
+    if ref:
+        for r in rows:
+            a = r["agreement"]
+            if a:
+                print(f"{r['row']} {r['workers']} vs {ref['row']} {ref['workers']}: "
+                      f"{a['flags_identical_pct']:.3f} % identical visibility flags (worst sequence "
+                      f"{a['worst_sequence_pct']:.3f} %), {a['counts_identical_pct']:.3f} % identical camera counts")
     best = max(rows, key=lambda r: r["frames_per_s"])
-    print(f"\n8 M frames at {best['frames_per_s']:.0f} frames/s ({best['workers']} workers): "
-          f"{8e6 / best['frames_per_s'] / 3600:.1f} h")
+    per_core = 1000 / min(r["cpu_s_per_1000"] for r in rows)
+    print(f"\n8 M frames at {best['frames_per_s']:.0f} frames/s ({best['row']}, {best['workers']} workers): "
+          f"{8e6 / best['frames_per_s'] / 3600:.2f} h on this machine; at {per_core:.0f} frames per CPU-second "
+          f"(the best row), 2 cores: {8e6 / (2 * per_core) / 3600:.2f} h, 64 cores: {8e6 / (64 * per_core) / 3600:.2f} h "
+          f"(if every core is busy and nothing else limits)")
     s = rows[0]["summary"]
     print(f"occluded {s['occluded_pct']} %, longest gap {s['longest_gap_frames']} frames, most occluded "
           f"{s['most_occluded']}")

@@ -43,6 +43,10 @@ def _parse_kv(values: tuple[str, ...]) -> dict:
 @click.option("--backend", type=click.Choice(["numba", "embree"]), default="numba", show_default=True)
 @click.option("--occlusion", type=click.Choice(["raytrace", "random", "both"]), default="both", show_default=True,
               help="raytrace: cameras only; random: Holden-style only (the paper's CMU); both: CMU-Occlu.")
+@click.option("--occluder", type=click.Choice(["low", "full"]), default="low", show_default=True,
+              help="The body mesh the visibility rays are traced against: the bank's low-res mesh (10x fewer "
+                   "triangles; 99.5 %% identical flags on the CMU takes) or the full one. Markers always sit on the "
+                   "full mesh.")
 @click.option("--layout-mode", type=click.Choice(["random", "all"]), default="random", show_default=True,
               help="random: each sequence draws one layout; all: every sequence with every layout.")
 @click.option("--random-heading/--no-random-heading", default=True, show_default=True)
@@ -75,7 +79,7 @@ def _parse_kv(values: tuple[str, ...]) -> dict:
 @quiet_option
 @user_errors
 def generate(layouts, motions, out, marker_layout, bodies, body_categories, placement_jitter, fps, window, stride,
-             seed, backend, occlusion, layout_mode, random_heading, centre, min_cameras, merge_px, corruption,
+             seed, backend, occlusion, occluder, layout_mode, random_heading, centre, min_cameras, merge_px, corruption,
              retarget_map, smpl_model, smpl_betas_sigma, smpl_gender, on_error, workers, dask, dask_shared_dir, resume,
              force, json_out, quiet):
     """Generate a ray-traced occlusion dataset (HDF5) from motion files."""
@@ -84,7 +88,7 @@ def generate(layouts, motions, out, marker_layout, bodies, body_categories, plac
     config = GenerateConfig(layouts=list(layouts), motions=list(motions), marker_layout=marker_layout,
                             bodies=list(bodies), body_categories=list(body_categories),
                             placement_jitter=placement_jitter, fps=fps, window=window, stride=stride, seed=seed,
-                            backend=backend, occlusion=occlusion, layout_mode=layout_mode,
+                            backend=backend, occlusion=occlusion, occluder=occluder, layout_mode=layout_mode,
                             random_heading=random_heading, centre=centre, min_cameras=min_cameras,
                             merge_px=merge_px, corruption=_parse_kv(corruption), retarget_map=retarget_map,
                             smpl_model=smpl_model, smpl_betas_sigma=smpl_betas_sigma, smpl_gender=smpl_gender,

@@ -1,14 +1,22 @@
 """Shared fixtures. Real data lives in ../shared/data relative to the repository root (read-only);
-tests that need it use the ``shared_data`` fixture and skip with a clear reason when it is absent."""
+tests that need it use the ``shared_data`` fixture and skip with a clear reason when it is absent. The motion cache
+(occlu.motion.cache) points at a temporary folder for the whole session."""
 from __future__ import annotations
 
+import atexit
 import os
+import shutil
+import tempfile
 from pathlib import Path
 
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED_DATA = Path(os.environ.get("OCCLU_SHARED_DATA", REPO.parent / "shared" / "data"))
+
+# the tests (and the processes they start) keep parsed motions in a cache of their own, never the user's
+os.environ["CMU_OCCLU_MOTION_CACHE"] = tempfile.mkdtemp(prefix="occlu-test-motion-cache-")
+atexit.register(shutil.rmtree, os.environ["CMU_OCCLU_MOTION_CACHE"], True)
 
 
 @pytest.fixture(scope="session")

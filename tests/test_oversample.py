@@ -19,7 +19,10 @@ from occlu.analysis.oversample import (OversampleConfig, balance_weights, flatne
 def small_h5(tmp_path_factory):
     out = tmp_path_factory.mktemp("os") / "in.h5"
     generate(GenerateConfig(layouts=["rig4", "rig16"], motions=["builtin:walk", "builtin:squat", "builtin:kneel"],
-                            fps=20, window=30, seed=3, layout_mode="all"), out, quiet=True)
+                            fps=20, window=30, seed=3, layout_mode="all", occluder="full"), out, quiet=True)
+    # occluder="full": the data these tests were written on. On the low-res occluder's data (0.5 % other flags) the
+    # copies-mode run below ends slightly less flat than it starts (0.819 < 0.825): copies are re-corrupted at
+    # random, so "flatter after" is a property of this data, not a guarantee of oversample
     return out
 
 

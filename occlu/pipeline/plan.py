@@ -22,6 +22,7 @@ from occlu.core.errors import InputError
 
 ON_ERROR = ("skip", "stop")
 OCCLUSION = ("raytrace", "random", "both")
+OCCLUDERS = ("full", "low")  # the mesh the visibility rays are traced against (markers are always on the full one)
 LAYOUT_MODES = ("random", "all")
 BUILTIN_PREFIX = "builtin:"
 
@@ -40,6 +41,7 @@ class GenerateConfig:
     seed: int = 0
     backend: str = "numba"
     occlusion: str = "both"
+    occluder: str = "low"  # trace against the bank's low-res mesh ("full": the full one; docs/generate.md, "Speed")
     layout_mode: str = "random"
     random_heading: bool = True  # rotate each sequence about the up axis by a random angle
     centre: bool = True  # move each sequence's mean root position to the volume centre
@@ -59,6 +61,7 @@ class GenerateConfig:
             raise InputError(None, "--layout", "at least one camera layout is needed")
         for name, value, allowed in (("--backend", self.backend, tuple(BACKENDS)),
                                      ("--occlusion", self.occlusion, OCCLUSION),
+                                     ("--occluder", self.occluder, OCCLUDERS),
                                      ("--layout-mode", self.layout_mode, LAYOUT_MODES),
                                      ("--on-error", self.on_error, ON_ERROR)):
             if value not in allowed:
@@ -122,17 +125,23 @@ def _is_motion(p: Path, suffixes) -> bool:
 
 def load_source(source: str, fps: float | None):
     """The Motion of a source (a file or ``builtin:<name>``), resampled to ``fps`` when given; InputError for a
-    take of fewer than 2 frames."""
+    take of fewer than 2 frames. BVH files go through the motion cache (:mod:`occlu.motion.cache`)."""
     from occlu.motion.ops import resample
 
+    def parse():
+        if source.startswith(BUILTIN_PREFIX):
+            from occlu.motion.builtin import builtin_motion
+            m = builtin_motion(source[len(BUILTIN_PREFIX):])
+        else:
+            from occlu.formats import load_motion
+            m = load_motion(source)
+        return resample(m, fps) if fps is not None else m
+
     if source.startswith(BUILTIN_PREFIX):
-        from occlu.motion.builtin import builtin_motion
-        motion = builtin_motion(source[len(BUILTIN_PREFIX):])
-    else:
-        from occlu.formats import load_motion
-        motion = load_motion(source)
-    if fps is not None:
-        motion = resample(motion, fps)
+        motion = parse()
+    else:  # parsed BVH takes are kept on disk, keyed by content and fps (occlu.motion.cache)
+        from occlu.motion.cache import load_cached
+        motion = load_cached(source, fps, parse)
     if motion.num_frames < 2:
         raise InputError(source, "frames", f"only {motion.num_frames} frame(s); need at least 2")
     return motion

@@ -1,8 +1,9 @@
 """What a generation worker loads once and reuses for every sequence it runs (:class:`Resources`).
 
 The rigs (with ``--min-cameras`` applied), the marker layout, the corruption settings, the bodies a sequence
-draws, one visibility tracer per (mesh topology, rig) and a reused vertex buffer. ``generate`` makes one per
-worker process; ``kl-select`` makes one per configuration it simulates.
+draws, their low-resolution occluder meshes (``--occluder low``), one visibility tracer per (mesh topology, rig)
+and a reused vertex buffer. ``generate`` makes one per worker process; ``kl-select`` makes one per configuration
+it simulates.
 """
 from __future__ import annotations
 
@@ -14,6 +15,11 @@ from occlu.pipeline.plan import GenerateConfig
 
 CHUNK = 512  # frames posed and traced at a time (bounds memory: 512 x 13k vertices x 12 B = 80 MB)
 MAX_TRACERS = 16  # visibility tracers kept (a tree is ~1 MB)
+#: ``--occluder low``: the low-res mesh is pushed out along its normals by this much (metres) before tracing. The
+#: decimated surface lies inside the full one in creases and on curved parts, so unpushed it lets through rays the
+#: full body stops (inner elbows against the torso); more than this and it starts hiding markers that sit on the
+#: skin. Chosen on every 4th CMU take, measured on all (docs/generate.md, "Occluder level of detail").
+LOWRES_INFLATE_M = 0.002
 
 
 class Resources:
@@ -41,6 +47,18 @@ class Resources:
         if self._buffer.shape[0] < frames or self._buffer.shape[1] != vertices:
             self._buffer = np.empty((max(frames, CHUNK), vertices, 3), np.float32)
         return self._buffer[:frames]
+
+    def occluder(self, body):
+        """The mesh that visibility rays are traced against for ``body``: with ``occluder='low'`` the bank's
+        low-resolution mesh of the same bank body (same skeleton, its own skin weights); None when the full
+        mesh is to be used (``'full'``, or a body without a low-res mesh: SMPL, pose blend shapes)."""
+        from occlu.body.bank import list_bodies, load_body
+
+        if self.config.occluder != "low" or body.posedirs is not None or body.source != "anny-bank":
+            return None
+        if body.name not in list_bodies():
+            return None
+        return load_body(body.name, lowres=True)
 
     def body(self, rng: np.random.Generator):
         """The body of one sequence, drawn from ``rng``: from the user's SMPL model (random betas), one of the

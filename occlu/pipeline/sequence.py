@@ -6,7 +6,9 @@
 2. :func:`prepare_target` – the window of the take retargeted onto the body, turned to the heading, centred;
 3. :func:`place_layout` – the marker layout bound to the body and jittered per subject (the next draws);
 4. :func:`simulate` – chunk by chunk: pose the body (:func:`occlu.body.posing.pose_vertices`), place the
-   markers, trace which cameras see them;
+   markers, trace which cameras see them. With an occluder mesh (``--occluder low``) only what is needed is
+   skinned: the full-resolution vertices around the markers' triangles (:func:`marker_patch`: the markers come
+   out exactly as on the whole mesh) and the low-res occluder, both from one set of skinning matrices;
 5. :func:`observe` – what the capture would record: ray-traced visibility, Holden-style corruption or both
    (the last draws);
 6. :func:`make_record` – the :class:`~occlu.formats.hdf5.SequenceRecord` and its :class:`SequenceStats`.
@@ -86,11 +88,34 @@ def place_layout(res: Resources, body, rng: np.random.Generator):
     return placed
 
 
+def marker_patch(placed, body):
+    """``(vertex ids (P,), patch faces (Fp, 3), placed markers on the patch)``: the part of ``body``'s mesh that
+    placing ``placed`` reads — the markers' triangles and every face touching one of their corners (the vertex
+    normals there) — with its vertices renumbered. Faces keep their order, so markers placed on the skinned patch
+    are the ones placed on the whole skinned mesh, bit for bit."""
+    from dataclasses import replace
+
+    faces = np.asarray(body.faces, np.int64)
+    corner = faces[placed.triangles]
+    used = np.zeros(body.num_vertices, bool)
+    used[corner.ravel()] = True
+    touching = np.nonzero(used[faces].any(axis=1))[0]
+    ids = np.unique(faces[touching])
+    remap = np.full(body.num_vertices, -1, np.int64)
+    remap[ids] = np.arange(len(ids))
+    face_pos = np.full(len(faces), -1, np.int64)
+    face_pos[touching] = np.arange(len(touching))
+    patch_faces = np.ascontiguousarray(remap[faces[touching]], np.int32)
+    return ids, patch_faces, replace(placed, triangles=face_pos[placed.triangles])
+
+
 def simulate(res: Resources, body, target, global_transforms: np.ndarray, placed, vis=None, progress=None,
-             tick: Stopwatch | None = None) -> tuple[np.ndarray, np.ndarray]:
+             tick: Stopwatch | None = None, occluder=None) -> tuple[np.ndarray, np.ndarray]:
     """``(markers (T, M, 3) float32, camera counts (T, M) uint8)``: the body posed by ``target``, the markers
     placed on it and (with a tracer ``vis``; counts stay 0 without one) the cameras that see each, ``CHUNK``
-    frames at a time. ``tick`` times the skin / markers / visibility parts."""
+    frames at a time. ``occluder``: a body on the same skeleton whose mesh ``vis`` traces against instead of
+    ``body``'s (pushed out by :data:`occlu.pipeline.resources.LOWRES_INFLATE_M`). ``tick`` times the skin /
+    markers / visibility parts."""
     from occlu.body.posing import pose_vertices
     from occlu.markers.layout import place_markers
 
@@ -98,6 +123,9 @@ def simulate(res: Resources, body, target, global_transforms: np.ndarray, placed
     t, m = target.num_frames, placed.num_markers
     markers = np.empty((t, m, 3), np.float32)
     counts = np.zeros((t, m), np.uint8)
+    if occluder is not None and vis is not None:
+        _simulate_lod(res, body, occluder, global_transforms, placed, vis, markers, counts, progress, tick)
+        return markers, counts
     for lo in range(0, t, CHUNK):
         hi = min(t, lo + CHUNK)
         verts = pose_vertices(body, global_transforms[lo:hi], target.rotations[lo:hi],
@@ -111,6 +139,32 @@ def simulate(res: Resources, body, target, global_transforms: np.ndarray, placed
         if progress is not None:
             progress.update(hi - lo)
     return markers, counts
+
+
+def _simulate_lod(res: Resources, body, occluder, global_transforms, placed, vis, markers, counts, progress, tick):
+    from occlu.body.normals import vertex_normals
+    from occlu.body.skinning import lbs, skinning_matrices
+    from occlu.markers.layout import place_markers
+    from occlu.pipeline.resources import LOWRES_INFLATE_M
+
+    ids, patch_faces, on_patch = marker_patch(placed, body)
+    rest_p, idx_p, w_p = body.rest_vertices[ids], body.skin_indices[ids], body.skin_weights[ids]
+    rest_global = body.skeleton.rest_global()
+    for lo in range(0, len(markers), CHUNK):
+        hi = min(len(markers), lo + CHUNK)
+        mats = skinning_matrices(global_transforms[lo:hi], rest_global)
+        patch = lbs(rest_p, idx_p, w_p, mats)
+        occ = lbs(occluder.rest_vertices, occluder.skin_indices, occluder.skin_weights, mats,
+                  out=res.vertex_buffer(hi - lo, occluder.num_vertices))
+        if LOWRES_INFLATE_M:
+            occ += np.float32(LOWRES_INFLATE_M) * vertex_normals(occ, occluder.faces)
+        tick("skin")
+        markers[lo:hi] = place_markers(on_patch, patch, patch_faces)
+        tick("markers")
+        counts[lo:hi] = vis(markers[lo:hi], occ, merge_px=res.config.merge_px)
+        tick("visibility")
+        if progress is not None:
+            progress.update(hi - lo)
 
 
 def observe(res: Resources, markers: np.ndarray, counts: np.ndarray | None, min_cameras: int,
@@ -168,9 +222,10 @@ def run_sequence(res: Resources, motion, seq_id: str, start: int, stop: int, lay
     placed = place_layout(res, body, rng)
     tick("markers")
     rig = res.rigs[layout_name]
-    vis = res.visibility(body, layout_name) if c.occlusion != "random" else None
+    occluder = res.occluder(body) if c.occlusion != "random" else None
+    vis = res.visibility(occluder or body, layout_name) if c.occlusion != "random" else None
     tick("visibility")
-    markers, counts = simulate(res, body, target, globals_, placed, vis, progress, tick)
+    markers, counts = simulate(res, body, target, globals_, placed, vis, progress, tick, occluder)
     seen, observed, visible, shifted = observe(res, markers, counts if vis is not None else None,
                                                rig.min_cameras, rng, target.fps, placed.names)
     rec, stats = make_record(seq_id, seed, motion, layout_name, body, yaw, target, globals_, placed, markers,
