@@ -470,20 +470,30 @@ class _Placer:
         self.joints[canon] = t.names[j]
         self.how[canon] = how
 
-    def leg(self, side: str, hips: int, leaf: int, h) -> None:
+    def _limb(self, side: str, top: int, leaf: int, is_end, mid: str, upper: str, what: str):
+        """The (upper, middle, end) joints of a limb chain from ``top`` to ``leaf`` (indices into the chain),
+        by the end joint's name (foot/hand) and the nearest named joints above it, else by splitting the chain;
+        None (with a note) when they cannot be placed."""
         t = self.t
-        chain = t.path(hips, leaf)
-        foot = next((i for i, j in enumerate(chain) if _is_foot(t.words[j])), None)
-        if foot is not None:
-            knee, _ = _nearest(t, chain, foot, "Leg")
-            thigh = _nearest(t, chain, knee, "UpLeg")[0] if knee is not None else None
+        chain = t.path(top, leaf)
+        end = next((i for i, j in enumerate(chain) if is_end(t.words[j])), None)
+        if end is not None:
+            middle, _ = _nearest(t, chain, end, mid)
+            up = _nearest(t, chain, middle, upper)[0] if middle is not None else None
         else:
-            split = _split_limb(t, hips, chain)
-            thigh, knee, foot = split if split else (None, None, None)
-        if foot is None or knee is None or thigh is None:
-            self.notes.append(f"{side.lower()} leg: no thigh, knee and foot along "
-                              f"{' > '.join(t.names[j] for j in chain)}")
+            split = _split_limb(t, top, chain)
+            up, middle, end = split if split else (None, None, None)
+        if end is None or middle is None or up is None:
+            self.notes.append(f"{side.lower()} {what} along {' > '.join(t.names[j] for j in chain)}")
+            return None
+        return chain, up, middle, end
+
+    def leg(self, side: str, hips: int, leaf: int, h) -> None:
+        found = self._limb(side, hips, leaf, _is_foot, "Leg", "UpLeg", "leg: no thigh, knee and foot")
+        if found is None:
             return
+        chain, thigh, knee, foot = found
+        t = self.t
         self.put(side + "UpLeg", chain[thigh])
         self.put(side + "Leg", chain[knee])
         self.put(side + "Foot", chain[foot])
@@ -496,23 +506,14 @@ class _Placer:
             self.put(side + "ToeBase", toe[0])
 
     def arm(self, side: str, top: int, leaf: int, h) -> None:
-        t = self.t
-        chain = t.path(top, leaf)
-        hand = next((i for i, j in enumerate(chain) if _is_hand(t.words[j])), None)
-        if hand is not None:
-            elbow, _ = _nearest(t, chain, hand, "ForeArm")
-            upper = _nearest(t, chain, elbow, "Arm")[0] if elbow is not None else None
-        else:
-            split = _split_limb(t, top, chain)
-            upper, elbow, hand = split if split else (None, None, None)
-        if hand is None or elbow is None or upper is None:
-            self.notes.append(f"{side.lower()} arm: no upper arm, forearm and hand along "
-                              f"{' > '.join(t.names[j] for j in chain)}")
+        found = self._limb(side, top, leaf, _is_hand, "ForeArm", "Arm", "arm: no upper arm, forearm and hand")
+        if found is None:
             return
+        chain, upper, elbow, hand = found
         self.put(side + "Arm", chain[upper])
         self.put(side + "ForeArm", chain[elbow])
         self.put(side + "Hand", chain[hand])
-        clav = _nearest(t, chain, upper, "Shoulder")[0]
+        clav = _nearest(self.t, chain, upper, "Shoulder")[0]
         if clav is not None:
             self.put(side + "Shoulder", chain[clav])
         self.fingers(side, chain[hand], h)

@@ -77,6 +77,7 @@ def solve_file(path, options: SolveOptions, *, warn=None, need_skeleton: bool = 
     need_skeleton: a take whose labels neither match the network's markers nor name enough layout landmarks for a
     skeleton (:mod:`solver.capture.initpose`) is an error (no BVH can be made);
     without it, such a take gets classical fills only."""
+    from solver.capture.initpose import labels_give_a_skeleton
     from solver.capture.matching import load_marker_map, match_markers
     from solver.capture.smoothing import SMOOTH_SIGMA_S, smooth_positions, smooth_rotations
     from solver.capture.take import solve_take, summarise_take
@@ -91,7 +92,7 @@ def solve_file(path, options: SolveOptions, *, warn=None, need_skeleton: bool = 
         if err.field != "marker labels" or mmap:
             raise
         if need_skeleton and not (options.kinematic and options.fill in ("auto", "kinematic")
-                                  and _labels_give_a_skeleton(cap)):
+                                  and labels_give_a_skeleton(list(cap.marker_names))):
             raise InputError(err.path, err.field, err.message + "; nor do enough of them name landmarks of the "
                              "packaged marker layouts (Plug-in Gait, CMU 41, production 53/56) for a skeleton")
         match = None
@@ -113,14 +114,6 @@ def solve_file(path, options: SolveOptions, *, warn=None, need_skeleton: bool = 
         sol.rotations = smooth_rotations(sol.rotations, sigma)
         sol.joints = smooth_positions(sol.joints, sigma)
     return sol, summarise_take(sol)
-
-
-def _labels_give_a_skeleton(cap) -> bool:
-    """Whether the take's labels name enough landmarks of the packaged marker layouts for a skeleton without the
-    network."""
-    from solver.capture.initpose import labels_give_a_skeleton
-
-    return labels_give_a_skeleton(list(cap.marker_names))
 
 
 # ------------------------------------------------------------------------------------------------ many takes

@@ -51,9 +51,10 @@ class InitialPose:
     info: dict = field(default_factory=dict)
 
 
-def _enough(marker_bones: np.ndarray, n_joints: int) -> bool:
-    own = np.bincount(marker_bones[marker_bones >= 0], minlength=n_joints)
-    return bool(own[0] >= MIN_ROOT_MARKERS and (own > 0).sum() >= MIN_BONES)
+def _enough(bones: list) -> bool:
+    """The rule of :func:`labels_give_a_skeleton` on per-marker bone names (None: unknown)."""
+    root = sum(b == ROOT for b in bones)
+    return root >= MIN_ROOT_MARKERS and len({b for b in bones if b is not None}) >= MIN_BONES
 
 
 def labels_give_a_skeleton(names: list[str]) -> bool:
@@ -61,9 +62,7 @@ def labels_give_a_skeleton(names: list[str]) -> bool:
     root and markers on :data:`MIN_BONES` bones (from the names alone; no body is bound)."""
     from occlu.markers.layout import landmark_bones
 
-    bones = landmark_bones(names)
-    root = sum(b == ROOT for b in bones)
-    return root >= MIN_ROOT_MARKERS and len({b for b in bones if b is not None}) >= MIN_BONES
+    return _enough(landmark_bones(names))
 
 
 def _kabsch(src: np.ndarray, dst: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -165,7 +164,7 @@ def initial_pose(observed: np.ndarray, visible: np.ndarray, names: list[str], bo
     bone_names = lm.bones
     index = {n: j for j, n in enumerate(jn)}
     mb = np.array([index.get(b, -1) if b is not None else -1 for b in bone_names], dtype=np.int64)
-    if not _enough(mb, len(jn)):
+    if not _enough(bone_names):
         return None
     own = [np.flatnonzero(mb == j) for j in range(len(jn))]
     rest_g = lm.joint_positions
