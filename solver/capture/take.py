@@ -192,10 +192,7 @@ def solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None, 
 
             s0 = time.perf_counter()
             bones = marker_bone_indices(marker_bones(names), names, joint_names)
-            obs = np.full((t, n, 3), np.nan)
-            obs[:, :n_file] = pos_cv
-            v = np.zeros((t, n), dtype=bool)
-            v[:, :n_file] = vis_cv
+            obs, v = _widen(pos_cv, n), _widen_mask(vis_cv, n)
             trial = _static_trial(static, capture, names, model if use_net else None, checkpoint, device,
                                   batch_size) if static is not None else None
             cfg = kinematic_config or KinematicConfig()
@@ -210,10 +207,7 @@ def solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None, 
                     # two run in two threads (each fit is many small single-threaded ops)
                     from concurrent.futures import ThreadPoolExecutor
 
-                    obs_r = np.full((t, n, 3), np.nan)
-                    obs_r[:, :n_file] = pos
-                    v_r = np.zeros((t, n), dtype=bool)
-                    v_r[:, :n_file] = vis
+                    obs_r, v_r = _widen(pos, n), _widen_mask(vis, n)
                     with ThreadPoolExecutor(max_workers=1) as pool:
                         job = pool.submit(fit_take, obs, v, parents, joints, rots, cal, fps=capture.fps,
                                           config=inner)
