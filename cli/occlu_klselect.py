@@ -10,8 +10,12 @@ from cli.common import ListOption, force_option, quiet_option, refuse_nonempty_d
 
 
 @click.command("kl-select")
-@click.option("--reference", default="sfu", show_default=True,
-              help="Shipped reference (sfu, squat, rolling) or a stats JSON written by `cmu-occlu stats`.")
+@click.option("--reference", "reference", multiple=True,
+              help="Shipped reference name (see docs/kl_select.md: sfu, squat, rolling, ...) or a stats JSON written "
+                   "by `cmu-occlu stats`; repeatable or a comma list: several are pooled (each take weighted "
+                   "equally) for the ranking and each is scored on its own. Default: sfu.")
+@click.option("--leave-one-out", is_flag=True,
+              help="With several references: select on all but one, score on the one left out (each in turn).")
 @click.option("--candidates", cls=ListOption,
               help="Rig YAML files, folders of them (e.g. from sample-rigs), globs or preset names (repeatable; "
                    "several paths after one flag are fine). Default: the packaged presets.")
@@ -42,9 +46,9 @@ from cli.common import ListOption, force_option, quiet_option, refuse_nonempty_d
 @force_option
 @quiet_option
 @user_errors
-def kl_select(reference, candidates, more_candidates, motions, max_motions, fps, window, windows_per_motion, bodies,
-              seed, random_part, baseline_sigma, rank_by, top, worst, eps, marker_layout, backend, out, plot, force,
-              quiet):
+def kl_select(reference, leave_one_out, candidates, more_candidates, motions, max_motions, fps, window,
+              windows_per_motion, bodies, seed, random_part, baseline_sigma, rank_by, top, worst, eps, marker_layout,
+              backend, out, plot, force, quiet):
     """Simulate each candidate camera rig on a motion sample (ray-traced occlusion) and rank the rigs by
     KL(reference || candidate) of the per-marker occlusion distribution and the gap-duration histogram."""
     from occlu.analysis.kl_select import SelectConfig, run_selection, selection_table, write_json_atomic
@@ -54,7 +58,14 @@ def kl_select(reference, candidates, more_candidates, motions, max_motions, fps,
         raise InputError(out, "--out", f"folder {out.parent} does not exist")
     refuse_overwrite(force, out, option="--out")
     refuse_overwrite(force, plot, option="--plot")
-    cfg = SelectConfig(reference=reference, candidates=list(candidates) + list(more_candidates),
+    from occlu.analysis.reference import load_references, split_specs
+
+    specs = split_specs(list(reference) or ["sfu"])
+    load_references(specs)  # every reference checked before any simulation
+    if leave_one_out and len(specs) < 2:
+        raise InputError(None, "--leave-one-out", "needs at least two --reference")
+    cfg = SelectConfig(reference=specs[0] if len(specs) == 1 else specs, leave_one_out=leave_one_out,
+                       candidates=list(candidates) + list(more_candidates),
                        motions=list(motions), fps=fps, window=window, windows_per_motion=windows_per_motion,
                        max_motions=max_motions, bodies=bodies, seed=seed, random_part=random_part,
                        baseline_sigma=baseline_sigma, eps=eps, rank_by=rank_by, top=top, worst=worst,

@@ -93,26 +93,61 @@ def _region_vector(stats: dict, names: list[str]) -> tuple[list[str], np.ndarray
     return out_r, np.asarray(out_v)
 
 
+def _regions_block_vector(reference: dict, candidate: dict) -> tuple[list[str], np.ndarray, np.ndarray]:
+    """Body regions both have (``other`` left out): (regions, reference's probability, candidate's), from the
+    ``regions`` blocks of the two statistics."""
+    from occlu.core.marker_names import REGIONS
+
+    rr, cr = reference.get("regions", {}), candidate.get("regions", {})
+    regs = [g for g in REGIONS if g in rr and rr[g].get("samples") and g in cr and cr[g].get("samples")]
+    return (regs, np.asarray([rr[g]["occlusion_probability"] for g in regs], np.float64),
+            np.asarray([cr[g]["occlusion_probability"] for g in regs], np.float64))
+
+
 def compare_stats(reference: dict, candidate: dict, eps: float = 1e-3) -> dict:
     """Divergences of ``candidate`` from ``reference`` (both :func:`occlu.analysis.stats.compute_stats` dicts).
 
-    Markers are matched by (normalised) name; only shared markers count. Gap histograms must share bin edges.
+    By the reference's level (:func:`occlu.analysis.reference.reference_level`):
+
+    * ``marker``: markers are matched by (normalised) name; only shared markers count;
+    * ``region`` (another marker set): the per-marker term ``kl_marker`` is taken over the body regions the two
+      share (each region's occlusion probability, normalised) and equals ``kl_region``; ``marker_level`` says so;
+    * ``mixed`` (a pool of both): ``kl_marker`` over the pooled markers, ``kl_region`` over the pooled regions.
+
+    Gap histograms must share bin edges.
     """
+    from occlu.analysis.reference import reference_level
+
+    level = reference_level(reference)
     ref_names = list(reference["markers"]["names"])
     cand_idx = {n: i for i, n in enumerate(candidate["markers"]["names"])}
-    shared = [n for n in ref_names if n in cand_idx]
-    if not shared:
-        raise InputError(None, "markers", "the candidate shares no marker name with the reference")
-    ref_idx = {n: i for i, n in enumerate(ref_names)}
-    p_ref = np.asarray(reference["markers"]["occlusion_probability"], np.float64)[[ref_idx[n] for n in shared]]
-    p_cand = np.asarray(candidate["markers"]["occlusion_probability"], np.float64)[[cand_idx[n] for n in shared]]
-    s_ref = np.asarray(reference["markers"]["samples"], np.float64)[[ref_idx[n] for n in shared]]
-    s_cand = np.asarray(candidate["markers"]["samples"], np.float64)[[cand_idx[n] for n in shared]]
-    rate_ref = float((p_ref * s_ref).sum() / max(s_ref.sum(), 1.0))
+    p_all = np.asarray(candidate["markers"]["occlusion_probability"], np.float64)
+    s_all = np.asarray(candidate["markers"]["samples"], np.float64)
+    if level == "region":
+        shared = list(candidate["markers"]["names"])
+        regions, r_ref, r_cand = _regions_block_vector(reference, candidate)
+        if not regions:
+            raise InputError(None, "regions", "the candidate shares no body region with the reference")
+        p_cand, s_cand = p_all, s_all
+        rate_ref = float(reference["totals"]["missing_frac"])
+        p_ref = r_ref
+    else:
+        shared = [n for n in ref_names if n in cand_idx]
+        if not shared:
+            raise InputError(None, "markers", "the candidate shares no marker name with the reference")
+        ref_idx = {n: i for i, n in enumerate(ref_names)}
+        p_ref = np.asarray(reference["markers"]["occlusion_probability"], np.float64)[[ref_idx[n] for n in shared]]
+        p_cand = p_all[[cand_idx[n] for n in shared]]
+        s_ref = np.asarray(reference["markers"]["samples"], np.float64)[[ref_idx[n] for n in shared]]
+        s_cand = s_all[[cand_idx[n] for n in shared]]
+        if level == "mixed":
+            regions, r_ref, r_cand = _regions_block_vector(reference, candidate)
+            rate_ref = float(reference["totals"]["missing_frac"])
+        else:
+            regions, r_ref = _region_vector(reference, shared)
+            _, r_cand = _region_vector(candidate, shared)
+            rate_ref = float((p_ref * s_ref).sum() / max(s_ref.sum(), 1.0))
     rate_cand = float((p_cand * s_cand).sum() / max(s_cand.sum(), 1.0))
-
-    regions, r_ref = _region_vector(reference, shared)
-    _, r_cand = _region_vector(candidate, shared)
 
     e_ref = np.asarray(reference["gap_duration"]["bin_edges"])
     e_cand = np.asarray(candidate["gap_duration"]["bin_edges"])
@@ -125,20 +160,26 @@ def compare_stats(reference: dict, candidate: dict, eps: float = 1e-3) -> dict:
     if o_ref.shape != o_cand.shape:
         raise InputError(None, "occluded_ratio.bin_edges", "reference and candidate use different ratio bins")
 
+    kl_region, js_region = kl_divergence(r_ref, r_cand, eps), js_distance(r_ref, r_cand, eps)
+    if level == "region":
+        kl_marker, js_marker = kl_region, js_region
+    else:
+        kl_marker, js_marker = kl_divergence(p_ref, p_cand, eps), js_distance(p_ref, p_cand, eps)
     out = {
-        "kl_marker": kl_divergence(p_ref, p_cand, eps), "js_marker": js_distance(p_ref, p_cand, eps),
-        "kl_region": kl_divergence(r_ref, r_cand, eps), "js_region": js_distance(r_ref, r_cand, eps),
+        "kl_marker": kl_marker, "js_marker": js_marker,
+        "kl_region": kl_region, "js_region": js_region,
         "kl_gap": kl_divergence(g_ref, g_cand, eps), "js_gap": js_distance(g_ref, g_cand, eps),
         "kl_ratio": kl_divergence(o_ref, o_cand, eps), "js_ratio": js_distance(o_ref, o_cand, eps),
         "missing_frac": rate_cand, "reference_missing_frac": rate_ref, "rate_diff": rate_cand - rate_ref,
         "n_interior_gaps": int(g_cand.sum()),
-        "median_interior_gap_s": float(candidate["totals"]["interior_gap_s"]["median"]),
+        "median_interior_gap_s": float(candidate["totals"]["interior_gap_s"]["median"] or 0.0),
         "shared_markers": len(shared),
+        "marker_level": level,
         # what the plots need
         "marker_names": shared,
         "occlusion_probability": p_cand.tolist(),
         "regions": regions,
-        "region_probability": r_cand.tolist(),
+        "region_probability": np.asarray(r_cand).tolist(),
         "gap_probabilities": (g_cand / g_cand.sum()).tolist() if g_cand.sum() else [0.0] * len(g_cand),
         "ratio_probabilities": (o_cand / o_cand.sum()).tolist() if o_cand.sum() else [0.0] * len(o_cand),
     }
@@ -179,10 +220,22 @@ def restrict_captures(captures, names) -> list:
 
 
 def stats_like(reference: dict, captures) -> dict:
-    """Statistics of ``captures`` on the reference's markers and bins (so :func:`compare_stats` applies)."""
+    """Statistics of ``captures`` on the reference's markers and bins (so :func:`compare_stats` applies): a
+    marker-level reference keeps the markers it has, a region-level one the markers in the body regions it has
+    (a lower-body capture is compared with the simulation's lower body), a mixed pool every marker in a known
+    region."""
+    from occlu.analysis.reference import reference_level
     from occlu.analysis.stats import compute_stats
+    from occlu.core.marker_names import REGIONS, body_region
 
-    caps = restrict_captures(captures, reference["markers"]["names"])
+    level = reference_level(reference)
+    if level == "marker":
+        keep = reference["markers"]["names"]
+    else:
+        regs = set(REGIONS) if level == "mixed" else {
+            g for g in REGIONS if reference.get("regions", {}).get(g, {}).get("samples")}
+        keep = sorted({n for c in captures for n in c.marker_names if body_region(n) in regs})
+    caps = restrict_captures(captures, keep)
     return compute_stats(caps, gap_edges_s=reference["gap_duration"]["bin_edges"],
                          ratio_edges=reference["occluded_ratio"]["bin_edges"])
 
@@ -190,7 +243,7 @@ def stats_like(reference: dict, captures) -> dict:
 # ----------------------------------------------------------------------------------------------- simulation
 @dataclass
 class SelectConfig:
-    reference: str = "sfu"  # shipped name or stats JSON path
+    reference: str | list = "sfu"  # shipped name or stats JSON path; a comma list or a list: several, pooled
     candidates: list[str] = field(default_factory=list)  # rig files, folders, globs, preset names; empty = presets
     motions: list[str] = field(default_factory=list)  # motion files/folders/globs; empty = built-in motions
     fps: float | None = None  # motions are resampled to this rate; None = the reference's frame rate
@@ -208,6 +261,7 @@ class SelectConfig:
     marker_layout: str = "production56"
     backend: str = "numba"
     min_cameras: int | None = None
+    leave_one_out: bool = False  # also cross-validate the selection over the references (needs >= 2)
 
     def validate(self) -> None:
         if self.rank_by not in RANK_BY:
@@ -293,11 +347,27 @@ def _captures_of(rec, names) -> "object":
                    visible=rec.visible, fps=rec.fps, source="", name=rec.name)
 
 
-def run_selection(config: SelectConfig, progress: bool = False) -> dict:
-    """Simulate every candidate (and the random baseline) on one motion sample, compare with the reference, rank.
+@dataclass
+class Simulation:
+    """What :func:`simulate` made: every candidate's (and the random baseline's) simulated takes on one sample."""
+    config: "SelectConfig"
+    candidates: list  # [(name, rig path)]
+    captures: dict  # name -> [Capture]; BASELINE_NAME too
+    plan: list  # [(sequence id, motion, start, stop)]
+    bodies: list  # bank names
+    frames: int
+    seconds: float
 
-    Returns the selection dict written as selection.json (docs/kl_select.md).
-    """
+
+def reference_fps(references: list[tuple[str, dict]]) -> float:
+    """The simulation rate when --fps is not given: the first reference's frame rate (its highest if it has
+    several takes)."""
+    rates = sorted({float(i.get("fps", 0)) for i in references[0][1].get("inputs", []) if i.get("fps")})
+    return rates[-1] if rates else DEFAULT_FPS
+
+
+def simulate(config: SelectConfig, progress: bool = False, references: list | None = None) -> Simulation:
+    """Simulate every candidate rig (ray tracing) and the Holden random baseline on one motion sample."""
     from tqdm import tqdm
 
     from occlu.body.bank import list_bodies
@@ -306,14 +376,13 @@ def run_selection(config: SelectConfig, progress: bool = False) -> dict:
     from occlu.pipeline.resources import Resources
     from occlu.pipeline.sequence import run_sequence
     from occlu.core.marker_names import normalise_labels
-    from occlu.analysis.reference import load_reference
+    from occlu.analysis.reference import load_references
 
     config.validate()
     t0 = time.perf_counter()
-    reference = load_reference(config.reference)
     if config.fps is None:
-        rates = sorted({float(i.get("fps", 0)) for i in reference.get("inputs", []) if i.get("fps")})
-        config = SelectConfig(**{**asdict(config), "fps": rates[-1] if rates else DEFAULT_FPS})
+        refs = references if references is not None else load_references(config.reference)
+        config = SelectConfig(**{**asdict(config), "fps": reference_fps(refs)})
     cands = expand_candidates(list(config.candidates))
     for name, path in cands:
         load_rig(path)  # validate before any work
@@ -354,61 +423,178 @@ def run_selection(config: SelectConfig, progress: bool = False) -> dict:
         caps[BASELINE_NAME].append(_captures_of(rec, names))
         bar.update(b - a)
     bar.close()
+    return Simulation(config=config, candidates=cands, captures=caps, plan=plan, bodies=[bank[i] for i in bodies],
+                      frames=int(frames), seconds=time.perf_counter() - t0)
 
-    rows = []
-    for name, path in cands:
-        row = {"name": name, "layout": layout_spec(path), "cameras": len(load_rig(path).cameras),
-               **compare_stats(reference, stats_like(reference, caps[name]), config.eps)}
-        row["score"] = score(row, config.rank_by)
-        rows.append(row)
-    baseline = {"name": BASELINE_NAME, "layout": None, "occlusion_sigma": config.baseline_sigma,
-                **compare_stats(reference, stats_like(reference, caps[BASELINE_NAME]), config.eps)}
-    baseline["score"] = score(baseline, config.rank_by)
-    ranked, best, bad = rank_candidates(rows, config.rank_by, config.top, config.worst)
-    for i, r in enumerate(ranked):
-        r["rank"] = i + 1
-    mix_caps = [c for r in best for c in caps[r["name"]]]
-    mix = {"name": MIX_NAME, "layouts": [r["layout"] for r in best],
-           **compare_stats(reference, stats_like(reference, mix_caps), config.eps)}
-    mix["score"] = score(mix, config.rank_by)
 
-    ref_p = np.asarray(reference["markers"]["occlusion_probability"])
+def score_captures(reference: dict, captures, eps: float = 1e-3) -> dict:
+    """:func:`compare_stats` of simulated takes against one reference (statistics on the reference's terms)."""
+    return compare_stats(reference, stats_like(reference, captures), eps)
+
+
+_SCORES = ("kl_total", "kl_marker", "kl_region", "kl_gap", "kl_ratio", "js_marker", "js_region", "js_gap",
+           "js_ratio", "missing_frac", "reference_missing_frac", "rate_diff", "marker_level")
+
+
+def _scores(row: dict) -> dict:
+    return {k: row[k] for k in _SCORES if k in row}
+
+
+def reference_block(name: str, reference: dict, row: dict) -> dict:
+    """What the selection JSON keeps of one reference (or the pool): its own side of ``row`` (a
+    :func:`compare_stats` result against it), for tables and plots."""
+    from occlu.analysis.reference import reference_level
+
+    level = reference_level(reference)
+    ref_p = np.asarray(reference["markers"]["occlusion_probability"], np.float64)
     ref_names = list(reference["markers"]["names"])
-    shared = ranked[0]["marker_names"]
-    regions, ref_r = _region_vector(reference, shared)
+    if level == "region":
+        names, probs = ref_names, ref_p.tolist()
+    else:
+        names = row["marker_names"]
+        probs = [float(ref_p[ref_names.index(n)]) for n in names]
+    rr = reference.get("regions", {})
     g = np.asarray(reference["gap_duration"]["interior"]["counts"], np.float64)
     o = np.asarray(reference["occluded_ratio"]["counts"], np.float64)
-    ref_block = {
-        "name": str(config.reference),
+    if level == "marker":
+        _, ref_r = _region_vector(reference, names)
+        ref_r = ref_r.tolist()
+    else:
+        ref_r = [float(rr[r]["occlusion_probability"]) for r in row["regions"]]
+    return {
+        "name": name,
+        "level": level,
         "provenance": reference.get("provenance"),
-        "missing_frac": ranked[0]["reference_missing_frac"],
-        "n_interior_gaps": int(g.sum()),
-        "marker_names": shared,
-        "occlusion_probability": [float(ref_p[ref_names.index(n)]) for n in shared],
-        "regions": regions,
-        "region_probability": ref_r.tolist(),
+        "missing_frac": row["reference_missing_frac"],
+        "frames": int(reference["totals"].get("frames", 0)),
+        "n_interior_gaps": int(reference["totals"].get("n_interior_gaps", int(g.sum()))),
+        "marker_names": names,
+        "occlusion_probability": probs,
+        "regions": list(row["regions"]),
+        "region_probability": ref_r,
         "gap_bin_edges_s": list(reference["gap_duration"]["bin_edges"]),
         "gap_probabilities": (g / g.sum()).tolist() if g.sum() else [0.0] * len(g),
         "ratio_bin_edges": list(reference["occluded_ratio"]["bin_edges"]),
         "ratio_probabilities": (o / o.sum()).tolist() if o.sum() else [0.0] * len(o),
     }
-    sample = [{"sequence": sid, "source": m.source, "start": int(a), "stop": int(b)} for sid, m, a, b in plan]
+
+
+def score_simulation(sim: Simulation, references: list[tuple[str, dict]], rank_by: str = "total", top: int = 4,
+                     worst: int = 0, eps: float = 1e-3, reference_name: str | None = None) -> dict:
+    """Rank the simulated candidates against ``references`` (one, or several pooled with
+    :func:`occlu.analysis.reference.pool_references`) and score every candidate, the selected mix and the random
+    baseline against the pool and against each reference. Returns the parts of the selection JSON that depend on
+    the references: reference, references, selected, worst, mix, baseline, candidates."""
+    from occlu.analysis.reference import pool_references
+    from occlu.cameras.rig import load_rig
+
+    pooled = pool_references(references) if len(references) > 1 else references[0][1]
+    pooled_name = reference_name or "+".join(n for n, _ in references)
+    caps = sim.captures
+
+    def per_ref(captures) -> dict:
+        return {n: _scores(score_captures(r, captures, eps)) for n, r in references}
+
+    rows = []
+    for name, path in sim.candidates:
+        row = {"name": name, "layout": layout_spec(path), "cameras": len(load_rig(path).cameras),
+               **score_captures(pooled, caps[name], eps)}
+        row["score"] = score(row, rank_by)
+        row["per_reference"] = per_ref(caps[name])
+        rows.append(row)
+    baseline = {"name": BASELINE_NAME, "layout": None, "occlusion_sigma": sim.config.baseline_sigma,
+                **score_captures(pooled, caps[BASELINE_NAME], eps)}
+    baseline["score"] = score(baseline, rank_by)
+    baseline["per_reference"] = per_ref(caps[BASELINE_NAME])
+    ranked, best, bad = rank_candidates(rows, rank_by, top, worst)
+    for i, r in enumerate(ranked):
+        r["rank"] = i + 1
+    mix_caps = [c for r in best for c in caps[r["name"]]]
+    mix = {"name": MIX_NAME, "layouts": [r["layout"] for r in best], **score_captures(pooled, mix_caps, eps)}
+    mix["score"] = score(mix, rank_by)
+    mix["per_reference"] = per_ref(mix_caps)
+
+    blocks = []
+    for n, r in references:
+        blocks.append(reference_block(n, r, score_captures(r, mix_caps, eps)))
     return {
-        "kind": SELECTION_KIND,
-        "version": SELECTION_VERSION,
-        "config": asdict(config),
-        "rank_by": config.rank_by,
-        "score_terms": list(RANK_BY[config.rank_by]),
-        "reference": ref_block,
-        "sample": {"sequences": sample, "frames": int(frames), "fps": config.fps,
-                   "bodies": [bank[i] for i in bodies]},
+        "reference": reference_block(pooled_name, pooled, ranked[0]),
+        "references": blocks,
         "selected": [_brief(r) for r in best],
         "worst": [_brief(r) for r in bad],
         "mix": mix,
         "baseline": baseline,
         "candidates": ranked,
-        "seconds": round(time.perf_counter() - t0, 2),
     }
+
+
+def leave_one_out(sim: Simulation, references: list[tuple[str, dict]], rank_by: str = "total", top: int = 4,
+                  eps: float = 1e-3) -> list[dict]:
+    """For each reference held out: select the best ``top`` rigs against the pool of the others, and score that
+    selection's mix -- and the Holden random baseline -- on the held-out reference (cross-validation of the
+    selection). Rows: held_out, level, selected_on, selected, selected_mix {scores}, random {scores},
+    ratio_total = mix kl_total / random kl_total."""
+    from occlu.analysis.reference import pool_references
+
+    if len(references) < 2:
+        raise InputError(None, "--leave-one-out", "needs at least two references")
+    out = []
+    for k, (held, ref) in enumerate(references):
+        others = [references[i] for i in range(len(references)) if i != k]
+        pool = pool_references(others) if len(others) > 1 else others[0][1]
+        rows = []
+        for name, path in sim.candidates:
+            row = {"name": name, **score_captures(pool, sim.captures[name], eps)}
+            row["score"] = score(row, rank_by)
+            rows.append(row)
+        _, best, _ = rank_candidates(rows, rank_by, top, 0)
+        mix_caps = [c for r in best for c in sim.captures[r["name"]]]
+        mix = _scores(score_captures(ref, mix_caps, eps))
+        rnd = _scores(score_captures(ref, sim.captures[BASELINE_NAME], eps))
+        from occlu.analysis.reference import reference_level
+        out.append({"held_out": held, "level": reference_level(ref), "selected_on": [n for n, _ in others],
+                    "selected": [r["name"] for r in best], "selected_mix": mix, "random": rnd,
+                    "ratio_total": mix["kl_total"] / rnd["kl_total"] if rnd["kl_total"] > 0 else None})
+    return out
+
+
+def run_selection(config: SelectConfig, progress: bool = False) -> dict:
+    """Simulate every candidate (and the random baseline) on one motion sample, compare with the reference(s),
+    rank. ``config.reference``: one name/path, a comma list, or a list -- several are pooled for the ranking and
+    each scored on its own (``per_reference``); ``config.leave_one_out`` adds the cross-validation table.
+
+    Returns the selection dict written as selection.json (docs/kl_select.md).
+    """
+    from occlu.analysis.reference import load_references
+
+    config.validate()
+    t0 = time.perf_counter()
+    references = load_references(config.reference)
+    sim = simulate(config, progress=progress, references=references)
+    config = sim.config
+    ref_name = config.reference if isinstance(config.reference, str) else ",".join(config.reference)
+    scored = score_simulation(sim, references, config.rank_by, config.top, config.worst, config.eps,
+                              reference_name=ref_name)
+    sample = [{"sequence": sid, "source": m.source, "start": int(a), "stop": int(b)} for sid, m, a, b in sim.plan]
+    out = {
+        "kind": SELECTION_KIND,
+        "version": SELECTION_VERSION,
+        "config": asdict(config),
+        "rank_by": config.rank_by,
+        "score_terms": list(RANK_BY[config.rank_by]),
+        "reference": scored["reference"],
+        "references": scored["references"],
+        "sample": {"sequences": sample, "frames": sim.frames, "fps": config.fps, "bodies": sim.bodies},
+        "selected": scored["selected"],
+        "worst": scored["worst"],
+        "mix": scored["mix"],
+        "baseline": scored["baseline"],
+        "candidates": scored["candidates"],
+    }
+    if config.leave_one_out:
+        out["leave_one_out"] = leave_one_out(sim, references, config.rank_by, config.top, config.eps)
+    out["seconds"] = round(time.perf_counter() - t0, 2)
+    return out
 
 
 _BRIEF = ("rank", "name", "layout", "cameras", "score", "kl_total", "kl_marker", "kl_region", "kl_gap", "kl_ratio",
@@ -438,6 +624,43 @@ def selection_table(result: dict) -> str:
     lines.append(line("rnd", result["baseline"]))
     lines.append(f"{'ref':>4} {result['reference']['name'][:22]:<22} {'':>4} {'':>7} {'':>7} {'':>7} {'':>7} {'':>7} "
                  f"{'':>6} {'':>6} {100 * result['reference']['missing_frac']:7.2f}")
+    refs = result.get("references") or []
+    if len(refs) > 1:
+        lines.append("")
+        lines.append(per_reference_table(result))
+    if result.get("leave_one_out"):
+        lines.append("")
+        lines.append(leave_one_out_table(result["leave_one_out"]))
+    return "\n".join(lines)
+
+
+def per_reference_table(result: dict) -> str:
+    """KL total (marker + gap; region + gap for region-level references) of every row against every reference,
+    and the mean over references."""
+    refs = [r["name"] for r in result["references"]]
+    w = max(7, max(len(n) for n in refs[:12]) + 1)
+    head = f"{'KL total per reference':<27}" + "".join(f"{n[:w - 1]:>{w}}" for n in refs) + f"{'mean':>{w}}"
+    lines = [head, f"{'(level)':<27}" + "".join(f"{r['level'][:w - 1]:>{w}}" for r in result["references"])]
+    rows = [(r["name"], r) for r in result["candidates"]] + [("mix", result["mix"]), ("rnd " + BASELINE_NAME,
+                                                                                     result["baseline"])]
+    for tag, r in rows:
+        pr = r.get("per_reference", {})
+        vals = [pr[n]["kl_total"] for n in refs if n in pr]
+        lines.append(f"{tag[:27]:<27}" + "".join(f"{pr[n]['kl_total']:{w}.3f}" if n in pr else f"{'-':>{w}}"
+                                                 for n in refs) + (f"{np.mean(vals):{w}.3f}" if vals else ""))
+    return "\n".join(lines)
+
+
+def leave_one_out_table(rows: list[dict]) -> str:
+    """The cross-validation table: per held-out reference, the mix selected on the others vs Holden random."""
+    lines = [f"{'held out':<16} {'level':<7} {'selected on the others':<34} {'KL mrk':>7} {'KL gap':>7} "
+             f"{'KL tot':>7} | {'rnd mrk':>7} {'rnd gap':>7} {'rnd tot':>7} {'tot/rnd':>7}"]
+    for r in rows:
+        m, a = r["selected_mix"], r["random"]
+        ratio = f"{r['ratio_total']:7.2f}" if r["ratio_total"] is not None else f"{'-':>7}"
+        lines.append(f"{r['held_out'][:16]:<16} {r['level'][:7]:<7} {','.join(r['selected'])[:34]:<34} "
+                     f"{m['kl_marker']:7.3f} {m['kl_gap']:7.3f} {m['kl_total']:7.3f} | {a['kl_marker']:7.3f} "
+                     f"{a['kl_gap']:7.3f} {a['kl_total']:7.3f} {ratio}")
     return "\n".join(lines)
 
 

@@ -223,8 +223,13 @@ def _file_md5(path: str, cache: dict) -> str | None:
 
 
 def compute_stats(captures, gap_edges_s: Sequence[float] | None = None,
-                  ratio_edges: Sequence[float] | None = None, progress: bool = False) -> dict:
-    """Occlusion statistics of one or several takes (:class:`~occlu.formats.capture.Capture`), as a JSON-able dict."""
+                  ratio_edges: Sequence[float] | None = None, progress: bool = False,
+                  region_map: dict[str, str] | None = None) -> dict:
+    """Occlusion statistics of one or several takes (:class:`~occlu.formats.capture.Capture`), as a JSON-able dict.
+
+    ``region_map``: body region of marker names the built-in table does not know (another lab's labels); names not
+    in it get :func:`~occlu.core.marker_names.body_region`. Values must be one of ``REGIONS`` or ``'other'``.
+    """
     from occlu.core.capture import Capture
 
     if isinstance(captures, Capture):
@@ -311,7 +316,11 @@ def compute_stats(captures, gap_edges_s: Sequence[float] | None = None,
     samples = np.asarray(acc["samples"], np.int64)
     missing = np.asarray(acc["missing"], np.int64)
     occl_p = np.where(samples > 0, missing / np.maximum(samples, 1), 0.0)
-    regions_of = [body_region(nm) for nm in names]
+    region_map = dict(region_map or {})
+    for nm, reg in region_map.items():
+        if reg not in REGIONS + (OTHER_REGION,):
+            raise InputError(None, f"region_map.{nm}", f"unknown region {reg!r}; one of {', '.join(REGIONS)}, other")
+    regions_of = [region_map.get(nm) or body_region(nm) for nm in names]
 
     regions = {}
     for reg in REGIONS + (OTHER_REGION,):
