@@ -1,5 +1,5 @@
 """`cmu-occlu view` and `mocap-solve view`: a generated sequence, or a capture with its solution, as one
-self-contained HTML page (occlu/viz/webview.py does the work; docs/viewer.md)."""
+self-contained HTML page and/or a live viser view (occlu/viz/webview.py does the work; docs/viewer.md)."""
 from __future__ import annotations
 
 import click
@@ -67,15 +67,18 @@ def report(scene, out) -> None:
 @click.command("view")
 @click.argument("path", type=click.Path(dir_okay=False))
 @click.option("--sequence", default=None, help="Sequence name (see `cmu-occlu info`; default: the first).")
+@click.option("--mesh/--no-mesh", default=True, show_default=True,
+              help="Embed the body mesh (the bank's low-res mesh, skinned in the browser: ~2 kB per frame).")
 @with_frame_options
 @force_option
 @user_errors
-def view(path, sequence, html_out, serve, host, port, start, max_frames, stride, force):
-    """A generated sequence (markers by state, skeleton, the rig's cameras) as an HTML viewer page or a live view."""
+def view(path, sequence, mesh, html_out, serve, host, port, start, max_frames, stride, force):
+    """A generated sequence (markers by state, body mesh, skeleton, the rig's cameras, a selected marker's camera
+    rays) as an HTML viewer page or a live view."""
     from occlu.viz.webview import dataset_scene
 
     check_outputs(html_out, serve, force)
-    scene = dataset_scene(path, sequence, start=start, max_frames=max_frames, stride=stride)
+    scene = dataset_scene(path, sequence, start=start, max_frames=max_frames, stride=stride, mesh=mesh)
     finish(scene, html_out, serve, host, port)
 
 

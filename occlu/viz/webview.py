@@ -8,7 +8,13 @@ The scene handed to the page (:class:`ViewScene`, world metres, Z-up):
   ``state_names`` / ``state_colors`` (generated data: visible / occluded / shifted; a solved capture: measured /
   filled by each method / unfilled);
 * optional ``joints`` (T, J, 3) with ``joint_parents`` (the skeleton as lines), ``cameras`` (name, centre and the
-  four corners of a short frustum), ``camera_count`` (T, M) shown on hover.
+  four corners of a short frustum), ``camera_count`` (T, M) shown on hover;
+* generated data also carries ``body`` (:class:`BodyMesh`: the bank's low-res mesh of the sequence's body, 1,229
+  vertices / 2,454 triangles, and per frame its J skinning matrices; the page skins it on the fly) and, recomputed
+  for the embedded frames with the generator's own tracer (the file stores camera counts only),
+  ``camera_seen`` / ``camera_in_view`` (T, M, C): which cameras see each marker and which have it in their field
+  of view (in view but not seen: blocked by the body, an obstacle or a merged blob). The page draws the selected
+  marker's rays from them.
 
 :func:`dataset_scene` and :func:`capture_scene` build scenes from files, :func:`write_html` writes one atomically.
 No click here.
@@ -40,6 +46,24 @@ SPARE_COLORS = ("#c9d14b", "#8fd18f", "#d18f8f", "#8f8fd1", "#d1b38f")
 
 
 @dataclass
+class BodyMesh:
+    """A body mesh and its skinning per embedded frame: ``v(t) = sum_k w_k * matrices[t, idx_k] @ [rest, 1]``."""
+
+    name: str
+    rest: np.ndarray  # (V, 3) float32
+    faces: np.ndarray  # (F, 3) int
+    skin_indices: np.ndarray  # (V, K) bone indices
+    skin_weights: np.ndarray  # (V, K) float32, rows sum to 1
+    matrices: np.ndarray  # (T, J, 3, 4) float32 skinning matrices
+
+    def posed(self, t: int) -> np.ndarray:
+        """The mesh's vertices (V, 3) float32 at embedded frame ``t``."""
+        mats = self.matrices[t].astype(np.float64)[self.skin_indices]  # (V, K, 3, 4)
+        blend = np.einsum("vk,vkij->vij", self.skin_weights.astype(np.float64), mats)
+        return (np.einsum("vij,vj->vi", blend[..., :3], self.rest) + blend[..., 3]).astype(np.float32)
+
+
+@dataclass
 class ViewScene:
     """What the page draws; see the module docstring."""
 
@@ -57,6 +81,11 @@ class ViewScene:
     joint_names: list[str] = field(default_factory=list)
     cameras: list[dict] = field(default_factory=list)
     camera_count: np.ndarray | None = None  # (T, M) uint8
+    body: BodyMesh | None = None
+    camera_seen: np.ndarray | None = None  # (T, M, C) bool: camera c sees marker m
+    camera_in_view: np.ndarray | None = None  # (T, M, C) bool: marker m inside camera c's field of view
+    min_cameras: int = 0  # cameras needed to reconstruct a marker (0: unknown)
+    rays_note: str = ""  # how the recomputed per-camera flags agree with the file's camera counts
     notes: list[str] = field(default_factory=list)  # what was cut (stride, frame limit), for the CLI to print
 
     @property
@@ -93,8 +122,11 @@ def frame_selection(length: int, start: int = 0, max_frames: int | None = None, 
     return frames, notes
 
 
-def _bytes_per_frame(m: int, j: int) -> int:
-    return int((m * 3 * 4 + m * 2 + j * 3 * 4) * 4 / 3) + 1  # base64 of float32 positions, states, joints
+def _bytes_per_frame(m: int, j: int, skin_joints: int = 0, cameras: int = 0) -> int:
+    """Embedded bytes per frame (base64): float32 positions, states, camera counts, joints, the body mesh's 3x4
+    float32 skinning matrices, two bit-packed per-camera flags per marker."""
+    raw = m * 3 * 4 + m * 2 + j * 3 * 4 + skin_joints * 12 * 4 + 2 * m * (-(-cameras // 8))
+    return int(raw * 4 / 3) + 1
 
 
 def _frustum(cam, depth: float = FRUSTUM_DEPTH) -> dict:
@@ -107,11 +139,67 @@ def _frustum(cam, depth: float = FRUSTUM_DEPTH) -> dict:
     return {"name": cam.name, "centre": centre.round(4).tolist(), "corners": corners}
 
 
+def _generate_config(ds) -> dict:
+    try:
+        cfg = json.loads(ds.config) if ds.config else {}
+    except json.JSONDecodeError:
+        cfg = {}
+    return cfg if isinstance(cfg, dict) else {}
+
+
+def _bank_body(seq):
+    """The bank's low-res body of a sequence (same skeleton as the full one), or None (SMPL, not in the bank)."""
+    from occlu.body.bank import list_bodies, load_body
+
+    name = seq.body.get("name") if isinstance(seq.body, dict) else None
+    if name not in list_bodies():
+        return None
+    return load_body(name, lowres=True)
+
+
+def _skinning(low, rot: np.ndarray, joints: np.ndarray) -> np.ndarray | None:
+    """(T, J, 3, 4) float64 skinning matrices of the bank skeleton from the stored joint rotations / positions, or
+    None when the stored values cannot be a pose (NaN, impossible)."""
+    from occlu.body.skinning import skinning_matrices
+    from occlu.viz.render_dataset import world_transforms
+
+    with np.errstate(invalid="ignore"):
+        if not ((np.abs(rot) <= 1.5).all() and (np.abs(joints) <= 1.0e4).all()):
+            return None
+    if rot.shape[1] != low.skeleton.num_joints:
+        return None
+    rest = low.skeleton.rest_global()
+    return skinning_matrices(world_transforms(rot, joints, rest[:, :3, :3]), rest)[..., :3, :]
+
+
+def recompute_camera_flags(rig, cfg: dict, name: str, mats: np.ndarray, clean: np.ndarray):
+    """Which cameras see each marker, ``(counts (T, M), seen (T, M, C), in_view (T, M, C))``, traced as the
+    generator did (occlu/pipeline/sequence.py, read only): against the low-res occluder pushed out along its normals
+    (``--occluder low``, the default) or the full mesh (``full``, and files written before the option), with the
+    file's ``--backend`` and ``--merge-px``. ``mats``: the skinning matrices (T, J, 3|4, 4)."""
+    from occlu.body.bank import load_body
+    from occlu.body.normals import vertex_normals
+    from occlu.body.skinning import lbs
+    from occlu.pipeline.resources import LOWRES_INFLATE_M
+    from occlu.visibility import make_visibility
+    from occlu.visibility.base import in_view
+
+    low = cfg.get("occluder", "full") == "low"
+    mesh = load_body(name, lowres=low)
+    verts = lbs(mesh.rest_vertices, mesh.skin_indices, mesh.skin_weights, mats)
+    if low and LOWRES_INFLATE_M:
+        verts += np.float32(LOWRES_INFLATE_M) * vertex_normals(verts, mesh.faces)
+    tracer = make_visibility(cfg.get("backend") or "numba", rig, mesh.rest_vertices, mesh.faces)
+    counts, seen = tracer(clean, verts, per_camera=True, merge_px=cfg.get("merge_px"))
+    return counts, seen, in_view(rig, clean)
+
+
 def dataset_scene(path: str | os.PathLike, sequence: str | None = None, *, start: int = 0,
                   max_frames: int | None = None, stride: int | None = None,
-                  max_bytes: int = DEFAULT_MAX_BYTES) -> ViewScene:
+                  max_bytes: int = DEFAULT_MAX_BYTES, mesh: bool = True, rays: bool = True) -> ViewScene:
     """A sequence of a generated HDF5 dataset (the first when ``sequence`` is None): markers where the cameras see
-    them (``observed``; shifted ones displaced) or, when occluded, at their clean position; joints; the rig."""
+    them (``observed``; shifted ones displaced) or, when occluded, at their clean position; joints; the rig; the
+    body mesh (``mesh``) and the per-camera flags of the rays (``rays``, recomputed: see the module docstring)."""
     from occlu.formats.hdf5 import open_dataset
     from occlu.viz.render_dataset import sequence_rig
 
@@ -120,7 +208,14 @@ def dataset_scene(path: str | os.PathLike, sequence: str | None = None, *, start
             raise InputError(path, "sequences", "the file has no sequences")
         seq = ds.sequence(ds.sequence_names[0] if sequence is None else sequence)
         m, j = len(ds.marker_names), len(ds.joint_names)
-        idx, notes = frame_selection(seq.length, start, max_frames, stride, _bytes_per_frame(m, j), max_bytes)
+        cfg = _generate_config(ds)
+        try:
+            rig = sequence_rig(ds, seq)
+        except InputError as err:  # the markers are still worth seeing
+            rig, rig_err = None, err
+        n_cams = len(rig.cameras) if rig is not None and rays else 0
+        per_frame = _bytes_per_frame(m, j, j if mesh else 0, n_cams)
+        idx, notes = frame_selection(seq.length, start, max_frames, stride, per_frame, max_bytes)
         lo, hi = int(idx[0]), int(idx[-1]) + 1
         rows = idx - lo
 
@@ -130,13 +225,32 @@ def dataset_scene(path: str | os.PathLike, sequence: str | None = None, *, start
         clean, observed = take("markers"), take("observed")
         visible, shifted = take("visible").astype(bool), take("shifted").astype(bool)
         count, joints = take("camera_count"), take("joints")
-        try:
-            rig = sequence_rig(ds, seq)
+        if rig is not None:
             cameras = [_frustum(c) for c in rig.cameras]
             rig_name = rig.name
-        except InputError as err:  # the markers are still worth seeing
+        else:
             cameras, rig_name = [], "unknown rig"
-            notes.append(f"cameras not drawn: {err}")
+            notes.append(f"cameras not drawn: {rig_err}")
+        body_mesh, seen, inview, rays_note = None, None, None, ""
+        if mesh or rays:
+            low = _bank_body(seq)
+            mats = None if low is None else _skinning(low, take("joint_rotations"), joints)
+            if mats is None:
+                notes.append("body mesh and camera rays not drawn: "
+                             + (f"body {seq.body.get('name')!r} is not in the bank" if low is None
+                                else "the stored joint rotations are not a pose"))
+            else:
+                if mesh:
+                    body_mesh = BodyMesh(low.name, np.asarray(low.rest_vertices, np.float32),
+                                         np.asarray(low.faces, np.int64), np.asarray(low.skin_indices, np.uint8),
+                                         np.asarray(low.skin_weights, np.float32), mats.astype(np.float32))
+                if rays and rig is not None and cfg.get("occlusion", "both") != "random":
+                    counts, seen, inview = recompute_camera_flags(rig, cfg, low.name, mats, clean)
+                    agree = float((counts == count).mean()) if count.size else 1.0
+                    rays_note = (f"per-camera flags recomputed for the embedded frames; the camera count matches "
+                                 f"the file's in {100 * agree:.2f} % of marker samples")
+                    if agree < 0.99:
+                        notes.append(rays_note)
         state = np.where(visible, np.where(shifted, 2, 0), 1).astype(np.uint8)
         pos = np.where(np.isfinite(observed).all(-1, keepdims=True) & visible[..., None], observed, clean)
         lost = 100.0 * float((~visible).mean())
@@ -146,7 +260,9 @@ def dataset_scene(path: str | os.PathLike, sequence: str | None = None, *, start
             fps=float(seq.fps), frame_numbers=idx, labels=list(ds.marker_names), positions=pos.astype(np.float32),
             state=state, state_names=[s for s, _ in GENERATED_STATES], state_colors=[c for _, c in GENERATED_STATES],
             joints=joints.astype(np.float32), joint_parents=[int(p) for p in ds.joint_parents],
-            joint_names=list(ds.joint_names), cameras=cameras, camera_count=count.astype(np.uint8), notes=notes)
+            joint_names=list(ds.joint_names), cameras=cameras, camera_count=count.astype(np.uint8),
+            body=body_mesh, camera_seen=seen, camera_in_view=inview,
+            min_cameras=int(rig.min_cameras) if rig is not None else 0, rays_note=rays_note, notes=notes)
 
 
 SOLUTION_KEYS = ("markers", "measured", "fill_method", "labels")  # what `mocap-solve --npz` writes (always)
@@ -273,6 +389,24 @@ def scene_payload(scene: ViewScene) -> dict:
         out["joint_count"] = int(scene.joints.shape[1])
     if scene.camera_count is not None:
         out["camera_count"] = _b64(scene.camera_count, "u1")
+    out["min_cameras"] = int(scene.min_cameras)
+    out["body"] = None
+    if scene.body is not None:
+        b = scene.body
+        faces = np.asarray(b.faces)
+        out["body"] = {"name": b.name, "vertex_count": int(b.rest.shape[0]), "face_count": int(faces.shape[0]),
+                       "influences": int(b.skin_indices.shape[1]), "bones": int(b.matrices.shape[1]),
+                       "rest": _b64(b.rest, "<f4"), "faces": _b64(faces, "<u2" if faces.max() < 65536 else "<u4"),
+                       "face_dtype": "u2" if faces.max() < 65536 else "u4",
+                       "skin_index": _b64(b.skin_indices, "u1"), "skin_weight": _b64(b.skin_weights, "<f4"),
+                       "matrices": _b64(b.matrices, "<f4")}
+    out["camera_seen"] = out["camera_in_view"] = None
+    out["camera_bytes"] = 0
+    if scene.camera_seen is not None and scene.camera_in_view is not None:
+        out["camera_seen"] = _b64(np.packbits(scene.camera_seen, axis=-1, bitorder="little"), "u1")
+        out["camera_in_view"] = _b64(np.packbits(scene.camera_in_view, axis=-1, bitorder="little"), "u1")
+        out["camera_bytes"] = int(-(-scene.camera_seen.shape[2] // 8))
+        out["rays_note"] = scene.rays_note
     return out
 
 

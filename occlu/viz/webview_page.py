@@ -4,8 +4,14 @@ perspective renderer (no library, no network). ``@@TITLE@@``, ``@@DATA@@`` (the 
 
 Controls: drag to orbit, shift-drag or right-drag to pan, wheel to zoom; the slider / space / arrow keys move in
 time; hover a marker for its label, click it (or pick it in the list) to select it and draw its trajectory, the
-strip under the slider showing its state per frame (gaps in the colour of their state). The address may
-carry ``#frame=N&select=LABEL&labels=1`` (frame index in the embedded frames).
+strip under the slider showing its state per frame (gaps in the colour of their state), and (generated data) the
+rays of the cameras that see it, the cameras that have it in view but are blocked dashed. The address may
+carry ``#frame=N&select=LABEL&labels=1&mesh=0&rays=0`` (frame index in the embedded frames).
+
+Generated data comes with a body mesh (the bank's low-res mesh and one set of skinning matrices per frame): it is
+skinned here, every frame, and drawn with the markers far to near (flat shaded, back faces culled); markers the
+body hides stay visible as rings. After each draw ``<body>`` carries ``data-drawn`` (markers), ``data-triangles``
+(body triangles), ``data-rays`` / ``data-blocked`` (rays drawn) and ``data-frame``, which the browser test reads.
 """
 from __future__ import annotations
 
@@ -32,6 +38,7 @@ white-space:nowrap}
 #sel{max-width:170px}
 button{background:#30343d;color:#d8dbe2;border:1px solid #454a55;border-radius:3px;padding:2px 9px}
 #err{position:absolute;left:10px;bottom:82px;color:#ff6b6b;white-space:pre}
+#status{margin-top:3px;color:#c8ccd4;max-width:60vw}
 </style>
 </head>
 <body>
@@ -73,6 +80,23 @@ VIEWER_JS = r"""
   var P = b64(D.positions, Float32Array), S = b64(D.state, Uint8Array);
   var JP = D.joints ? b64(D.joints, Float32Array) : null;
   var CC = D.camera_count ? b64(D.camera_count, Uint8Array) : null;
+  var CSEEN = D.camera_seen ? b64(D.camera_seen, Uint8Array) : null;
+  var CVIEW = D.camera_in_view ? b64(D.camera_in_view, Uint8Array) : null, NB = D.camera_bytes;
+  function camBit(A, t, m, c) { return (A[(t * M + m) * NB + (c >> 3)] >> (c & 7)) & 1; }
+  // the body mesh: rest vertices, skin indices / weights, faces, per-frame 3x4 skinning matrices
+  var BODY = D.body, BV = 0, BF = 0, BK = 0, BJ = 0, BR, BI, BW, BFc, BM, bodyPos, bodyProj, skinned = -1;
+  if (BODY) {
+    BV = BODY.vertex_count; BF = BODY.face_count; BK = BODY.influences; BJ = BODY.bones;
+    BR = b64(BODY.rest, Float32Array); BI = b64(BODY.skin_index, Uint8Array); BW = b64(BODY.skin_weight, Float32Array);
+    BFc = b64(BODY.faces, BODY.face_dtype === "u2" ? Uint16Array : Uint32Array);
+    BM = b64(BODY.matrices, Float32Array);
+    bodyPos = new Float32Array(3 * BV); bodyProj = new Float32Array(3 * BV);
+  }
+  var SHADES = [];
+  for (var q = 0; q <= 32; q++) {
+    var k = 0.28 + 0.72 * q / 32;
+    SHADES.push("rgb(" + Math.round(150 * k) + "," + Math.round(158 * k) + "," + Math.round(182 * k) + ")");
+  }
   var colors = D.state_colors, names = D.state_names;
   var shown = names.map(function () { return true; });
 
@@ -81,6 +105,7 @@ VIEWER_JS = r"""
   var slider = document.getElementById("slider"), flabel = document.getElementById("flabel");
   var playBtn = document.getElementById("play"), sel = document.getElementById("sel");
   var tip = document.getElementById("tip"), showLab = document.getElementById("showlab");
+  var statusBox = document.getElementById("status");
   document.getElementById("title").textContent = D.title;
   document.getElementById("subtitle").textContent = D.subtitle;
   slider.max = String(Math.max(0, T - 1));
@@ -107,9 +132,17 @@ VIEWER_JS = r"""
     cb.type = "checkbox"; cb.checked = init; cb.onchange = function () { fn(cb.checked); draw(); };
     l.appendChild(cb); l.appendChild(document.createTextNode(text)); legend.appendChild(l);
   }
-  var showSkel = J > 0, showCams = D.cameras.length > 0, showTraj = true;
+  var showSkel = J > 0, showCams = D.cameras.length > 0, showTraj = true, showMesh = !!BODY, showRays = !!CSEEN;
+  var opts = {};
+  location.hash.replace(/^#/, "").split("&").forEach(function (kv) {
+    var p = kv.split("="); if (p[0]) opts[p[0]] = decodeURIComponent(p[1] || "");
+  });
+  if (opts.mesh === "0") showMesh = false;
+  if (opts.rays === "0") showRays = false;
+  if (BODY) toggle("body mesh (" + BF + " triangles)", showMesh, function (v) { showMesh = v; });
   if (J > 0) toggle("skeleton", true, function (v) { showSkel = v; });
   if (D.cameras.length) toggle("cameras (" + D.cameras.length + ")", true, function (v) { showCams = v; });
+  if (CSEEN) toggle("camera rays", showRays, function (v) { showRays = v; });
   toggle("trajectory", true, function (v) { showTraj = v; });
   D.labels.forEach(function (n, k) {
     var o = document.createElement("option"); o.value = String(k); o.textContent = n; sel.appendChild(o);
@@ -163,8 +196,41 @@ VIEWER_JS = r"""
         if (p) ctx.fillText(c.name, p[0] + 4, p[1] - 4);
       });
     }
+    // markers of this frame, and the body's front-facing triangles: drawn together far to near
+    proj = [];
+    for (var m = 0; m < M; m++) {
+      var s = S[frame * M + m], x = mk(frame, m);
+      if (!shown[s] || !isFinite(x[0])) continue;
+      var p = project(x[0], x[1], x[2]);
+      if (p) proj.push([p[0], p[1], p[2], m, s]);
+    }
+    var items = proj.map(function (q, i) { return [q[2], -1 - i]; }), tris = 0;
+    if (BODY && showMesh) {
+      if (skinned !== frame) skinBody(frame);
+      for (var v = 0; v < BV; v++) {
+        var pv = project(bodyPos[3 * v], bodyPos[3 * v + 1], bodyPos[3 * v + 2]);
+        if (pv) { bodyProj[3 * v] = pv[0]; bodyProj[3 * v + 1] = pv[1]; bodyProj[3 * v + 2] = pv[2]; }
+        else bodyProj[3 * v + 2] = -1;
+      }
+      for (var f = 0; f < BF; f++) {
+        var a = BFc[3 * f], b = BFc[3 * f + 1], c = BFc[3 * f + 2];
+        if (bodyProj[3 * a + 2] < 0 || bodyProj[3 * b + 2] < 0 || bodyProj[3 * c + 2] < 0) continue;
+        var shade = faceShade(a, b, c);
+        if (shade < 0) continue;  // facing away
+        items.push([(bodyProj[3 * a + 2] + bodyProj[3 * b + 2] + bodyProj[3 * c + 2]) / 3, f, shade]);
+      }
+    }
+    items.sort(function (a, b) { return b[0] - a[0]; });
+    ctx.lineWidth = 0.7; ctx.lineJoin = "round";
+    items.forEach(function (it) {
+      if (it[1] < 0) { drawMarker(proj[-1 - it[1]], false); return; }
+      var f = it[1], a = 3 * BFc[3 * f], b = 3 * BFc[3 * f + 1], c = 3 * BFc[3 * f + 2];
+      ctx.beginPath(); ctx.moveTo(bodyProj[a], bodyProj[a + 1]); ctx.lineTo(bodyProj[b], bodyProj[b + 1]);
+      ctx.lineTo(bodyProj[c], bodyProj[c + 1]); ctx.closePath();
+      ctx.fillStyle = ctx.strokeStyle = SHADES[it[2]]; ctx.fill(); ctx.stroke(); tris++;
+    });
     if (showSkel && JP) {
-      ctx.strokeStyle = "#e8e8e8"; ctx.lineWidth = 2; ctx.beginPath();
+      ctx.strokeStyle = "#e8e8e8"; ctx.lineWidth = tris ? 1.5 : 2; ctx.beginPath();
       var o = frame * J * 3;
       for (var j = 0; j < J; j++) {
         var pa = D.joint_parents[j];
@@ -176,27 +242,104 @@ VIEWER_JS = r"""
       ctx.stroke();
     }
     if (selected >= 0 && showTraj) drawTrajectory(selected);
-    // markers, far first
-    proj = [];
-    for (var m = 0; m < M; m++) {
-      var s = S[frame * M + m], x = mk(frame, m);
-      if (!shown[s] || !isFinite(x[0])) continue;
-      var p = project(x[0], x[1], x[2]);
-      if (p) proj.push([p[0], p[1], p[2], m, s]);
-    }
-    proj.sort(function (a, b) { return b[2] - a[2]; });
+    var rays = selected >= 0 && showRays ? drawRays(selected) : [0, 0];
+    // every marker once more as a ring (the ones the body hides show through), then highlights and labels
     ctx.font = "11px system-ui,sans-serif";
+    proj.forEach(function (q) { if (tris) drawMarker(q, true); });
     proj.forEach(function (q) {
-      var r = Math.max(2.5, Math.min(9, 0.018 * B.f / q[2]));
-      ctx.beginPath(); ctx.arc(q[0], q[1], r, 0, 2 * Math.PI);
-      ctx.fillStyle = colors[q[4]]; ctx.fill();
-      if (q[3] === selected || q[3] === hover) { ctx.lineWidth = 2; ctx.strokeStyle = "#ffffff"; ctx.stroke(); }
+      var r = radius(q);
+      if (q[3] === selected || q[3] === hover) {
+        ctx.beginPath(); ctx.arc(q[0], q[1], r + 1, 0, 2 * Math.PI); ctx.lineWidth = 2; ctx.strokeStyle = "#ffffff"; ctx.stroke();
+      }
       if (showLab.checked || q[3] === selected) { ctx.fillStyle = "#c8ccd4"; ctx.fillText(D.labels[q[3]], q[0] + r + 2, q[1] + 3); }
     });
     slider.value = String(frame);
     flabel.textContent = "frame " + D.frame_numbers[frame] + "  " + (D.frame_numbers[frame] / D.fps).toFixed(2) + " s";
     drawStrip();
-    document.body.setAttribute("data-drawn", String(proj.length));
+    statusBox.textContent = selected >= 0 ? describe(selected, true) : "";
+    var bd = document.body;
+    bd.setAttribute("data-drawn", String(proj.length)); bd.setAttribute("data-triangles", String(tris));
+    bd.setAttribute("data-rays", String(rays[0])); bd.setAttribute("data-blocked", String(rays[1]));
+    bd.setAttribute("data-frame", String(frame));
+  }
+
+  function radius(q) { return Math.max(2.5, Math.min(9, 0.018 * B.f / q[2])); }
+  function drawMarker(q, ring) {
+    ctx.beginPath(); ctx.arc(q[0], q[1], radius(q), 0, 2 * Math.PI);
+    if (ring) { ctx.lineWidth = 1.3; ctx.strokeStyle = colors[q[4]]; ctx.stroke(); }
+    else { ctx.fillStyle = colors[q[4]]; ctx.fill(); }
+  }
+
+  function skinBody(t) {  // linear blend skinning of the body mesh at embedded frame t
+    var mo = t * BJ * 12;
+    for (var v = 0; v < BV; v++) {
+      var x = BR[3 * v], y = BR[3 * v + 1], z = BR[3 * v + 2], ox = 0, oy = 0, oz = 0;
+      for (var k = 0; k < BK; k++) {
+        var w = BW[v * BK + k];
+        if (w === 0) continue;
+        var o = mo + 12 * BI[v * BK + k];
+        ox += w * (BM[o] * x + BM[o + 1] * y + BM[o + 2] * z + BM[o + 3]);
+        oy += w * (BM[o + 4] * x + BM[o + 5] * y + BM[o + 6] * z + BM[o + 7]);
+        oz += w * (BM[o + 8] * x + BM[o + 9] * y + BM[o + 10] * z + BM[o + 11]);
+      }
+      bodyPos[3 * v] = ox; bodyPos[3 * v + 1] = oy; bodyPos[3 * v + 2] = oz;
+    }
+    skinned = t;
+  }
+
+  function faceShade(a, b, c) {  // index into SHADES (headlight plus light from above), -1 for a back face
+    var ax = bodyPos[3 * a], ay = bodyPos[3 * a + 1], az = bodyPos[3 * a + 2];
+    var ux = bodyPos[3 * b] - ax, uy = bodyPos[3 * b + 1] - ay, uz = bodyPos[3 * b + 2] - az;
+    var vx = bodyPos[3 * c] - ax, vy = bodyPos[3 * c + 1] - ay, vz = bodyPos[3 * c + 2] - az;
+    var nx = uy * vz - uz * vy, ny = uz * vx - ux * vz, nz = ux * vy - uy * vx;
+    var ex = B.eye[0] - ax, ey = B.eye[1] - ay, ez = B.eye[2] - az;
+    var dot = nx * ex + ny * ey + nz * ez;
+    if (dot <= 0) return -1;
+    var nl = Math.sqrt(nx * nx + ny * ny + nz * nz) || 1, el = Math.sqrt(ex * ex + ey * ey + ez * ez) || 1;
+    var k = 0.75 * dot / (nl * el) + 0.25 * Math.max(0, nz / nl);
+    return Math.max(0, Math.min(32, Math.round(32 * k)));
+  }
+
+  function drawRays(m) {  // the rays of the cameras that see marker m now; in view but blocked: dashed
+    if (!CSEEN) return [0, 0];
+    var x = mk(frame, m);
+    if (!isFinite(x[0])) return [0, 0];
+    var seen = 0, blocked = 0;
+    ctx.lineWidth = 1.5;
+    D.cameras.forEach(function (cm, c) {
+      var s = camBit(CSEEN, frame, m, c), v = camBit(CVIEW, frame, m, c);
+      if (!s && !v) return;
+      ctx.beginPath(); ctx.setLineDash(s ? [] : [5, 4]);
+      ctx.strokeStyle = s ? "#ffe066" : "#b0506a";
+      line(cm.centre, x); ctx.stroke();
+      if (s) seen++; else blocked++;
+    });
+    ctx.setLineDash([]);
+    return [seen, blocked];
+  }
+
+  function camNames(A, t, m, want) {
+    var out = [];
+    D.cameras.forEach(function (cm, c) { if (camBit(A, t, m, c) === want) out.push(cm.name); });
+    return out;
+  }
+  function describe(m, long) {  // "LFSH · occluded · seen by 1 of 8 cameras (2 needed): cam3"
+    var s = S[frame * M + m], txt = D.labels[m] + " · " + names[s];
+    if (CC) {
+      var n = CC[frame * M + m];
+      txt += " · seen by " + n + (D.cameras.length ? " of " + D.cameras.length : "") + " cameras";
+      if (D.min_cameras) txt += " (" + D.min_cameras + " needed)";
+      if (s === 1 && D.min_cameras && n >= D.min_cameras) txt += ", dropped by the corruption model";
+    }
+    if (CSEEN && long) {
+      var seenBy = camNames(CSEEN, frame, m, 1), blockedBy = [];
+      D.cameras.forEach(function (cm, c) {
+        if (camBit(CVIEW, frame, m, c) && !camBit(CSEEN, frame, m, c)) blockedBy.push(cm.name);
+      });
+      if (seenBy.length) txt += ": " + seenBy.join(", ");
+      if (blockedBy.length) txt += " · in view but blocked: " + blockedBy.join(", ");
+    }
+    return txt;
   }
 
   function drawTrajectory(m) {  // the selected marker over the embedded frames; samples not in state 0 are gaps
@@ -272,9 +415,7 @@ VIEWER_JS = r"""
     var h = pick(e);
     if (h !== hover) { hover = h; draw(); }
     if (h >= 0) {
-      var s = S[frame * M + h], txt = D.labels[h] + " · " + names[s];
-      if (CC) txt += " · seen by " + CC[frame * M + h] + " cameras";
-      tip.textContent = txt; tip.style.display = "block";
+      tip.textContent = describe(h, false); tip.style.display = "block";
       tip.style.left = (e.clientX + 12) + "px"; tip.style.top = (e.clientY + 10) + "px";
     } else tip.style.display = "none";
   });
@@ -310,15 +451,16 @@ VIEWER_JS = r"""
   }
   window.addEventListener("resize", resize);
   // #frame=N&select=LABEL&labels=1 in the address: a shareable view
-  location.hash.replace(/^#/, "").split("&").forEach(function (kv) {
-    var p = kv.split("="), v = decodeURIComponent(p[1] || "");
-    if (p[0] === "frame") frame = Math.max(0, Math.min(T - 1, parseInt(v, 10) || 0));
-    if (p[0] === "select") selected = D.labels.indexOf(v);
-    if (p[0] === "labels") showLab.checked = v === "1";
-  });
+  if ("frame" in opts) frame = Math.max(0, Math.min(T - 1, parseInt(opts.frame, 10) || 0));
+  if ("select" in opts) selected = D.labels.indexOf(opts.select);
+  if ("labels" in opts) showLab.checked = opts.labels === "1";
+  if ("yaw" in opts) cam.yaw = parseFloat(opts.yaw) || cam.yaw;
+  if ("pitch" in opts) cam.pitch = parseFloat(opts.pitch) || cam.pitch;
+  if ("zoom" in opts) cam.dist /= parseFloat(opts.zoom) || 1;
   sel.value = String(selected);
   resize();
   document.title = D.title + " · viewer";
-  console.log("viewer ready: " + T + " frames, " + M + " markers");
+  console.log("viewer ready: " + T + " frames, " + M + " markers" + (BODY ? ", body mesh " + BF + " triangles" : "")
+              + (CSEEN ? ", camera rays" : ""));
 })();
 """

@@ -1,7 +1,10 @@
 """The live view (``--serve``): the same :class:`occlu.viz.webview.ViewScene` served by viser (an optional
 dependency: ``pip install 'cmu-occlu[view]'``), which ships its own three.js client and needs no network. A frame
-slider, play, a marker list that selects one marker (its label and its trajectory, coloured by state through its
-gaps), checkboxes for labels / skeleton / cameras; markers coloured as in the HTML page.
+slider, play, a marker list that selects one marker (its label, its trajectory coloured by state through its gaps,
+and for generated data the rays of the cameras that see it, the in-view-but-blocked ones dim), a click in the scene
+selects the marker nearest the clicked ray (viser reports clicks, not hovering), checkboxes for labels / body mesh /
+skeleton / cameras / rays; markers coloured as in the HTML page. The body mesh (generated data) is skinned here,
+one frame at a time, from the scene's skinning matrices, and its vertices sent to the client.
 
 :func:`build_live_view` makes the server and returns a :class:`LiveView`; :func:`serve` blocks until Ctrl-C.
 No click here.
@@ -16,6 +19,10 @@ import numpy as np
 from occlu.core.errors import InputError
 
 MARKER_SIZE = 0.022  # metres
+BODY_COLOR = (150, 158, 182)
+RAY_SEEN = (255, 224, 102)
+RAY_BLOCKED = (150, 70, 95)
+PICK_RADIUS = 0.05  # metres: how close to the clicked ray a marker must be to be picked
 
 
 def _rgb(hex_colors) -> np.ndarray:
@@ -44,12 +51,25 @@ class LiveView:
         self.slider = gui.add_slider("frame", 0, max(0, scene.num_frames - 1), 1, 0)
         self.play = gui.add_checkbox("play", False)
         self.marker = gui.add_dropdown("marker", ["(none)", *scene.labels], initial_value="(none)")
+        self.info = gui.add_markdown("click a marker, or pick it in the list")
         self.labels = gui.add_checkbox("all labels", False)
+        has_body, has_rays = scene.body is not None, scene.camera_seen is not None
+        self.mesh = gui.add_checkbox("body mesh", has_body, visible=has_body)
         self.skeleton = gui.add_checkbox("skeleton", scene.joints is not None, visible=scene.joints is not None)
         self.cams = gui.add_checkbox("cameras", bool(scene.cameras), visible=bool(scene.cameras))
+        self.rays = gui.add_checkbox("camera rays", has_rays, visible=has_rays)
         gui.add_markdown("  \n".join(f"<span style='color:{c}'>●</span> {n}"
                                      for n, c in zip(scene.state_names, scene.state_colors)))
+        server.scene.set_up_direction("+z")
         server.scene.add_grid("/floor", 10.0, 10.0, cell_size=0.5, section_size=1.0)
+        self._frame_camera()
+        self.body_handle = None
+        if has_body:
+            self.body_handle = server.scene.add_mesh_simple("/body", scene.body.posed(0),
+                                                            np.asarray(scene.body.faces, np.uint32),
+                                                            color=BODY_COLOR, side="front")
+        self._ray_counts = (0, 0)
+        server.scene.on_click()(self._on_click)
         if scene.cameras:
             seg = []
             for c in scene.cameras:
@@ -61,9 +81,56 @@ class LiveView:
                                                             thickness_units="screen")
             for c in scene.cameras:
                 server.scene.add_label(f"/camera_names/{c['name']}", c["name"], position=tuple(c["centre"]))
-        for handle in (self.slider, self.marker, self.labels, self.skeleton, self.cams):
+        for handle in (self.slider, self.marker, self.labels, self.skeleton, self.cams, self.mesh, self.rays):
             handle.on_update(lambda _event: self.show(int(self.slider.value)))
         self.show(0)
+
+    def _frame_camera(self) -> None:
+        """Start the browser's camera looking at the markers from the front-left, above the floor."""
+        pos = self.scene.positions.reshape(-1, 3)
+        pos = pos[np.isfinite(pos).all(1)]
+        centre = np.median(pos, 0) if len(pos) else np.array([0.0, 0.0, 1.0])
+        ini = self.server.initial_camera
+        ini.look_at = tuple(float(v) for v in centre)
+        ini.position = tuple(float(v) for v in centre + np.array([2.6, -3.4, 1.2]))
+        ini.up = (0.0, 0.0, 1.0)
+
+    def pick(self, origin, direction) -> int:
+        """The marker of the shown frame nearest the ray ``origin + s * direction`` (within
+        :data:`PICK_RADIUS`), or -1."""
+        o, d = np.asarray(origin, np.float64), np.asarray(direction, np.float64)
+        d = d / (np.linalg.norm(d) or 1.0)
+        pos = self.scene.positions[self.frame].astype(np.float64)
+        rel = pos - o
+        along = rel @ d
+        dist = np.linalg.norm(rel - along[:, None] * d, axis=1)
+        dist[~np.isfinite(dist) | (along <= 0)] = np.inf
+        best = int(np.argmin(dist)) if len(dist) else -1
+        return best if best >= 0 and dist[best] <= PICK_RADIUS else -1
+
+    def _on_click(self, event) -> None:
+        m = self.pick(event.ray_origin, event.ray_direction)
+        if m >= 0:
+            self.marker.value = self.scene.labels[m]
+            self.show(self.frame)
+
+    def describe(self, m: int) -> str:
+        """The selected marker in words: state, and (generated data) which cameras see it now."""
+        sc, t = self.scene, self.frame
+        txt = f"**{sc.labels[m]}** · {sc.state_names[sc.state[t, m]]}"
+        if sc.camera_count is not None:
+            txt += f" · seen by {int(sc.camera_count[t, m])} of {len(sc.cameras)} cameras"
+            if sc.min_cameras:
+                txt += f" ({sc.min_cameras} needed)"
+        if sc.camera_seen is not None:
+            names = [c["name"] for c in sc.cameras]
+            seen = [n for n, f in zip(names, sc.camera_seen[t, m]) if f]
+            blocked = [n for n, f, v in zip(names, sc.camera_seen[t, m], sc.camera_in_view[t, m]) if v and not f]
+            if seen:
+                txt += ": " + ", ".join(seen)
+            if blocked:
+                txt += "  \nin view but blocked: " + ", ".join(blocked)
+        return txt
 
     def show(self, frame: int) -> None:
         """Draw frame ``frame`` (an index among the scene's frames)."""
@@ -83,7 +150,13 @@ class LiveView:
                                   thickness_units="screen", visible=bool(self.skeleton.value))
         if sc.cameras:
             self.cam_lines.visible = bool(self.cams.value)
+        if self.body_handle is not None:
+            if self.mesh.value:
+                self.body_handle.vertices = sc.body.posed(t)
+            self.body_handle.visible = bool(self.mesh.value)
         sel = sc.labels.index(self.marker.value) if self.marker.value in sc.labels else -1
+        self._show_rays(sel)
+        self.info.content = self.describe(sel) if sel >= 0 else "click a marker, or pick it in the list"
         for m, name in enumerate(sc.labels):
             show = ok[m] and (bool(self.labels.value) or m == sel)
             api.add_label(f"/labels/{m}", name, position=tuple(pos[m]) if ok[m] else (0.0, 0.0, 0.0),
@@ -99,6 +172,23 @@ class LiveView:
                                       thickness=2.0, thickness_units="screen")
         else:
             api.add_line_segments("/trajectory", np.zeros((0, 2, 3), np.float32), (0, 0, 0), visible=False)
+
+    def _show_rays(self, sel: int) -> None:
+        sc, api, t = self.scene, self.server.scene, self.frame
+        seen_seg, blocked_seg = [], []
+        if sel >= 0 and sc.camera_seen is not None and bool(self.rays.value) and np.isfinite(sc.positions[t, sel]).all():
+            x = sc.positions[t, sel]
+            for c, cam in enumerate(sc.cameras):
+                if sc.camera_seen[t, sel, c]:
+                    seen_seg.append([cam["centre"], x])
+                elif sc.camera_in_view[t, sel, c]:
+                    blocked_seg.append([cam["centre"], x])
+        for name, seg, color, width in (("/rays/seen", seen_seg, RAY_SEEN, 2.5),
+                                        ("/rays/blocked", blocked_seg, RAY_BLOCKED, 1.0)):
+            arr = np.asarray(seg, np.float32).reshape(-1, 2, 3)
+            api.add_line_segments(name, arr if len(arr) else np.zeros((1, 2, 3), np.float32), color,
+                                  thickness=width, thickness_units="screen", visible=bool(len(arr)))
+        self._ray_counts = (len(seen_seg), len(blocked_seg))
 
     def step(self) -> None:
         """Advance one frame (play)."""
