@@ -13,6 +13,7 @@ COMMANDS = {
     "stats": "cli.occlu_stats:stats",
     "kl-select": "cli.occlu_klselect:kl_select",
     "sample-rigs": "cli.occlu_klselect:sample_rigs",
+    "calibrate": "cli.occlu_calibrate:calibrate",
     "oversample": "cli.occlu_oversample:oversample",
     "export": "cli.occlu_export:export",
     "render": "cli.occlu_render:render",

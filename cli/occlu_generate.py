@@ -54,6 +54,10 @@ def _parse_kv(values: tuple[str, ...]) -> dict:
               help="Move each sequence's mean root position to the volume centre.")
 @click.option("--min-cameras", type=int, default=None, help="Override the rigs' visibility.min_cameras.")
 @click.option("--merge-px", type=float, default=None, help="Merge markers closer than this in an image.")
+@click.option("--sim-params", "sim_params", default=None, metavar="FILE.yaml|physical|centre-ray",
+              help="The physical model (docs/visibility.md): a parameter YAML (e.g. written by `cmu-occlu "
+                   "calibrate`), 'physical' for its measured defaults, or 'centre-ray' (the default: one ray to "
+                   "each marker's centre, no flicker). Its layouts are used when --layout is not given.")
 @click.option("--corruption", "corruption", multiple=True, metavar="KEY=VALUE",
               help="Corruption settings, e.g. occlusion_sigma=0.1 shift_max=0.3 gap_rate=0.05 jitter_sigma=0.001.")
 @click.option("--retarget-map", default=None,
@@ -79,12 +83,21 @@ def _parse_kv(values: tuple[str, ...]) -> dict:
 @quiet_option
 @user_errors
 def generate(layouts, motions, out, marker_layout, bodies, body_categories, placement_jitter, fps, window, stride,
-             seed, backend, occlusion, occluder, layout_mode, random_heading, centre, min_cameras, merge_px, corruption,
-             retarget_map, smpl_model, smpl_betas_sigma, smpl_gender, on_error, workers, dask, dask_shared_dir, resume,
-             force, json_out, quiet):
+             seed, backend, occlusion, occluder, layout_mode, random_heading, centre, min_cameras, merge_px, sim_params,
+             corruption, retarget_map, smpl_model, smpl_betas_sigma, smpl_gender, on_error, workers, dask,
+             dask_shared_dir, resume, force, json_out, quiet):
     """Generate a ray-traced occlusion dataset (HDF5) from motion files."""
     from occlu.pipeline.generate import GenerateConfig, generate as run
 
+    sim = None
+    if sim_params is not None:
+        from occlu.visibility.physical import load_sim_params
+
+        params = load_sim_params(sim_params)  # a bad file stops here: one line, exit 2, nothing written
+        sim = params.to_dict()
+        ctx = click.get_current_context()
+        if params.layouts and ctx.get_parameter_source("layouts") == click.core.ParameterSource.DEFAULT:
+            layouts = tuple(params.layouts)
     config = GenerateConfig(layouts=list(layouts), motions=list(motions), marker_layout=marker_layout,
                             bodies=list(bodies), body_categories=list(body_categories),
                             placement_jitter=placement_jitter, fps=fps, window=window, stride=stride, seed=seed,
@@ -92,7 +105,7 @@ def generate(layouts, motions, out, marker_layout, bodies, body_categories, plac
                             random_heading=random_heading, centre=centre, min_cameras=min_cameras,
                             merge_px=merge_px, corruption=_parse_kv(corruption), retarget_map=retarget_map,
                             smpl_model=smpl_model, smpl_betas_sigma=smpl_betas_sigma, smpl_gender=smpl_gender,
-                            on_error=on_error)
+                            on_error=on_error, sim_params=sim)
     summary = run(config, out, resume=resume, force=force, workers=workers, quiet=quiet, dask=dask,
                   dask_shared_dir=dask_shared_dir)
     for e in summary["errors"]:

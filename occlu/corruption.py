@@ -13,6 +13,8 @@ Pieces (docs/generate.md, corruption):
 * :func:`long_gaps` -- LocalMoCap-style long gaps: gap starts form a Bernoulli process per marker and frame with
   ``gap_rate`` starts per marker per second; each gap's length (frames) is drawn from an exponential distribution
   with mean ``gap_mean_frames`` and clipped to ``[gap_min_frames, gap_max_frames]`` (default ``[1, 200]``).
+* :func:`flicker_mask` -- short tracking drop-outs of the physical model (issue 14,
+  :class:`occlu.visibility.physical.FlickerModel`): a per-marker process on top of the ray-traced visibility.
 * :func:`jitter` -- isotropic Gaussian noise (sigma in metres) on every visible marker.
 * :func:`corrupt` -- all of the above in that order, driven by a :class:`CorruptionConfig`.
 
@@ -189,6 +191,36 @@ def gap_mask(shape: tuple[int, int], rng: np.random.Generator, *, fps: float, ga
     delta = np.zeros((t + 1, m), dtype=np.int64)
     np.add.at(delta, (ti, mi), 1)
     np.add.at(delta, (np.minimum(ti + lengths[ti, mi], t), mi), -1)
+    return np.cumsum(delta[:t], axis=0) > 0
+
+
+def flicker_mask(seen: np.ndarray, rng: np.random.Generator, *, fps: float, rate: float, median_s: float,
+                 sigma: float, max_s: float, counts: np.ndarray | None = None, min_cameras: int = 2,
+                 marginal_boost: float = 1.0) -> np.ndarray:
+    """(T, M) bool: True inside a short tracking drop-out.
+
+    Every marker is its own process: in a frame where it is ``seen`` a drop-out starts with probability
+    ``rate / fps`` (per marker per second of being seen), times ``marginal_boost`` where ``counts`` says exactly
+    ``min_cameras`` cameras see it (one lost blob is enough to lose the marker then); it lasts
+    ``max(1, round(d * fps))`` frames, ``d`` log-normal with median ``median_s`` and log-sd ``sigma``, at most
+    ``max_s`` seconds. Always two draws of shape (T, M) from ``rng`` (uniforms, then normals), so the generator
+    moves the same way whatever the inputs."""
+    seen = np.asarray(seen, dtype=bool)
+    t, m = seen.shape
+    u = rng.random((t, m))
+    z = rng.standard_normal((t, m))
+    if rate <= 0 or t == 0:
+        return np.zeros((t, m), dtype=bool)
+    p = np.full((t, m), min(1.0, rate / fps))
+    if counts is not None and marginal_boost != 1.0:
+        p = np.where(np.asarray(counts) == min_cameras, np.minimum(1.0, p * marginal_boost), p)
+    starts = seen & (u < p)
+    ti, mi = np.nonzero(starts)
+    dur = median_s * np.exp(sigma * z[ti, mi])
+    lengths = np.clip(np.rint(np.minimum(dur, max_s) * fps), 1, max(1, int(round(max_s * fps)))).astype(np.int64)
+    delta = np.zeros((t + 1, m), dtype=np.int64)
+    np.add.at(delta, (ti, mi), 1)
+    np.add.at(delta, (np.minimum(ti + lengths, t), mi), -1)
     return np.cumsum(delta[:t], axis=0) > 0
 
 

@@ -53,6 +53,9 @@ class GenerateConfig:
     smpl_model: str | None = None  # a user's SMPL/SMPL-H model file or folder: bodies from it instead of the bank
     smpl_betas_sigma: float = 1.0  # each sequence draws betas ~ N(0, sigma^2) (10 coefficients)
     smpl_gender: str = "neutral"
+    #: the physical model (:meth:`occlu.visibility.physical.SimParams.to_dict`, ``--sim-params``); None = the
+    #: original centre-ray model without flicker
+    sim_params: dict | None = None
 
     def validate(self) -> None:
         from occlu.visibility import BACKENDS
@@ -80,6 +83,10 @@ class GenerateConfig:
             raise InputError(None, "--smpl-model", "cannot be combined with --body / --body-category (bank bodies)")
         if self.smpl_betas_sigma < 0:
             raise InputError(None, "--smpl-betas-sigma", "must not be negative")
+        if self.sim_params is not None:
+            from occlu.visibility.physical import SimParams
+
+            SimParams.from_dict(self.sim_params, "--sim-params")
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), sort_keys=True)

@@ -35,6 +35,16 @@ class Resources:
         if config.min_cameras is not None:
             for rig in self.rigs.values():
                 rig.min_cameras = config.min_cameras
+        from occlu.visibility.physical import SimParams
+
+        #: the physical model (issue 14); the original centre ray without flicker when none is configured
+        self.sim = SimParams.from_dict(config.sim_params, "--sim-params") if config.sim_params else SimParams()
+        if self.sim.min_marker_px is not None:
+            for rig in self.rigs.values():
+                for cam in rig.cameras:
+                    cam.min_marker_px = float(self.sim.min_marker_px)
+        #: 2D blob merge distance: --merge-px, else the physical model's
+        self.merge_px = config.merge_px if config.merge_px is not None else self.sim.merge_px
         self.layout = load_layout(config.marker_layout)
         self.corruption = CorruptionConfig.from_dict(config.corruption, "--corruption")
         self._tracers: dict[tuple, object] = {}
@@ -93,5 +103,5 @@ class Resources:
             if len(self._tracers) >= MAX_TRACERS:  # keep memory bounded
                 self._tracers.pop(next(iter(self._tracers)))
             self._tracers[key] = make_visibility(self.config.backend, self.rigs[layout_name], body.rest_vertices,
-                                                 body.faces)
+                                                 body.faces, model=self.sim.marker)
         return self._tracers[key]

@@ -9,8 +9,8 @@
    markers, trace which cameras see them. With an occluder mesh (``--occluder low``) only what is needed is
    skinned: the full-resolution vertices around the markers' triangles (:func:`marker_patch`: the markers come
    out exactly as on the whole mesh) and the low-res occluder, both from one set of skinning matrices;
-5. :func:`observe` – what the capture would record: ray-traced visibility, Holden-style corruption or both
-   (the last draws);
+5. :func:`observe` – what the capture would record: ray-traced visibility (with the physical model's
+   flicker drop-outs when configured), Holden-style corruption or both (the last draws);
 6. :func:`make_record` – the :class:`~occlu.formats.hdf5.SequenceRecord` and its :class:`SequenceStats`.
 
 Every random choice comes from a generator seeded by :func:`occlu.pipeline.plan.sequence_seed` (global seed and
@@ -134,11 +134,22 @@ def simulate(res: Resources, body, target, global_transforms: np.ndarray, placed
         markers[lo:hi] = place_markers(placed, verts, body.faces)  # normals at the markers' triangles only
         tick("markers")
         if vis is not None:
-            counts[lo:hi] = vis(markers[lo:hi], verts, merge_px=res.config.merge_px)
+            normals = skin_normals(placed, markers[lo:hi], verts, body.faces) if vis.model is not None else None
+            counts[lo:hi] = vis(markers[lo:hi], verts, merge_px=res.merge_px, normals=normals)
             tick("visibility")
         if progress is not None:
             progress.update(hi - lo)
     return markers, counts
+
+
+def skin_normals(placed, markers: np.ndarray, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(T, M, 3) float32 unit skin normals at the markers: a marker sits ``offset`` along the interpolated normal
+    from its base on the skin, so the normal is (centre - base) / |centre - base| (the physical model's angle
+    test). A marker without offset gets a zero normal (it passes the angle test only with no limit)."""
+    base = placed.surface_points(vertices, faces).astype(np.float32)
+    d = np.asarray(markers, np.float32) - base
+    n = np.linalg.norm(d, axis=-1, keepdims=True)
+    return np.where(n > 1e-7, d / np.maximum(n, 1e-12), 0.0).astype(np.float32)
 
 
 def _simulate_lod(res: Resources, body, occluder, global_transforms, placed, vis, markers, counts, progress, tick):
@@ -161,7 +172,8 @@ def _simulate_lod(res: Resources, body, occluder, global_transforms, placed, vis
         tick("skin")
         markers[lo:hi] = place_markers(on_patch, patch, patch_faces)
         tick("markers")
-        counts[lo:hi] = vis(markers[lo:hi], occ, merge_px=res.config.merge_px)
+        normals = skin_normals(on_patch, markers[lo:hi], patch, patch_faces) if vis.model is not None else None
+        counts[lo:hi] = vis(markers[lo:hi], occ, merge_px=res.merge_px, normals=normals)
         tick("visibility")
         if progress is not None:
             progress.update(hi - lo)
@@ -175,10 +187,18 @@ def observe(res: Resources, markers: np.ndarray, counts: np.ndarray | None, min_
     from occlu.corruption import corrupt
 
     seen = counts >= min_cameras if counts is not None else np.ones(markers.shape[:2], bool)
+    tracked = seen
+    fl = res.sim.flicker
+    if fl.enabled and counts is not None:  # short drop-outs of the physical model, on the ray-traced visibility
+        from occlu.corruption import flicker_mask
+
+        tracked = seen & ~flicker_mask(seen, rng, fps=fps, rate=fl.rate, median_s=fl.median_s, sigma=fl.sigma,
+                                       max_s=fl.max_s, counts=counts, min_cameras=min_cameras,
+                                       marginal_boost=fl.marginal_boost)
     if res.config.occlusion == "raytrace":
-        observed = np.where(seen[..., None], markers, np.nan).astype(np.float32)
-        return seen, observed, seen, np.zeros_like(seen)
-    r = corrupt(markers, rng, res.corruption, visible=seen, fps=fps, marker_names=marker_names)
+        observed = np.where(tracked[..., None], markers, np.nan).astype(np.float32)
+        return seen, observed, tracked, np.zeros_like(seen)
+    r = corrupt(markers, rng, res.corruption, visible=tracked, fps=fps, marker_names=marker_names)
     return seen, r.observed.astype(np.float32), r.visible, r.shifted
 
 

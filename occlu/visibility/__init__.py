@@ -14,7 +14,9 @@ One class shape, two backends (the trimesh ``ray/`` pattern; the shape is
 A camera sees a marker iff the marker is inside its frustum and depth range, its projected diameter
 ``fx * D / z_cam`` is at least the camera's ``min_marker_px``, and the segment from the marker (moved
 ``start_offset`` towards the camera) to the camera crosses no body triangle and no obstacle triangle.
-A marker is reconstructable iff at least ``rig.min_cameras`` cameras see it.
+A marker is reconstructable iff at least ``rig.min_cameras`` cameras see it. The physical model
+(:mod:`occlu.visibility.physical`: the marker as a sphere seen by several rays, a maximum angle to the skin
+normal, the floor) is the ``model=`` argument; it needs the skin normals at the markers (``normals=``).
 
 Usage::
 
@@ -52,9 +54,11 @@ def backend_class(backend: str) -> type[VisibilityBackend]:
 
 def make_visibility(backend: str, rig: Rig, rest_vertices: np.ndarray, faces: np.ndarray, *,
                     leaf_size: int = DEFAULT_LEAF_SIZE,
-                    start_offset: float = DEFAULT_START_OFFSET) -> VisibilityBackend:
-    """The ``backend`` tracer for one rig and one body mesh topology (ValueError for an unknown name)."""
-    return backend_class(backend)(rig, rest_vertices, faces, leaf_size=leaf_size, start_offset=start_offset)
+                    start_offset: float = DEFAULT_START_OFFSET, model=None) -> VisibilityBackend:
+    """The ``backend`` tracer for one rig and one body mesh topology (ValueError for an unknown name).
+    ``model``: a :class:`occlu.visibility.physical.MarkerModel` (None: the original centre ray)."""
+    return backend_class(backend)(rig, rest_vertices, faces, leaf_size=leaf_size, start_offset=start_offset,
+                                  model=model)
 
 
 def Visibility(rig: Rig, rest_vertices: np.ndarray, faces: np.ndarray, backend: str = "numba",
@@ -67,7 +71,7 @@ def visibility(rig: Rig, markers: np.ndarray, vertices: np.ndarray, faces: np.nd
                per_camera: bool = False, rest_vertices: np.ndarray | None = None,
                start_offset: float = DEFAULT_START_OFFSET, leaf_size: int = DEFAULT_LEAF_SIZE,
                merge_px: float | None = None,
-               progress=None):
+               progress=None, model=None, normals=None):
     """Camera count per marker per frame ``(T, M)`` uint8 (and per-camera flags ``(T, M, C)`` if asked).
 
     ``markers`` (T, M, 3) with NaN for missing, ``vertices`` (T, V, 3) posed body, ``faces`` (F, 3). The numba
@@ -78,8 +82,8 @@ def visibility(rig: Rig, markers: np.ndarray, vertices: np.ndarray, faces: np.nd
     vertices = np.asarray(vertices)
     rest = vertices[0] if rest_vertices is None and vertices.ndim == 3 else (
         vertices if rest_vertices is None else rest_vertices)
-    vis = make_visibility(backend, rig, rest, faces, leaf_size=leaf_size, start_offset=start_offset)
-    return vis(markers, vertices, per_camera=per_camera, progress=progress, merge_px=merge_px)
+    vis = make_visibility(backend, rig, rest, faces, leaf_size=leaf_size, start_offset=start_offset, model=model)
+    return vis(markers, vertices, per_camera=per_camera, progress=progress, merge_px=merge_px, normals=normals)
 
 
 def reconstructable(rig: Rig, camera_count: np.ndarray) -> np.ndarray:

@@ -8,6 +8,10 @@ any acceleration structure on) and then answers, for many takes of bodies with t
     counts = tracer(markers, vertices)                         # (T, M) uint8 camera counts
     counts, seen = tracer(markers, vertices, per_camera=True)  # + (T, M, C) bool
 
+With a physical model (``model=``, :class:`occlu.visibility.physical.MarkerModel`: the marker as a sphere seen by
+several rays, a maximum angle to the skin normal, the floor) the calls also take the skin ``normals`` (T, M, 3) at
+the markers; without one (or with its centre-ray setting) a backend traces the one centre ray of the original model.
+
 The rig is bound at construction because its obstacles are static geometry the backend prepares once (the numba
 backend builds a second BVH for them) and its cameras are packed once (:meth:`occlu.cameras.rig.Rig.packed`).
 The deforming body is not: ``vertices`` come with every call, so a backend never holds per-take state and one
@@ -41,8 +45,10 @@ class VisibilityBackend(ABC):
     name: ClassVar[str] = ""
 
     def __init__(self, rig: Rig, rest_vertices: np.ndarray, faces: np.ndarray, *,
-                 leaf_size: int = DEFAULT_LEAF_SIZE, start_offset: float = DEFAULT_START_OFFSET):
+                 leaf_size: int = DEFAULT_LEAF_SIZE, start_offset: float = DEFAULT_START_OFFSET, model=None):
         self.rig = rig
+        #: the physical model (None: the original centre ray)
+        self.model = None if model is None or model.is_centre_ray else model
         self.start_offset = float(start_offset)
         self.leaf_size = int(leaf_size)
         self.faces = np.ascontiguousarray(faces, np.int32)
@@ -54,15 +60,17 @@ class VisibilityBackend(ABC):
         return self.name
 
     @abstractmethod
-    def trace(self, markers: np.ndarray, vertices: np.ndarray, progress=None) -> np.ndarray:
+    def trace(self, markers: np.ndarray, vertices: np.ndarray, progress=None, normals=None) -> np.ndarray:
         """(T, M, C) uint8 flags for markers (T, M, 3) and posed vertices (T, V, 3) whose shapes
-        :meth:`flags` has checked. ``progress`` (optional, tqdm-like) is advanced by frames done."""
+        :meth:`flags` has checked (``normals`` (T, M, 3) too when :attr:`model` is set). ``progress``
+        (optional, tqdm-like) is advanced by frames done."""
 
-    def flags(self, markers: np.ndarray, vertices: np.ndarray, progress=None) -> np.ndarray:
+    def flags(self, markers: np.ndarray, vertices: np.ndarray, progress=None, normals=None) -> np.ndarray:
         """(T, M, C) uint8: 1 where camera c sees marker m in frame t.
 
         ``markers`` (T, M, 3) or (M, 3), NaN for a missing marker; ``vertices`` (T, V, 3) or one mesh (V, 3)
-        for every frame.
+        for every frame; ``normals`` (shaped like ``markers``): unit skin normals at the markers, needed by a
+        physical :attr:`model` (ignored without one).
         """
         markers = np.asarray(markers)
         vertices = np.asarray(vertices)
@@ -74,16 +82,25 @@ class VisibilityBackend(ABC):
             raise ValueError(f"markers (T,M,3) and vertices (T,V,3) disagree: {markers.shape} vs {vertices.shape}")
         if vertices.shape[1] != self.num_vertices:
             raise ValueError(f"vertices have {vertices.shape[1]} points, the mesh has {self.num_vertices}")
-        return self.trace(markers, vertices, progress)
+        if self.model is None:
+            return self.trace(markers, vertices, progress)
+        if normals is None:
+            raise ValueError("the physical model needs the skin normals at the markers (normals=)")
+        normals = np.asarray(normals)
+        if normals.ndim == 2:
+            normals = normals[None]
+        if normals.shape != markers.shape:
+            raise ValueError(f"normals {normals.shape} and markers {markers.shape} disagree")
+        return self.trace(markers, vertices, progress, normals)
 
     def __call__(self, markers: np.ndarray, vertices: np.ndarray, per_camera: bool = False, progress=None,
-                 merge_px: float | None = None):
+                 merge_px: float | None = None, normals=None):
         """Camera count per marker per frame (T, M) uint8, and the (T, M, C) bool flags with ``per_camera``.
 
         ``merge_px``: drop a marker from a camera when another marker it sees projects within that many pixels
         of it there (unresolvable blobs, :func:`occlu.cameras.triangulation.merge_2d`).
         """
-        f = self.flags(markers, vertices, progress)
+        f = self.flags(markers, vertices, progress, normals)
         if merge_px:
             from occlu.cameras.triangulation import merge_2d
 

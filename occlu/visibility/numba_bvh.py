@@ -299,8 +299,8 @@ class NumbaVisibility(VisibilityBackend):
     chunk = 512
 
     def __init__(self, rig: Rig, rest_vertices: np.ndarray, faces: np.ndarray, *,
-                 leaf_size: int = DEFAULT_LEAF_SIZE, start_offset: float = DEFAULT_START_OFFSET):
-        super().__init__(rig, rest_vertices, faces, leaf_size=leaf_size, start_offset=start_offset)
+                 leaf_size: int = DEFAULT_LEAF_SIZE, start_offset: float = DEFAULT_START_OFFSET, model=None):
+        super().__init__(rig, rest_vertices, faces, leaf_size=leaf_size, start_offset=start_offset, model=model)
         self.bvh = build_bvh(rest_vertices, self.faces, self.leaf_size)
         ov, of = rig.obstacle_mesh()
         self.static_bvh = build_bvh(ov, of, self.leaf_size)
@@ -308,12 +308,26 @@ class NumbaVisibility(VisibilityBackend):
         self.static_bounds = self.static_bvh.bounds(self.static_verts) if len(of) else np.zeros((0, 6), np.float32)
         self.cameras = rig.packed()
 
-    def trace(self, markers: np.ndarray, vertices: np.ndarray, progress=None) -> np.ndarray:
+    def trace(self, markers: np.ndarray, vertices: np.ndarray, progress=None, normals=None) -> np.ndarray:
         T, M = markers.shape[:2]
         out = np.zeros((T, M, self.rig.num_cameras), np.uint8)
         b, s, c = self.bvh, self.static_bvh, self.cameras
+        mod = self.model
         for lo in range(0, T, self.chunk):
             hi = min(T, lo + self.chunk)
+            if mod is not None:
+                trace_frames_model(
+                    np.ascontiguousarray(markers[lo:hi], np.float32), np.ascontiguousarray(normals[lo:hi], np.float32),
+                    np.ascontiguousarray(vertices[lo:hi], np.float32),
+                    b.faces, b.right, b.start, b.count, b.vptr, b.vidx,
+                    self.static_bounds, s.faces, self.static_verts, s.right, s.start, s.count,
+                    c.R, c.t, c.position, c.intrinsics, c.size, c.near, c.far, c.min_marker_px,
+                    float(self.rig.marker_diameter), np.ascontiguousarray(mod.disc_samples(), np.float64),
+                    mod.sphere_radius(self.rig), mod.need, mod.cos_max, bool(mod.floor), float(mod.floor_height),
+                    out[lo:hi])
+                if progress is not None:
+                    progress.update(hi - lo)
+                continue
             trace_frames(
                 np.ascontiguousarray(markers[lo:hi], np.float32), np.ascontiguousarray(vertices[lo:hi], np.float32),
                 b.faces, b.right, b.start, b.count, b.vptr, b.vidx,
@@ -323,3 +337,102 @@ class NumbaVisibility(VisibilityBackend):
             if progress is not None:
                 progress.update(hi - lo)
         return out
+
+
+@nb.njit(parallel=True, cache=True, nogil=True)
+def trace_frames_model(markers, normals, verts, faces, right, start, count, vptr, vidx,
+                       s_bounds, s_faces, s_verts, s_right, s_start, s_count,
+                       R, t, pos, intr, size, near, far, min_px, diam,
+                       disc, radius, need, cos_max, floor, floor_h, out):
+    """The physical model (:class:`occlu.visibility.physical.MarkerModel`): like :func:`trace_frames`, plus
+
+    * ``normals`` (T, M, 3) f32 unit skin normals at the markers: a camera more than the angle with
+      ``cos_max`` away from the normal does not see the marker (no ray traced);
+    * ``disc`` (K, 2) unit-disc points (centre first): K rays, each from the camera-facing side of the sphere of
+      ``radius`` at that disc point towards the camera; the camera sees the marker when ``need`` get through
+      (stops as soon as that is decided);
+    * ``floor``: a ray starting below ``floor_h`` (z) is blocked."""
+    nt = markers.shape[0]
+    nm = markers.shape[1]
+    nc = R.shape[0]
+    nn = right.shape[0]
+    nk = disc.shape[0]
+    eps = 1e-4
+    for f in nb.prange(nt):
+        vf = verts[f]
+        bounds = np.empty((nn, 6), np.float32)
+        _refit(vf, right, count, vptr, vidx, bounds)
+        for m in range(nm):
+            mx = np.float64(markers[f, m, 0])
+            my = np.float64(markers[f, m, 1])
+            mz = np.float64(markers[f, m, 2])
+            nx = np.float64(normals[f, m, 0])
+            ny = np.float64(normals[f, m, 1])
+            nz = np.float64(normals[f, m, 2])
+            for c in range(nc):
+                out[f, m, c] = 0
+                if not (np.isfinite(mx) and np.isfinite(my) and np.isfinite(mz)):
+                    continue
+                if not _in_view(mx, my, mz, c, R, t, intr, size, near, far, min_px, diam):
+                    continue
+                dx = pos[c, 0] - mx
+                dy = pos[c, 1] - my
+                dz = pos[c, 2] - mz
+                dist = np.sqrt(dx * dx + dy * dy + dz * dz)
+                if dist <= radius + eps:
+                    continue
+                dx /= dist
+                dy /= dist
+                dz /= dist
+                cn = nx * dx + ny * dy + nz * dz
+                if cn < cos_max:
+                    continue
+                # disc frame: e1 = the normal's part across the view direction (the skin side is -e1)
+                ax = nx - cn * dx
+                ay = ny - cn * dy
+                az = nz - cn * dz
+                an = np.sqrt(ax * ax + ay * ay + az * az)
+                if an < 1e-9:  # looking along the normal (or no normal): any axis across the view
+                    if abs(dz) < 0.9:
+                        ax, ay, az = -dy, dx, 0.0
+                    else:
+                        ax, ay, az = 0.0, -dz, dy
+                    an = np.sqrt(ax * ax + ay * ay + az * az)
+                ax /= an
+                ay /= an
+                az /= an
+                bx = dy * az - dz * ay
+                by = dz * ax - dx * az
+                bz = dx * ay - dy * ax
+                ok = 0
+                bad = 0
+                for k in range(nk):
+                    u = disc[k, 0]
+                    v = disc[k, 1]
+                    w = np.sqrt(max(0.0, 1.0 - u * u - v * v))
+                    px = mx + radius * (u * ax + v * bx + w * dx) + eps * dx
+                    py = my + radius * (u * ay + v * by + w * dy) + eps * dy
+                    pz = mz + radius * (u * az + v * bz + w * dz) + eps * dz
+                    blocked = floor and pz < floor_h
+                    if not blocked:
+                        ex = pos[c, 0] - px
+                        ey = pos[c, 1] - py
+                        ez = pos[c, 2] - pz
+                        L = np.sqrt(ex * ex + ey * ey + ez * ez)
+                        ex /= L
+                        ey /= L
+                        ez /= L
+                        blocked = _occluded(px, py, pz, ex, ey, ez, L, bounds, right, start, count, faces, vf)
+                        if not blocked:
+                            blocked = _occluded(px, py, pz, ex, ey, ez, L, s_bounds, s_right, s_start, s_count,
+                                                s_faces, s_verts)
+                    if blocked:
+                        bad += 1
+                        if nk - bad < need:
+                            break
+                    else:
+                        ok += 1
+                        if ok >= need:
+                            break
+                if ok >= need:
+                    out[f, m, c] = 1

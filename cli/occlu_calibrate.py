@@ -1,0 +1,85 @@
+"""`cmu-occlu calibrate`: fit the physical model's parameters to real captures' occlusion statistics (issue 14)."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import click
+
+from cli.common import ListOption, force_option, quiet_option, refuse_overwrite, user_errors
+
+
+@click.command("calibrate")
+@click.option("--reference", "references", cls=ListOption, required=True,
+              help="References to fit on: shipped names (sfu, squat, ...) or stats JSON files (several after one "
+                   "flag are fine).")
+@click.option("--holdout", cls=ListOption, help="References scored with the fitted parameters but not fitted on.")
+@click.option("--loro", is_flag=True, help="Also leave each --reference out in turn: fit on the others, score on it "
+              "(the cross-validation table).")
+@click.option("--rigs", cls=ListOption, help="The rig family searched over: presets or rig YAMLs (e.g. from "
+              "sample-rigs). Default: rig4 rig6 floor8 rig8 (kl-select's best four on CMU motion).")
+@click.option("--motions", cls=ListOption, help="Motion files, folders or globs (default: the built-in motions).")
+@click.option("--max-motions", type=int, default=6, show_default=True, help="Motions in the sample (drawn with --seed).")
+@click.option("--window", type=int, default=240, show_default=True, help="Frames per motion window.")
+@click.option("--windows-per-motion", type=int, default=1, show_default=True)
+@click.option("--bodies", type=int, default=2, show_default=True, help="Bank bodies in the sample.")
+@click.option("--fps", type=float, default=120.0, show_default=True, help="Simulation frame rate.")
+@click.option("--budget", type=int, default=60, show_default=True, help="Evaluations of the search (per fit).")
+@click.option("--population", type=int, default=8, show_default=True, help="Candidates per generation.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--markers", "marker_layout", default="production56", show_default=True)
+@click.option("--backend", type=click.Choice(["numba", "embree"]), default="numba", show_default=True)
+@click.option("--state", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="State file (JSON): every evaluation is appended; with --resume an interrupted fit goes on.")
+@click.option("--resume", is_flag=True, help="Continue from --state (same settings).")
+@click.option("--out", "out", type=click.Path(dir_okay=False, path_type=Path), required=True,
+              help="Parameter YAML for `cmu-occlu generate --sim-params`.")
+@click.option("--json", "json_out", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="The full report (every score, the leave-one-out rows).")
+@force_option
+@quiet_option
+@user_errors
+def calibrate(references, holdout, loro, rigs, motions, max_motions, window, windows_per_motion, bodies, fps, budget,
+              population, seed, marker_layout, backend, state, resume, out, json_out, force, quiet):
+    """Fit the physical model (marker sphere rays, normal angle, 2D merge, rig family, flicker) to real captures by
+    minimising kl-select's KL (per-marker + gap durations), and write the parameters as YAML."""
+    from occlu.analysis.calibrate import CalibrateConfig, loro_table, run_calibration, targets
+    from occlu.core.errors import InputError
+    from occlu.visibility.physical import SimParams, save_sim_params
+
+    for dest, opt in ((out, "--out"), (json_out, "--json")):
+        if dest is not None and not dest.parent.is_dir():
+            raise InputError(dest, opt, f"folder {dest.parent} does not exist")
+    refuse_overwrite(force, out, option="--out")
+    refuse_overwrite(force, json_out, option="--json")
+    if resume and state is None:
+        raise InputError(None, "--resume", "needs --state")
+    kw = {"rigs": list(rigs)} if rigs else {}
+    cfg = CalibrateConfig(references=list(references), holdout=list(holdout), motions=list(motions),
+                          max_motions=max_motions, window=window, windows_per_motion=windows_per_motion, bodies=bodies,
+                          fps=fps, seed=seed, budget=budget, population=population, marker_layout=marker_layout,
+                          backend=backend, **kw)
+    report = run_calibration(cfg, state=state, resume=resume, progress=not quiet, loro=loro)
+    params = SimParams.from_dict(report["params"])
+    fit = {"references": list(references), "score_mean_kl_total": round(report["best"]["score"], 4),
+           "per_reference": report["best"]["per_reference"], "evaluations": report["evaluations"],
+           "budget": budget, "seed": seed, "sample_frames": report["sample"]["frames"],
+           "seconds": report["seconds"]}
+    save_sim_params(params, out, extra={"fit": json.loads(json.dumps(fit))},
+                    header="# written by `cmu-occlu calibrate` (docs/visibility.md); read by generate --sim-params")
+    if json_out:
+        from occlu.core.atomic import write_json
+
+        write_json(json_out, report)
+    click.echo(f"fitted on {', '.join(references)}: mean KL total {report['best']['score']:.3f} "
+               f"({report['evaluations']} evaluations, {report['sample']['frames']} frames, {report['seconds']:.0f} s)")
+    for name, row in report["assessment"].items():
+        a, b, c = row["holden"], row["centre_ray"], row["calibrated"]
+        click.echo(f"  {name:<10} ({row['role']}): KL total random {a['kl_total']:.3f}, centre ray "
+                   f"{b['kl_total']:.3f}, calibrated {c['kl_total']:.3f}")
+    if loro:
+        click.echo(loro_table(report))
+        for held, t in targets(report).items():
+            click.echo(f"  {held}: total <= 0.5 x random: {t['total_half_of_random']}; "
+                       f"per-marker below random: {t['marker_below_random']}")
+    click.echo(f"wrote {out}" + (f" and {json_out}" if json_out else ""))

@@ -1,0 +1,537 @@
+"""Fit the physical model's parameters to real captures' occlusion statistics (``cmu-occlu calibrate``, issue 14).
+
+The objective is the KL that ``kl-select`` reports: for each training reference, ``kl_total = kl_marker + kl_gap``
+of :func:`occlu.analysis.kl_select.compare_stats` between the reference's statistics and those of the simulated
+motion sample; the fit minimises the mean over the training references. A reference that shares no marker name
+with the simulated layout (lab-specific labels) counts with its gap term only.
+
+What is searched (:data:`SPACE`): the marker model (rays, the share that must get through, the maximum angle to
+the skin normal), the 2D merge distance, the rig family (one of the given rigs, or all of them with each sequence
+on one: the way ``generate`` draws layouts) and the flicker process (rate, median and spread of the drop-out
+durations, the boost where a marker has just enough cameras). The floor stays on and the sphere radius at the
+rig's value (neither moved the KL in the measurements of docs/visibility.md).
+
+Cheap evaluations: the motion sample (a few windows of a few motions, :func:`occlu.analysis.kl_select.plan_sample`)
+is posed once -- markers, skin normals and the occluder mesh per frame are kept -- and the ray tracing of each
+(geometry, rig, sequence) is cached, so a candidate that changes only the flicker costs a statistics pass. Flicker
+draws come from generators seeded by the sequence id (common random numbers: two candidates differ by their
+parameters, not by their luck).
+
+Search: a budgeted evolutionary search, seeded: a first generation of random candidates (the first two are the
+physical defaults and the centre-ray model), then each generation mutates the best ones found so far. Every
+evaluation is appended to a JSON state file; ``resume`` replays the search from its seed, reading the scores already
+in the file, so an interrupted fit goes on where it stopped and ends where an uninterrupted one would.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from occlu.core.errors import InputError
+from occlu.visibility.physical import FlickerModel, MarkerModel, SimParams
+
+STATE_KIND = "cmu-occlu calibrate state"
+
+#: the search space: name -> ("choice", values) | ("log", lo, hi) | ("lin", lo, hi)
+SPACE: dict[str, tuple] = {
+    "rays": ("choice", (1, 3, 5, 7)),
+    "min_fraction": ("choice", (0.2, 0.4, 0.6, 0.8, 1.0)),
+    "max_normal_angle_deg": ("choice", (60.0, 70.0, 80.0, 90.0, 100.0, 120.0, 180.0)),
+    "merge_px": ("choice", (0.0, 2.0, 4.0, 8.0)),
+    "rig": ("choice", None),  # filled per run: 0..len(rigs)-1 one rig, len(rigs) = all of them
+    "flicker_rate": ("log", 0.01, 3.0),
+    "flicker_median_s": ("log", 0.005, 0.1),
+    "flicker_sigma": ("lin", 0.05, 1.5),
+    "flicker_boost": ("log", 1.0, 30.0),
+}
+GEOMETRY = ("rays", "min_fraction", "max_normal_angle_deg", "merge_px")
+
+
+@dataclass
+class CalibrateConfig:
+    references: list[str]  # training references (shipped names or stats JSON paths)
+    holdout: list[str] = field(default_factory=list)  # scored with the fitted parameters, never fitted on
+    rigs: list[str] = field(default_factory=lambda: ["rig4", "rig6", "floor8", "rig8"])  # the rig family
+    motions: list[str] = field(default_factory=list)  # empty = the built-in motions
+    max_motions: int | None = 6
+    window: int = 240
+    windows_per_motion: int = 1
+    bodies: int = 2
+    fps: float | None = 120.0  # None: the highest frame rate of the references
+    seed: int = 0
+    budget: int = 60  # evaluations
+    population: int = 8
+    eps: float = 1e-3
+    marker_layout: str = "production56"
+    backend: str = "numba"
+
+    def validate(self) -> None:
+        if not self.references:
+            raise InputError(None, "--reference", "give at least one reference to fit on")
+        if set(self.references) & set(self.holdout):
+            raise InputError(None, "--holdout", "a held-out reference cannot also be fitted on")
+        if not self.rigs:
+            raise InputError(None, "--rigs", "give at least one rig")
+        if self.budget < 1 or self.population < 2:
+            raise InputError(None, "--budget", "--budget must be >= 1 and --population >= 2")
+        if self.window < 2 or self.bodies < 1 or self.windows_per_motion < 1:
+            raise InputError(None, "--window", "--window >= 2, --bodies >= 1, --windows-per-motion >= 1")
+        if self.fps is not None and not self.fps > 0:
+            raise InputError(None, "--fps", "must be positive")
+
+    def digest(self) -> str:
+        """What the state file must match to be resumed (everything but the budget)."""
+        d = asdict(self)
+        d.pop("budget")
+        d.pop("holdout")
+        return hashlib.sha1(json.dumps(d, sort_keys=True).encode()).hexdigest()[:12]
+
+
+# --------------------------------------------------------------------------------------------------- the space
+def decode(x: dict, rigs: list[str], base: SimParams | None = None) -> SimParams:
+    """Parameters (values as in :data:`SPACE`) -> :class:`SimParams` with the rig family as ``layouts``."""
+    base = base or SimParams.physical()
+    r = int(x["rig"])
+    layouts = tuple(rigs) if r >= len(rigs) else (rigs[r],)
+    marker = MarkerModel(radius=base.marker.radius, rays=int(x["rays"]), ring=base.marker.ring,
+                         min_fraction=float(x["min_fraction"]),
+                         max_normal_angle_deg=float(x["max_normal_angle_deg"]), floor=base.marker.floor,
+                         floor_height=base.marker.floor_height)
+    flicker = FlickerModel(rate=round(float(x["flicker_rate"]), 5), median_s=round(float(x["flicker_median_s"]), 6),
+                           sigma=round(float(x["flicker_sigma"]), 4), max_s=base.flicker.max_s,
+                           marginal_boost=round(float(x["flicker_boost"]), 4))
+    return SimParams(marker=marker, flicker=flicker, merge_px=float(x["merge_px"]) or None,
+                     min_marker_px=base.min_marker_px, layouts=layouts)
+
+
+def encode(params: SimParams, rigs: list[str]) -> dict:
+    """The inverse of :func:`decode` (choices snapped to the nearest allowed value)."""
+    def snap(name, v):
+        vals = SPACE[name][1]
+        return vals[int(np.argmin([abs(float(a) - float(v)) for a in vals]))]
+
+    lay = list(params.layouts)
+    rig = rigs.index(lay[0]) if len(lay) == 1 and lay[0] in rigs else len(rigs)
+    f = params.flicker
+    return {"rays": snap("rays", params.marker.rays), "min_fraction": snap("min_fraction", params.marker.min_fraction),
+            "max_normal_angle_deg": snap("max_normal_angle_deg", params.marker.max_normal_angle_deg),
+            "merge_px": snap("merge_px", params.merge_px or 0.0), "rig": rig,
+            "flicker_rate": float(np.clip(f.rate, *SPACE["flicker_rate"][1:])) if f.rate > 0
+            else SPACE["flicker_rate"][1],
+            "flicker_median_s": float(np.clip(f.median_s, *SPACE["flicker_median_s"][1:])),
+            "flicker_sigma": float(np.clip(f.sigma, *SPACE["flicker_sigma"][1:])),
+            "flicker_boost": float(np.clip(f.marginal_boost, *SPACE["flicker_boost"][1:]))}
+
+
+def _choices(name: str, n_rigs: int):
+    return tuple(range(n_rigs + 1)) if name == "rig" else SPACE[name][1]
+
+
+def random_point(rng: np.random.Generator, n_rigs: int) -> dict:
+    x = {}
+    for name, spec in SPACE.items():
+        if spec[0] == "choice":
+            ch = _choices(name, n_rigs)
+            x[name] = ch[int(rng.integers(len(ch)))]
+        elif spec[0] == "log":
+            x[name] = float(math.exp(rng.uniform(math.log(spec[1]), math.log(spec[2]))))
+        else:
+            x[name] = float(rng.uniform(spec[1], spec[2]))
+    return x
+
+
+def mutate(x: dict, rng: np.random.Generator, n_rigs: int, scale: float = 0.15, p_choice: float = 0.25) -> dict:
+    """A neighbour of ``x``: each choice redrawn with probability ``p_choice`` (to a neighbouring value), each
+    continuous value moved by a normal step of ``scale`` of its (log) range."""
+    y = dict(x)
+    for name, spec in SPACE.items():
+        if spec[0] == "choice":
+            if rng.random() < p_choice:
+                ch = _choices(name, n_rigs)
+                i = ch.index(x[name]) if x[name] in ch else 0
+                j = i + (1 if rng.random() < 0.5 else -1) if name != "rig" else int(rng.integers(len(ch)))
+                y[name] = ch[int(np.clip(j, 0, len(ch) - 1))]
+        else:
+            lo, hi = spec[1], spec[2]
+            if spec[0] == "log":
+                a, b, v = math.log(lo), math.log(hi), math.log(x[name])
+                y[name] = float(math.exp(np.clip(v + scale * (b - a) * rng.standard_normal(), a, b)))
+            else:
+                y[name] = float(np.clip(x[name] + scale * (hi - lo) * rng.standard_normal(), lo, hi))
+    return y
+
+
+# --------------------------------------------------------------------------------------------------- the sample
+class _Recorder:
+    """Stands in for a tracer in :func:`occlu.pipeline.sequence.simulate`: keeps what it is called with."""
+
+    model = MarkerModel(rays=2)  # any non-centre-ray model: simulate then passes the skin normals
+
+    def __init__(self):
+        self.markers, self.verts, self.normals = [], [], []
+
+    def __call__(self, markers, verts, merge_px=None, normals=None, **_):
+        self.markers.append(np.array(markers, np.float32))
+        self.verts.append(np.array(verts, np.float32))
+        self.normals.append(np.array(normals, np.float32))
+        return np.zeros(markers.shape[:2], np.uint8)
+
+
+@dataclass
+class Posed:
+    """One sequence of the sample, posed once: what every tracer needs."""
+
+    sid: str
+    markers: np.ndarray  # (T, M, 3) float32
+    normals: np.ndarray  # (T, M, 3) float32
+    verts: np.ndarray  # (T, V, 3) float32, the occluder mesh
+    rest: np.ndarray  # (V, 3) its rest vertices
+    faces: np.ndarray
+    fps: float
+
+
+class Sample:
+    """The motion sample posed once, its ray tracing cached per (geometry, rig, sequence)."""
+
+    def __init__(self, config: CalibrateConfig, progress: bool = False):
+        from occlu.analysis.kl_select import SelectConfig, plan_sample
+        from occlu.body.bank import list_bodies
+        from occlu.cameras.rig import load_rig, resolve_layout
+        from occlu.core.marker_names import normalise_labels
+        from occlu.pipeline.plan import BUILTIN_PREFIX, GenerateConfig, expand_motions, sequence_seed
+        from occlu.pipeline.resources import Resources
+        from occlu.pipeline.sequence import draw_subject, place_layout, prepare_target, simulate
+
+        self.config = config
+        self.rig_paths = {}
+        for spec in config.rigs:
+            path = resolve_layout(spec)
+            load_rig(path)  # validates
+            self.rig_paths[spec] = str(path)
+        sources = expand_motions(list(config.motions)) if config.motions else \
+            [BUILTIN_PREFIX + n for n in __import__("occlu.motion.builtin", fromlist=["x"]).list_builtin()]
+        rng = np.random.default_rng(sequence_seed(config.seed, "calibrate"))
+        bank = list_bodies()
+        bodies = sorted(rng.choice(len(bank), size=min(config.bodies, len(bank)), replace=False).tolist())
+        sel = SelectConfig(fps=config.fps, window=config.window, windows_per_motion=config.windows_per_motion,
+                           max_motions=config.max_motions, seed=config.seed)
+        plan = plan_sample(sel, sources, rng)
+        gen = GenerateConfig(layouts=list(self.rig_paths), occlusion="raytrace", marker_layout=config.marker_layout,
+                             bodies=[str(b) for b in bodies], fps=config.fps, seed=config.seed,
+                             backend=config.backend)
+        self.res = Resources(gen, self.rig_paths)
+        self.rigs = self.res.rigs
+        self.names = normalise_labels(self.res.layout.names)
+        self.bodies = [bank[i] for i in bodies]
+        self.plan = [(sid, m.source, a, b) for sid, m, a, b in plan]
+        self.posed: list[Posed] = []
+        for sid, motion, a, b in plan:
+            seed = sequence_seed(config.seed, sid)
+            r = np.random.default_rng(seed)
+            body, yaw = draw_subject(self.res, r)
+            target = prepare_target(self.res, motion, a, b, body, yaw, sid)
+            placed = place_layout(self.res, body, r)
+            occ = self.res.occluder(body)
+            rec = _Recorder()
+            simulate(self.res, body, target, target.global_transforms(), placed, rec, occluder=occ)
+            mesh = occ or body
+            self.posed.append(Posed(sid, np.concatenate(rec.markers), np.concatenate(rec.normals),
+                                    np.concatenate(rec.verts), np.asarray(mesh.rest_vertices), np.asarray(mesh.faces),
+                                    float(target.fps)))
+        self.frames = int(sum(p.markers.shape[0] for p in self.posed))
+        self._tracers: dict = {}
+        self._counts: dict = {}
+        self.traced_frames = 0
+
+    def family(self, params: SimParams) -> list[str]:
+        return list(params.layouts) if params.layouts else list(self.rig_paths)[:1]
+
+    def rig_of(self, i: int, family: list[str]) -> str:
+        """The rig sequence ``i`` is simulated with: one of the family, drawn by the sequence id."""
+        if len(family) == 1:
+            return family[0]
+        from occlu.pipeline.plan import sequence_seed
+
+        r = np.random.default_rng(sequence_seed(self.config.seed, "layout:" + self.posed[i].sid))
+        return family[int(r.integers(len(family)))]
+
+    def counts(self, i: int, rig: str, marker: MarkerModel, merge_px: float | None) -> np.ndarray:
+        """(T, M) camera counts of sequence ``i`` with ``rig`` and the marker model (cached)."""
+        from dataclasses import replace
+
+        from occlu.visibility import make_visibility
+
+        marker = replace(marker, min_fraction=marker.need / marker.rays)  # same decision, same cache entry
+        key = (i, rig, marker, merge_px)
+        if key not in self._counts:
+            p = self.posed[i]
+            tkey = (rig, marker, p.verts.shape[1])
+            if tkey not in self._tracers:
+                self._tracers[tkey] = make_visibility(self.config.backend, self.rigs[rig], p.rest, p.faces,
+                                                      model=marker)
+            self._counts[key] = self._tracers[tkey](p.markers, p.verts, merge_px=merge_px, normals=p.normals)
+            self.traced_frames += p.markers.shape[0]
+        return self._counts[key]
+
+    def visible(self, params: SimParams) -> list:
+        """The sample's captures (:class:`occlu.core.capture.Capture`, visibility masks) under ``params``."""
+        from occlu.core.capture import Capture
+        from occlu.corruption import flicker_mask
+        from occlu.pipeline.plan import sequence_seed
+
+        fam = self.family(params)
+        out = []
+        for i, p in enumerate(self.posed):
+            rig = self.rig_of(i, fam)
+            c = self.counts(i, rig, params.marker, params.merge_px)
+            mc = self.rigs[rig].min_cameras
+            seen = c >= mc
+            f = params.flicker
+            if f.enabled:
+                r = np.random.default_rng(sequence_seed(self.config.seed, "flicker:" + p.sid))
+                seen = seen & ~flicker_mask(seen, r, fps=p.fps, rate=f.rate, median_s=f.median_s, sigma=f.sigma,
+                                            max_s=f.max_s, counts=c, min_cameras=mc, marginal_boost=f.marginal_boost)
+            out.append(_capture(self.names, seen, p.fps, p.sid))
+        return out
+
+    def holden(self, sigma: float = 0.1) -> list:
+        """The sample under Holden-style random occlusion (occlusion sigma ``sigma``, no shifts, no cameras)."""
+        from occlu.corruption import random_occlusion_and_shift
+        from occlu.pipeline.plan import sequence_seed
+
+        out = []
+        for p in self.posed:
+            r = np.random.default_rng(sequence_seed(self.config.seed, "holden:" + p.sid))
+            res = random_occlusion_and_shift(p.markers, r, visible=np.ones(p.markers.shape[:2], bool),
+                                             occlusion_sigma=sigma, shift_sigma=0.0)
+            out.append(_capture(self.names, res.visible, p.fps, p.sid))
+        return out
+
+
+def _capture(names, visible, fps, sid):
+    from occlu.core.capture import Capture
+
+    T, M = visible.shape
+    return Capture(marker_names=list(names), positions=np.zeros((T, M, 3)), visible=visible, fps=fps, source="",
+                   name=sid)
+
+
+# --------------------------------------------------------------------------------------------------- scoring
+def score_against(reference: dict, captures: list, eps: float = 1e-3) -> dict:
+    """kl-select's comparison of ``captures`` with one reference: ``kl_marker`` (None when the reference shares
+    no marker name with them), ``kl_gap``, ``kl_total`` (the gap term alone without shared markers), the missing
+    share and the top-5 lost markers."""
+    from occlu.analysis.kl_select import compare_stats, kl_divergence, stats_like
+    from occlu.analysis.stats import compute_stats
+
+    shared = set(reference["markers"]["names"]) & set(captures[0].marker_names)
+    if shared:
+        row = compare_stats(reference, stats_like(reference, captures), eps)
+        order = np.argsort(-np.asarray(row["occlusion_probability"]))[:5]
+        top = [(row["marker_names"][i], round(100 * row["occlusion_probability"][i], 1)) for i in order]
+        return {"kl_marker": row["kl_marker"], "kl_gap": row["kl_gap"], "kl_total": row["kl_total"],
+                "missing_frac": row["missing_frac"], "top5": top}
+    st = compute_stats(captures, gap_edges_s=reference["gap_duration"]["bin_edges"],
+                       ratio_edges=reference["occluded_ratio"]["bin_edges"])
+    kg = kl_divergence(reference["gap_duration"]["interior"]["counts"], st["gap_duration"]["interior"]["counts"], eps)
+    p = np.asarray(st["markers"]["occlusion_probability"])
+    order = np.argsort(-p)[:5]
+    return {"kl_marker": None, "kl_gap": kg, "kl_total": kg, "missing_frac": float(st["totals"]["missing_frac"]),
+            "top5": [(st["markers"]["names"][i], round(100 * float(p[i]), 1)) for i in order]}
+
+
+def reference_top5(reference: dict, names: list[str] | None = None) -> list:
+    """The five most-lost markers of a reference (of ``names`` when given and shared)."""
+    n = list(reference["markers"]["names"])
+    p = np.asarray(reference["markers"]["occlusion_probability"], np.float64)
+    keep = [i for i, x in enumerate(n) if names is None or x in names] or list(range(len(n)))
+    order = sorted(keep, key=lambda i: -p[i])[:5]
+    return [(n[i], round(100 * float(p[i]), 1)) for i in order]
+
+
+def _load_refs(specs: list[str]) -> dict[str, dict]:
+    from occlu.analysis.reference import load_reference
+
+    return {s: load_reference(s) for s in specs}
+
+
+# --------------------------------------------------------------------------------------------------- the search
+def _state_read(path: Path | None, digest: str) -> list[dict]:
+    if path is None or not path.is_file():
+        return []
+    try:
+        st = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError):
+        raise InputError(path, None, "not a calibrate state file (invalid JSON)") from None
+    if not isinstance(st, dict) or st.get("kind") != STATE_KIND:
+        raise InputError(path, "kind", "not a calibrate state file")
+    if st.get("digest") != digest:
+        raise InputError(path, "digest", "written by a run with other settings; remove it or drop --resume")
+    return list(st.get("evaluations", []))
+
+
+def _state_write(path: Path | None, digest: str, evaluations: list[dict]) -> None:
+    if path is None:
+        return
+    from occlu.core.atomic import write_json
+
+    write_json(path, {"kind": STATE_KIND, "digest": digest, "evaluations": evaluations})
+
+
+def fit(config: CalibrateConfig, sample: Sample | None = None, state: str | os.PathLike | None = None,
+        resume: bool = False, progress: bool = False) -> dict:
+    """Run the search; returns ``{"params": SimParams, "best": evaluation, "evaluations": [...], ...}``."""
+    from tqdm import tqdm
+
+    config.validate()
+    t0 = time.perf_counter()
+    refs = _load_refs(config.references)
+    sample = sample or Sample(config, progress)
+    rigs = list(config.rigs)
+    digest = config.digest()
+    state_path = Path(state) if state is not None else None
+    saved = _state_read(state_path, digest) if resume else []
+    if state_path is not None and state_path.exists() and not resume:
+        state_path.unlink()
+    rng = np.random.default_rng(np.random.SeedSequence([config.seed, 14]))
+    evals: list[dict] = []
+    bar = tqdm(total=config.budget, desc="calibrate", unit="eval", disable=not progress, file=sys.stderr)
+
+    def evaluate(x: dict) -> dict:
+        k = len(evals)
+        if k < len(saved):
+            e = saved[k]
+            if e["x"] != json.loads(json.dumps(x)):
+                raise InputError(state_path, "evaluations", f"evaluation {k} differs from this run's; not resumable")
+        else:
+            params = decode(x, rigs)
+            caps = sample.visible(params)
+            per = {name: score_against(ref, caps, config.eps) for name, ref in refs.items()}
+            e = {"x": json.loads(json.dumps(x)), "score": float(np.mean([r["kl_total"] for r in per.values()])),
+                 "per_reference": {n: {k2: v for k2, v in r.items() if k2 != "top5"} for n, r in per.items()}}
+            _state_write(state_path, digest, evals + [e])
+        evals.append(e)
+        bar.update(1)
+        bar.set_postfix(best=f"{min(v['score'] for v in evals):.3f}")
+        return e
+
+    phys = SimParams.physical()
+    first = [encode(SimParams(marker=phys.marker, flicker=phys.flicker, layouts=tuple(rigs)), rigs),
+             encode(SimParams(layouts=tuple(rigs)), rigs)]
+    first[1]["flicker_rate"] = SPACE["flicker_rate"][1]  # the centre-ray model: (almost) no flicker
+    pop = first[:config.population]
+    while len(pop) < config.population:
+        pop.append(random_point(rng, len(rigs)))
+    for x in pop:
+        if len(evals) >= config.budget:
+            break
+        evaluate(x)
+    elite_n = max(2, config.population // 3)
+    while len(evals) < config.budget:
+        ranked = sorted(evals, key=lambda e: e["score"])[:elite_n]
+        for j in range(config.population):
+            if len(evals) >= config.budget:
+                break
+            parent = ranked[j % len(ranked)]["x"]
+            scale = 0.2 if j < len(ranked) else 0.08
+            evaluate(mutate(parent, rng, len(rigs), scale=scale))
+    bar.close()
+    best = min(evals, key=lambda e: e["score"])
+    return {"params": decode(best["x"], rigs), "best": best, "evaluations": evals,
+            "seconds": round(time.perf_counter() - t0, 2), "sample": sample}
+
+
+def assess(sample: Sample, references: dict[str, dict], params: SimParams, eps: float = 1e-3) -> dict:
+    """Per reference: the scores of (a) Holden random sigma 0.1, (b) the centre-ray model with ``params``'s rig
+    family, (c) ``params``; with each one's top-5 lost markers and the reference's."""
+    rows = {}
+    caps_a = sample.holden(0.1)
+    caps_b = sample.visible(SimParams(layouts=params.layouts))
+    caps_c = sample.visible(params)
+    for name, ref in references.items():
+        rows[name] = {"holden": score_against(ref, caps_a, eps), "centre_ray": score_against(ref, caps_b, eps),
+                      "calibrated": score_against(ref, caps_c, eps),
+                      "reference_top5": reference_top5(ref, sample.names),
+                      "reference_missing_frac": float(ref["totals"]["missing_frac"])}
+    return rows
+
+
+def run_calibration(config: CalibrateConfig, state=None, resume: bool = False, progress: bool = False,
+                    loro: bool = False) -> dict:
+    """Fit on ``config.references`` and score on ``config.holdout``; with ``loro``, also leave each reference
+    out in turn (fit on the others, score on it). Returns a JSON-able report; ``report['params']`` is the fit
+    on all training references."""
+    config.validate()
+    t0 = time.perf_counter()
+    sample = Sample(config, progress)
+    out = {"config": asdict(config), "sample": {"sequences": [dict(zip(("sequence", "source", "start", "stop"), s))
+                                                               for s in sample.plan],
+                                                 "frames": sample.frames, "bodies": sample.bodies}}
+    result = fit(config, sample, state=state, resume=resume, progress=progress)
+    params = result["params"]
+    out["params"] = params.to_dict()
+    out["best"] = result["best"]
+    out["evaluations"] = len(result["evaluations"])
+    everything = _load_refs(list(config.references) + list(config.holdout))
+    out["assessment"] = assess(sample, everything, params, config.eps)
+    for name in out["assessment"]:
+        out["assessment"][name]["role"] = "fit" if name in config.references else "held out"
+    if loro:
+        out["leave_one_out"] = {}
+        refs = list(config.references)
+        for i, held in enumerate(refs):
+            others = refs[:i] + refs[i + 1:]
+            if not others:
+                continue
+            sub = CalibrateConfig(**{**asdict(config), "references": others, "holdout": [held]})
+            st = None if state is None else f"{state}.loro-{i}"
+            r = fit(sub, sample, state=st, resume=resume, progress=progress)
+            row = assess(sample, {held: everything[held]}, r["params"], config.eps)[held]
+            row["fitted_on"] = others
+            row["params"] = r["params"].to_dict()
+            row["fit_score"] = r["best"]["score"]
+            out["leave_one_out"][held] = row
+    out["traced_frames"] = sample.traced_frames
+    out["seconds"] = round(time.perf_counter() - t0, 2)
+    return out
+
+
+def loro_table(report: dict) -> str:
+    """The leave-one-reference-out table (markdown) of a :func:`run_calibration` report."""
+    def f(v):
+        return "–" if v is None else f"{v:.3f}"
+
+    lines = ["| held out | fitted on | model | KL marker | KL gap | KL total | missing % | top-5 lost |",
+             "|---|---|---|---:|---:|---:|---:|---|"]
+    for held, row in report.get("leave_one_out", {}).items():
+        lines.append(f"| {held} | – | real capture | | | | {100 * row['reference_missing_frac']:.2f} | "
+                     + ", ".join(f"{n} {p}" for n, p in row["reference_top5"]) + " |")
+        for key, label in (("holden", "(a) Holden random σ=0.1"), ("centre_ray", "(b) centre ray, rigs"),
+                           ("calibrated", "(c) calibrated, rigs")):
+            r = row[key]
+            lines.append(f"| {held} | {', '.join(row['fitted_on'])} | {label} | {f(r['kl_marker'])} | "
+                         f"{f(r['kl_gap'])} | {f(r['kl_total'])} | {100 * r['missing_frac']:.2f} | "
+                         + ", ".join(f"{n} {p}" for n, p in r["top5"]) + " |")
+    return "\n".join(lines)
+
+
+def targets(report: dict) -> dict:
+    """Issue 14's targets per held-out reference: (c) total <= 0.5 x (a), (c) per-marker < (a)."""
+    out = {}
+    for held, row in report.get("leave_one_out", {}).items():
+        a, c = row["holden"], row["calibrated"]
+        out[held] = {"total_half_of_random": c["kl_total"] <= 0.5 * a["kl_total"],
+                     "marker_below_random": None if c["kl_marker"] is None else c["kl_marker"] < a["kl_marker"]}
+    return out
+
+
+__all__ = ["CalibrateConfig", "SPACE", "Sample", "fit", "assess", "run_calibration", "score_against", "decode",
+           "encode", "loro_table", "targets"]
