@@ -1,6 +1,7 @@
-"""`cmu-occlu view` / `mocap-solve view --html`: the page embeds the right data, bad inputs are one line, exit 2 and
-no file, and (where Debian's chromium is installed) the page renders in a real headless browser without console
-errors."""
+"""`cmu-occlu view` / `mocap-solve view --html`: the page embeds the right data (body mesh and its skinning, the
+per-camera flags of the rays), bad inputs are one line, exit 2 and no file, and (where Debian's chromium is
+installed) the page and the live view render in a real headless browser without console errors, with the body mesh
+and the selected marker's rays on screen."""
 from __future__ import annotations
 
 import base64
@@ -19,7 +20,7 @@ from cli.occlu_cli import main as occlu_main
 from cli.solve_cli import main as solve_main
 from occlu.core.marker_names import PRODUCTION53
 from occlu.pipeline.generate import GenerateConfig, generate
-from occlu.viz.webview import frame_selection
+from occlu.viz.webview import _bytes_per_frame, frame_selection
 from test_solve_cli import _capture_points, model_path, skel, write_test_c3d  # noqa: F401  (fixtures)
 
 SMALL = dict(layouts=["rig8"], motions=["builtin:walk"], fps=30, window=40, seed=3)
@@ -113,6 +114,58 @@ def test_generated_sequence_page(dataset, tmp_path):
     assert d["frames"] == 10 and d["frame_numbers"] == list(range(5, 35, 3))
 
 
+def bits(b64: str, shape) -> np.ndarray:
+    packed = np.frombuffer(base64.b64decode(b64), np.uint8).reshape(shape[0], shape[1], -1)
+    return np.unpackbits(packed, axis=-1, bitorder="little")[..., : shape[2]].astype(bool)
+
+
+def test_body_mesh_and_camera_flags(dataset, tmp_path):
+    """The embedded body is the bank's low-res mesh of the sequence's body with one set of skinning matrices per
+    frame; skinned, it wraps the markers; the per-camera flags give the file's camera counts back."""
+    from occlu.body.bank import load_body
+    from occlu.formats.hdf5 import open_dataset
+    from occlu.viz.webview import BodyMesh
+
+    with open_dataset(dataset) as ds:
+        seq = ds.sequence(0)
+        counts, clean, j = seq.camera_count, seq.markers, len(ds.joint_names)
+    out = tmp_path / "v.html"
+    assert run(occlu_main, ["view", dataset, "--html", out]).exit_code == 0
+    d = page_data(out)
+    t, m, c = d["frames"], d["markers"], len(d["cameras"])
+    body = d["body"]
+    low = load_body(seq.body["name"], lowres=True)
+    assert body["name"] == low.name and body["vertex_count"] == 1229 and body["face_count"] == 2454
+    assert body["bones"] == j and body["influences"] == low.skin_indices.shape[1]
+    faces = np.frombuffer(base64.b64decode(body["faces"]), "<u2").reshape(-1, 3)
+    np.testing.assert_array_equal(faces, low.faces)
+    mesh = BodyMesh(low.name, floats(body["rest"]).reshape(-1, 3), faces,
+                    np.frombuffer(base64.b64decode(body["skin_index"]), np.uint8).reshape(1229, -1),
+                    floats(body["skin_weight"]).reshape(1229, -1), floats(body["matrices"]).reshape(t, j, 3, 4))
+    for f in (0, t - 1):  # the skinned low-res surface passes within a few cm of every marker (on the full mesh)
+        v = mesh.posed(f)
+        near = np.linalg.norm(clean[f][:, None] - v[None], axis=-1).min(1)
+        assert np.median(near) < 0.03 and near.max() < 0.08, (f, np.median(near), near.max())
+    seen, inview = bits(d["camera_seen"], (t, m, c)), bits(d["camera_in_view"], (t, m, c))
+    assert (seen <= inview).all()
+    assert (seen.sum(-1) == counts).mean() > 0.99 and "matches the file's" in d["rays_note"]
+    assert d["min_cameras"] >= 1
+    # --no-mesh leaves the mesh out: ~100 kB once (mesh, weights) and its 3x4 float32 matrices per frame (base64)
+    size = {}
+    for name, extra in (("full", []), ("short", ["--max-frames", 10]), ("bare", ["--no-mesh"]),
+                        ("bare_short", ["--no-mesh", "--max-frames", 10])):
+        page = tmp_path / f"{name}.html"
+        assert run(occlu_main, ["view", dataset, "--html", page, *extra]).exit_code == 0
+        size[name] = page.stat().st_size
+    assert page_data(tmp_path / "bare.html")["body"] is None and page_data(tmp_path / "bare.html")["camera_seen"]
+    mesh_per_frame = ((size["full"] - size["short"]) - (size["bare"] - size["bare_short"])) / (t - 10)
+    assert abs(mesh_per_frame - j * 48 * 4 / 3) < 20, mesh_per_frame
+    once = size["short"] - size["bare_short"] - 10 * mesh_per_frame
+    assert 80_000 < once < 120_000, once
+    per_frame = (size["full"] - size["short"]) / (t - 10)
+    assert per_frame <= _bytes_per_frame(m, j, j, c) + 20, per_frame
+
+
 def test_size_budget_strides_a_long_sequence():
     frames, notes = frame_selection(10_000, bytes_per_frame=1000, max_bytes=1_000_000)
     assert len(frames) <= 1000 and frames[1] - frames[0] == 10 and notes
@@ -175,6 +228,36 @@ def test_existing_output_needs_force(dataset, tmp_path):
     assert run(occlu_main, ["view", dataset, "--html", out, "--force"]).exit_code == 0
 
 
+def browser_dom(html, size=(800, 600), fragment="") -> dict:
+    """The ``<body>`` attributes after the page's script ran (chromium --dump-dom): what the viewer drew."""
+    profile = html.parent / (html.stem + "-dom-profile")
+    cmd = [CHROMIUM, "--headless=new", "--no-sandbox", "--disable-gpu", "--no-first-run", f"--user-data-dir={profile}",
+           f"--window-size={size[0]},{size[1]}", "--dump-dom", html.resolve().as_uri() + fragment]
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=90)
+    tag = re.search(r"<body([^>]*)>", p.stdout)
+    assert tag, p.stderr[-2000:]
+    return {k: v for k, v in re.findall(r'data-([a-z]+)="([^"]*)"', tag.group(1))}
+
+
+def mesh_pixels(img) -> int:
+    """Pixels in the body mesh's blue-grey (rgb(150, 158, 182), shaded; not the grid, a frustum or a marker, though
+    the anti-aliased edges of text and frustum lines give a few)."""
+    r, g, b = img[..., 0], img[..., 1], img[..., 2]
+    return int(((b - r >= 20) & (b - r <= 34) & (r >= 70) & (g > r) & (g < b)).sum())
+
+
+def ray_pixels(img) -> int:
+    """Pixels in the colour of a seeing camera's ray (#ffe066)."""
+    r, g, b = img[..., 0], img[..., 1], img[..., 2]
+    return int(((r > 220) & (g > 190) & (b < 160) & (b > 50)).sum())
+
+
+def load_png(png) -> np.ndarray:
+    from PIL import Image
+
+    return np.asarray(Image.open(png).convert("RGB")).astype(int)
+
+
 def browser_screenshot(html, png, size=(800, 600), fragment=""):
     """Render ``html`` in headless chromium; returns the console messages it logged."""
     profile = png.parent / (png.stem + "-profile")
@@ -213,6 +296,42 @@ def test_pages_render_in_headless_chromium(dataset, solved, tmp_path):
         assert differs > 0.01 and green > 20, (name, differs, green)
 
 
+def rays_case(dataset):
+    """A (frame, label) of the first sequence whose marker two or more cameras see and one is blocked from."""
+    from occlu.viz.webview import dataset_scene
+
+    sc = dataset_scene(dataset, mesh=False)
+    seen, blocked = sc.camera_seen.sum(-1), (sc.camera_in_view & ~sc.camera_seen).sum(-1)
+    t, m = np.argwhere((seen >= 2) & (blocked >= 1) & (sc.state == 0))[len(sc.labels) // 2]
+    return int(t), sc.labels[m], int(seen[t, m]), int(blocked[t, m])
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (Debian: apt-get install chromium); "
+                                             "the browser test needs the system browser, it downloads none")
+def test_body_mesh_and_rays_are_drawn_in_headless_chromium(dataset, tmp_path):
+    """The page skins and draws the body (triangle count on the page, its colour on screen, gone with mesh=0) and
+    the selected marker's rays (one per seeing camera, dashed for the blocked ones; gone with rays=0)."""
+    frame, label, n_seen, n_blocked = rays_case(dataset)
+    html = tmp_path / "g.html"
+    assert run(occlu_main, ["view", dataset, "--html", html]).exit_code == 0
+    base = f"#frame={frame}&select={label}"
+    dom = browser_dom(html, fragment=base)
+    assert int(dom["triangles"]) > 800 and int(dom["drawn"]) > 40, dom  # about half the 2,454 face the eye
+    assert (int(dom["rays"]), int(dom["blocked"]), int(dom["frame"])) == (n_seen, n_blocked, frame), dom
+    off = browser_dom(html, fragment=base + "&mesh=0&rays=0")
+    assert (off["triangles"], off["rays"], off["blocked"]) == ("0", "0", "0"), off
+    shots = {}
+    for name, frag in (("on", base), ("off", base + "&mesh=0&rays=0")):
+        png = tmp_path / f"{name}.png"
+        console = browser_screenshot(html, png, fragment=frag)
+        assert not [ln for ln in console if "Uncaught" in ln or "Error" in ln], console
+        shots[name] = load_png(png)[: 600 - 80]
+    assert mesh_pixels(shots["on"]) > 1500 and mesh_pixels(shots["off"]) < mesh_pixels(shots["on"]) / 8, \
+        (mesh_pixels(shots["on"]), mesh_pixels(shots["off"]))
+    assert ray_pixels(shots["on"]) > 150 and ray_pixels(shots["off"]) < 10, \
+        (ray_pixels(shots["on"]), ray_pixels(shots["off"]))
+
+
 def test_neither_html_nor_serve_is_an_error(dataset):
     r = run(occlu_main, ["view", dataset])
     assert r.exit_code == 2 and "--serve" in r.output
@@ -243,8 +362,49 @@ def test_live_view_builds_and_steps(dataset, solved):
             view.show(5)
             view.step()
             assert view.frame == 6 and view.server.get_port() == port
+            x = scene.positions[6, 3].astype(float)
+            eye = x + np.array([3.0, -2.0, 0.5])
+            assert view.pick(eye, x - eye) == 3 and view.pick(eye, eye - x) == -1  # a click's ray selects
+            if scene.body is not None:  # generated data: the mesh and the rays of the cameras that see it
+                assert view.body_handle is not None and view.body_handle.vertices.shape == (1229, 3)
+                np.testing.assert_allclose(view.body_handle.vertices, scene.body.posed(6))
+                assert view._ray_counts == (int(scene.camera_seen[6, 3].sum()),
+                                            int((scene.camera_in_view[6, 3] & ~scene.camera_seen[6, 3]).sum()))
+                assert "seen by" in view.info.content
+            else:
+                assert view.body_handle is None and view._ray_counts == (0, 0)
         finally:
             view.server.stop()
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (Debian: apt-get install chromium)")
+def test_live_view_renders_in_headless_chromium(dataset, tmp_path):
+    """viser's own client in the browser (WebGL in software: SwiftShader), the body mesh and rays on screen."""
+    pytest.importorskip("viser", reason="the live view's optional dependency (pip install 'cmu-occlu[view]')")
+    import socket
+
+    from occlu.viz.webview import dataset_scene
+    from occlu.viz.webview_serve import build_live_view
+
+    frame, label, n_seen, _ = rays_case(dataset)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    view = build_live_view(dataset_scene(dataset), "127.0.0.1", port)
+    png = tmp_path / "live.png"
+    try:
+        view.marker.value = label
+        view.slider.value = frame
+        view.show(frame)
+        cmd = [CHROMIUM, "--headless=new", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+               "--no-first-run", f"--user-data-dir={tmp_path / 'live-profile'}", "--window-size=1000,700",
+               "--virtual-time-budget=8000", f"--screenshot={png}", f"http://127.0.0.1:{port}/"]
+        p = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    finally:
+        view.server.stop()
+    assert png.exists(), p.stderr[-2000:]
+    img = load_png(png)
+    assert mesh_pixels(img) > 800 and ray_pixels(img) > 100 * min(n_seen, 2), (mesh_pixels(img), ray_pixels(img))
 
 
 def test_hostile_labels_stay_inside_the_data(tmp_path):
