@@ -43,12 +43,15 @@ from cli.common import ListOption, force_option, quiet_option, refuse_nonempty_d
               show_default=True, help="Selection JSON.")
 @click.option("--plot", "plot", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Selection figure (PNG): per-marker occlusion, gap durations, ranking.")
+@click.option("--plot-compare", "plot_compare", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Real vs simulated vs random figure (PNG): every reference, the selected mix and the random "
+                   "baseline side by side (per-marker bars in body order, region shares, gap durations).")
 @force_option
 @quiet_option
 @user_errors
 def kl_select(reference, leave_one_out, candidates, more_candidates, motions, max_motions, fps, window,
               windows_per_motion, bodies, seed, random_part, baseline_sigma, rank_by, top, worst, eps, marker_layout,
-              backend, out, plot, force, quiet):
+              backend, out, plot, plot_compare, force, quiet):
     """Simulate each candidate camera rig on a motion sample (ray-traced occlusion) and rank the rigs by
     KL(reference || candidate) of the per-marker occlusion distribution and the gap-duration histogram."""
     from occlu.analysis.kl_select import SelectConfig, run_selection, selection_table, write_json_atomic
@@ -58,6 +61,7 @@ def kl_select(reference, leave_one_out, candidates, more_candidates, motions, ma
         raise InputError(out, "--out", f"folder {out.parent} does not exist")
     refuse_overwrite(force, out, option="--out")
     refuse_overwrite(force, plot, option="--plot")
+    refuse_overwrite(force, plot_compare, option="--plot-compare")
     from occlu.analysis.reference import load_references, split_specs
 
     specs = split_specs(list(reference) or ["sfu"])
@@ -75,10 +79,13 @@ def kl_select(reference, leave_one_out, candidates, more_candidates, motions, ma
     if plot:
         from occlu.analysis.kl_select import plot_selection
         plot_selection(result, plot)
+    if plot_compare:
+        from occlu.viz.stats_plot import plot_selection_comparison
+        plot_selection_comparison(result, plot_compare)
     click.echo(selection_table(result))
     click.echo(f"{result['sample']['frames']} frames x {len(result['candidates']) + 1} simulations in "
                f"{result['seconds']:.1f} s; selected: " + ", ".join(r["layout"] for r in result["selected"]))
-    for dest in (out, plot):
+    for dest in (out, plot, plot_compare):
         if dest:
             click.echo(f"wrote {dest}")
 

@@ -684,15 +684,16 @@ def _series(result: dict) -> list[tuple[str, dict, str]]:
 
 
 def plot_marker_probabilities(result: dict, ax) -> None:
-    """Per-marker occlusion probability (%), markers grouped by body region (like the paper's Fig. 3)."""
-    from occlu.core.marker_names import OTHER_REGION, REGIONS
+    """Per-marker occlusion probability (%), markers grouped by body region in body order (like the paper's
+    Fig. 3)."""
     from occlu.viz.stats_plot import shade_regions
     from occlu.core.marker_names import body_region
 
+    from occlu.viz.stats_plot import body_order
+
     names = result["reference"]["marker_names"]
-    order_r = list(REGIONS) + [OTHER_REGION]
     regs = [body_region(n) for n in names]
-    order = sorted(range(len(names)), key=lambda i: (order_r.index(regs[i]), names[i]))
+    order = body_order(names)
     x = np.arange(len(order))
     series = _series(result)
     width = 0.8 / len(series)
