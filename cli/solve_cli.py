@@ -17,6 +17,7 @@ from occlu.core.atomic import write_json
 # subcommand name -> "module:attribute" of a click.Command
 COMMANDS = {
     "train": "cli.solve_cli:train_cmd",
+    "train-plot": "cli.solve_cli:train_plot_cmd",
     "eval": "cli.solve_cli:eval_cmd",
     "solve": "cli.solve_cli:solve_cmd",
     "view": "cli.occlu_view:solve_view",
@@ -52,29 +53,43 @@ def main():
 @click.option("--no-augment", is_flag=True, help="No rotation/occlusion/shift augmentation.")
 @click.option("--no-shuffle", is_flag=True, help="Frames in file order, unshuffled (deterministic checks).")
 @click.option("--max-steps", type=int, default=None, help="Stop after this many optimiser steps.")
+@click.option("--init", "init", type=click.Path(dir_okay=False), default=None,
+              help="Fine-tune: start from this checkpoint's weights (fresh optimiser and schedule).")
+@click.option("--subject-aug", is_flag=True,
+              help="Per-sequence subject augmentation: markers displaced 1-3 cm along the skin, dropped markers, "
+                   "body scale and proportions (docs/solver.md).")
+@click.option("--log-every", type=int, default=0, show_default=True,
+              help="Also a metrics row every N steps (OUT.metrics.csv; per epoch always).")
 @force_option
 @quiet_option
 @user_errors
 def train_cmd(data, out, val, val_fraction, epochs, batch_size, lr, weight_decay, seed, workers, device, resume,
-              d_model, heads, pos_layers, rot_layers, no_chain, no_decouple, no_augment, no_shuffle, max_steps, force,
-              quiet):
+              d_model, heads, pos_layers, rot_layers, no_chain, no_decouple, no_augment, no_shuffle, max_steps, init,
+              subject_aug, log_every, force, quiet):
     """Train the solver on DATA (an HDF5 dataset from `cmu-occlu generate`) and write a checkpoint.
+
+    Metrics go beside it (OUT.metrics.csv, OUT.metrics.png at the end, OUT.tb/ when tensorboard is installed);
+    `mocap-solve train-plot OUT.metrics.csv` draws the curves of a running job.
 
     Data-parallel on N processes: `torchrun --standalone --nproc_per_node N --no-python mocap-solve train DATA
     --out model.pt` (gloo on CPU, nccl on CUDA; each rank reads its share of the sequences, rank 0 writes)."""
+    from solver.augment import SubjectAugment
     from solver.model import SolverConfig
     from solver.train import TrainConfig, train
 
     _exists(data)
     if val:
         _exists(val)
+    if init:
+        _exists(init)
     if not resume:
         refuse_overwrite(force, out, option="--out")
     mcfg = SolverConfig(d_model=d_model, heads=heads, pos_layers=pos_layers, rot_layers=rot_layers,
                         chain=not no_chain, decouple=not no_decouple)
     cfg = TrainConfig(data=data, out=out, val=val, val_fraction=val_fraction, epochs=epochs, batch_size=batch_size,
                       lr=lr, weight_decay=weight_decay, seed=seed, workers=workers, device=device, resume=resume,
-                      augment=not no_augment, shuffle=not no_shuffle, max_steps=max_steps, model=mcfg)
+                      augment=not no_augment, shuffle=not no_shuffle, max_steps=max_steps, model=mcfg, init=init,
+                      subject_augment=SubjectAugment() if subject_aug else None, log_every=log_every)
     res = train(cfg, progress=not quiet)
     if res["rank"] != 0:  # under torchrun rank 0 reports
         return
@@ -83,6 +98,19 @@ def train_cmd(data, out, val, val_fraction, epochs, batch_size, lr, weight_decay
     ranks = f" x {res['world_size']} ranks" if res["world_size"] > 1 else ""
     click.echo(f"wrote {out}: {res['epochs']} epochs, {res['steps']} steps, {res['seconds']:.0f} s on "
                f"{res['device']}{ranks}{tail}")
+
+
+@click.command("train-plot")
+@click.argument("metrics", type=click.Path(dir_okay=False))
+@click.option("--out", "-o", type=click.Path(dir_okay=False), default=None,
+              help="PNG to write (default: METRICS with .png).")
+@user_errors
+def train_plot_cmd(metrics, out):
+    """Draw the curves of a training metrics CSV (OUT.metrics.csv; a running job's too) into a PNG."""
+    from solver.metrics import plot_metrics
+
+    _exists(metrics)
+    click.echo(f"wrote {plot_metrics(metrics, out)}")
 
 
 @click.command("eval")

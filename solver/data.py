@@ -25,6 +25,7 @@ from torch.utils.data import IterableDataset, get_worker_info
 from occlu.core.errors import InputError
 from occlu.formats import hdf5 as schema
 
+from .augment import SEQUENCE_KEY, SubjectAugment
 from .rotations import rotation_about_z
 
 #: the per-frame fields the solver reads (``camera_count`` is the generator's own diagnostic)
@@ -162,13 +163,14 @@ class Augment:
         return out
 
 
-def _blocks(ranges: list[tuple[int, int]], block: int) -> list[tuple[int, int]]:
+def _blocks(ranges: list[tuple[int, int]], block: int, with_start: bool = False) -> list[tuple[int, ...]]:
+    """Chunk-aligned (start, end) blocks of the ranges; ``with_start``: (start, end, the range's first frame)."""
     out = []
     for a, b in ranges:
         s = a
         while s < b:
             e = min(b, (s // block + 1) * block)  # chunk-aligned ends
-            out.append((s, e))
+            out.append((s, e, a) if with_start else (s, e))
             s = e
     return out
 
@@ -191,11 +193,16 @@ class FrameStream(IterableDataset):
     and the frames inside a buffer of ``buffer_blocks`` blocks are permuted by a Generator seeded from
     (seed, epoch, worker id), and (seed, epoch, rank, worker id) when a data-parallel ``rank`` is given (each rank
     streams its own ranges); call :meth:`set_epoch` before each epoch. Yields dicts of torch tensors.
+
+    ``subject`` (:class:`solver.augment.SubjectAugment`, with ``marker_joint`` and ``parents``): a subject per
+    sequence (each range is one sequence, keyed by its first frame), drawn from (seed, epoch, sequence) and applied
+    before ``augment``.
     """
 
     def __init__(self, path, ranges: list[tuple[int, int]], batch_size: int = 256, shuffle: bool = True,
                  seed: int = 0, augment: Augment | None = None, block: int = 1024, buffer_blocks: int = 8,
-                 drop_last: bool = False, rank: int | None = None):
+                 drop_last: bool = False, rank: int | None = None, subject: SubjectAugment | None = None,
+                 marker_joint=None, parents=None):
         self.path = str(path)
         self.ranges = list(ranges)
         self.batch_size = int(batch_size)
@@ -207,6 +214,11 @@ class FrameStream(IterableDataset):
         self.drop_last = drop_last
         self.epoch = 0
         self.rank = rank
+        self.subject = subject
+        if subject is not None and (marker_joint is None or parents is None):
+            raise ValueError("subject augmentation needs marker_joint and parents")
+        self.marker_joint = None if marker_joint is None else np.asarray(marker_joint, dtype=np.int64)
+        self.parents = None if parents is None else np.asarray(parents, dtype=np.int64)
         self.n_frames = sum(b - a for a, b in self.ranges)
 
     def set_epoch(self, epoch: int) -> None:
@@ -215,8 +227,17 @@ class FrameStream(IterableDataset):
     def __len__(self) -> int:  # batches per epoch (approximate with several workers: each may end with a short one)
         return (self.n_frames // self.batch_size) if self.drop_last else math.ceil(self.n_frames / self.batch_size)
 
+    def _read(self, f, a: int, b: int, start: int) -> dict[str, np.ndarray]:
+        out = read_frames(f, a, b)
+        if self.subject is not None:
+            out[SEQUENCE_KEY] = np.full(b - a, start, np.int64)
+        return out
+
     def _emit(self, buf: dict[str, np.ndarray], n: int, rng):
         batch = {k: v[:n] for k, v in buf.items()}
+        if self.subject is not None:
+            batch = self.subject(batch, (self.seed, self.epoch), self.marker_joint, self.parents)
+            batch.pop(SEQUENCE_KEY)
         if self.augment is not None:
             batch = self.augment(batch, rng)
         return {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in batch.items()}
@@ -226,7 +247,7 @@ class FrameStream(IterableDataset):
         wid, nw = (0, 1) if wi is None else (wi.id, wi.num_workers)
         key = [self.seed, self.epoch, wid] if self.rank is None else [self.seed, self.epoch, self.rank, wid]
         rng = np.random.default_rng(key)
-        blocks = _blocks(self.ranges, self.block)
+        blocks = _blocks(self.ranges, self.block, with_start=True)
         if self.shuffle:
             order = np.random.default_rng([self.seed, self.epoch]).permutation(len(blocks))
             blocks = [blocks[i] for i in order]
@@ -235,7 +256,7 @@ class FrameStream(IterableDataset):
         with schema.open_file(self.path) as f:  # opened here, inside the worker
             pending: dict[str, np.ndarray] | None = None
             for i in range(0, len(blocks), self.buffer_blocks):
-                parts = [read_frames(f, a, b) for a, b in blocks[i:i + self.buffer_blocks]]
+                parts = [self._read(f, a, b, start) for a, b, start in blocks[i:i + self.buffer_blocks]]
                 buf = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
                 if self.shuffle:
                     perm = rng.permutation(len(buf["visible"]))

@@ -9,6 +9,12 @@ normalised by the counts of the *global* batch (:func:`solver.model.solver_loss`
 all-reduce a step that also tells every rank when any of them has run out of data), so N ranks × batch B take the
 same steps as one process with batch N·B on the same frames. Rank 0 writes the checkpoint (``training.world_size``
 records N); ``--resume`` reloads it on every rank.
+
+Beside the checkpoint rank 0 writes the metrics CSV (per epoch, and every ``log_every`` steps), the PNG of its
+curves at the end and TensorBoard events when ``tensorboard`` is installed (:mod:`solver.metrics`); ``--resume``
+appends to them. ``init`` fine-tunes: the weights, normalisation and reference shape of another checkpoint, a fresh
+optimiser and schedule. ``subject_augment`` (:mod:`solver.augment`) varies marker placement, marker set and body
+proportions per sequence.
 """
 from __future__ import annotations
 
@@ -25,9 +31,11 @@ from tqdm import tqdm
 from occlu.core.errors import InputError
 
 from .checkpoint import make_checkpoint, model_from_checkpoint, read_checkpoint, save_checkpoint
+from .augment import SubjectAugment, assign_markers
 from .data import Augment, FrameStream, read_info, sample_frames, split_sequences
 from .distributed import Dist, from_env, shard_sequences
 from .infer import pick_device
+from .metrics import LOSS_TERMS, MetricsLog, plot_metrics
 from .model import OpenMoCapSolver, SolverConfig, loss_counts, reference_indices, solver_loss
 from .rotations import geodesic_angle, procrustes
 
@@ -54,8 +62,12 @@ class TrainConfig:
     w_visible: float = 1.0
     w_rot: float = 1.0
     max_steps: int | None = None  # stop early (tests, benchmarks)
+    init: str | None = None  # fine-tune from this checkpoint's weights (fresh optimiser); ignored when resuming
+    log_every: int = 0  # also a metrics row every N optimiser steps (0: per epoch only)
+    metrics: bool = True  # the metrics CSV / PNG / TensorBoard beside the checkpoint
     model: SolverConfig = field(default_factory=SolverConfig)
     augment_config: Augment = field(default_factory=Augment)
+    subject_augment: SubjectAugment | None = None
 
 
 def dataset_statistics(path, ranges, ref_idx: list[int], parents, rng: np.random.Generator,
@@ -93,27 +105,34 @@ def _to(batch: dict, device) -> dict:
 
 @torch.no_grad()
 def validate(model: OpenMoCapSolver, loader, device, max_frames: int | None = None,
-             dist: Dist | None = None) -> dict:
+             dist: Dist | None = None, constrained: list[int] | None = None) -> dict:
     """Mean joint position / orientation errors over ``loader`` (up to ``max_frames``); with several ranks each
-    validates its own share (``loader`` None for a rank without one) and the sums are reduced over the ranks."""
+    validates its own share (``loader`` None for a rank without one) and the sums are reduced over the ranks.
+    ``constrained``: joint indices of ``joe_constrained_deg`` (the joints the markers determine)."""
     model.eval()
-    jpe = joe = 0.0
+    jpe = joe = joe_c = 0.0
     n = 0
     for batch in (loader if loader is not None else ()):
         batch = _to(batch, device)
         out = model(batch["observed"], batch["visible"])
         b = len(batch["visible"])
         jpe += float((out["joints"] - batch["joints"]).norm(dim=-1).mean(-1).sum())
-        joe += float(geodesic_angle(out["rotations"], batch["joint_rotations"]).mean(-1).sum())
+        ang = geodesic_angle(out["rotations"], batch["joint_rotations"])
+        joe += float(ang.mean(-1).sum())
+        if constrained:
+            joe_c += float(ang[:, constrained].mean(-1).sum())
         n += b
         if max_frames and n >= max_frames:
             break
     model.train()
     if dist is not None and dist.enabled:
-        jpe, joe, n = dist.all_sum([jpe, joe, n], device)
+        jpe, joe, joe_c, n = dist.all_sum([jpe, joe, joe_c, n], device)
     if n == 0:
         return {}
-    return {"frames": n, "jpe_cm": 100.0 * jpe / n, "joe_deg": math.degrees(joe / n)}
+    res = {"frames": n, "jpe_cm": 100.0 * jpe / n, "joe_deg": math.degrees(joe / n)}
+    if constrained:
+        res["joe_constrained_deg"] = math.degrees(joe_c / n)
+    return res
 
 
 def _loader(stream: FrameStream, workers: int, device) -> DataLoader:
@@ -176,9 +195,13 @@ def _train(cfg: TrainConfig, progress: bool, dist: Dist, device: torch.device) -
     resume_ck = None
     if cfg.resume and os.path.exists(cfg.out):
         resume_ck = read_checkpoint(cfg.out)
-        if resume_ck.get("marker_names") != info.marker_names or resume_ck.get("joint_names") != info.joint_names:
-            raise InputError(cfg.out, "marker_names", "checkpoint was trained on other markers or joints")
+    elif cfg.init:
+        resume_ck = read_checkpoint(cfg.init)  # weights only: a fresh optimiser and schedule
+        resume_ck = {k: v for k, v in resume_ck.items() if k not in ("optimizer", "scheduler")}
     if resume_ck is not None:
+        src = cfg.out if cfg.resume and os.path.exists(cfg.out) else cfg.init
+        if resume_ck.get("marker_names") != info.marker_names or resume_ck.get("joint_names") != info.joint_names:
+            raise InputError(src, "marker_names", "checkpoint was trained on other markers or joints")
         model = model_from_checkpoint(resume_ck)
         mcfg = model.config
         ref_names = resume_ck["reference_markers"]
@@ -208,8 +231,14 @@ def _train(cfg: TrainConfig, progress: bool, dist: Dist, device: torch.device) -
 
     aug = cfg.augment_config if cfg.augment else None
     rank_key = dist.rank if dist.enabled else None
+    subject = cfg.subject_augment if cfg.augment else None
+    marker_joint = None
+    if subject is not None:  # the joint each marker rides on, from the clean markers of sample frames
+        smp = sample_frames(cfg.data, train_ranges, 2000, np.random.default_rng([cfg.seed, 2]))
+        marker_joint = assign_markers(smp["markers"], smp["joints"], smp["joint_rotations"])
     stream = FrameStream(cfg.data, my_ranges, cfg.batch_size, shuffle=cfg.shuffle, seed=cfg.seed, augment=aug,
-                         drop_last=min(share_frames) >= cfg.batch_size, rank=rank_key)
+                         drop_last=min(share_frames) >= cfg.batch_size, rank=rank_key, subject=subject,
+                         marker_joint=marker_joint, parents=info.joint_parents)
     vstream = (FrameStream(vinfo.path, my_val_ranges, max(cfg.batch_size, 512), shuffle=False)
                if my_val_ranges else None)
     # every rank takes the same number of steps: as many as the smallest share gives
@@ -222,12 +251,18 @@ def _train(cfg: TrainConfig, progress: bool, dist: Dist, device: torch.device) -
     sched = torch.optim.lr_scheduler.LambdaLR(opt, _schedule(total, cfg.warmup))
     start_epoch, step = 0, 0
     history: list[dict] = []
-    if resume_ck is not None and "optimizer" in resume_ck:
+    resumed = resume_ck is not None and "optimizer" in resume_ck
+    if resumed:
         opt.load_state_dict(resume_ck["optimizer"])
         sched.load_state_dict(resume_ck["scheduler"])
         start_epoch = int(resume_ck["epoch"]) + 1
         step = int(resume_ck["step"])
         history = list(resume_ck["training"].get("history", []))
+    from .evaluate import constrained_joints
+
+    cnames = set(constrained_joints(info.joint_names, info.marker_names))
+    constrained = [i for i, n in enumerate(info.joint_names) if n in cnames]
+    mlog = MetricsLog(cfg.out, enabled=dist.is_main and cfg.metrics, resume_step=step if resumed else None)
 
     data_summary = {
         "file": os.path.abspath(cfg.data), "frames": info.n_frames, "sequences": info.n_sequences,
@@ -240,9 +275,16 @@ def _train(cfg: TrainConfig, progress: bool, dist: Dist, device: torch.device) -
     }
     train_cfg = {k: v for k, v in asdict(cfg).items() if k not in ("model", "augment_config")}
     train_cfg["augment_config"] = asdict(cfg.augment_config)
+    train_cfg["subject_augment"] = asdict(cfg.subject_augment) if cfg.subject_augment is not None else None
 
     val_metrics: dict = {}
     t0 = time.perf_counter()
+    t_offset = mlog.time_offset if mlog.enabled else 0.0
+    since = {"t": t0, "frames": 0.0, "steps": 0, "terms": dict.fromkeys(LOSS_TERMS, 0.0)}
+
+    def _terms_row(terms, n):
+        return {f"loss_{k}": terms[k] / max(n, 1) for k in LOSS_TERMS}
+
     bar = tqdm(total=total, initial=min(step, total), disable=not progress, desc="train", unit="step",
                dynamic_ncols=True)
     epoch = start_epoch - 1
@@ -251,6 +293,8 @@ def _train(cfg: TrainConfig, progress: bool, dist: Dist, device: torch.device) -
             break
         stream.set_epoch(epoch)
         run_loss, nb = 0.0, 0
+        ep_terms = dict.fromkeys(LOSS_TERMS, 0.0)
+        ep_t, ep_frames = time.perf_counter(), 0.0
         batches = iter(_loader(stream, cfg.workers, device))
         while True:
             batch = next(batches, None)
@@ -275,6 +319,20 @@ def _train(cfg: TrainConfig, progress: bool, dist: Dist, device: torch.device) -
             step += 1
             nb += 1
             run_loss += float(losses["total"].detach())
+            bsz = len(batch["visible"]) * dist.world_size
+            ep_frames += len(batch["visible"])
+            since["frames"] += bsz
+            since["steps"] += 1
+            for k in LOSS_TERMS:
+                v = float(losses[k].detach())
+                ep_terms[k] += v
+                since["terms"][k] += v
+            if cfg.log_every and step % cfg.log_every == 0:
+                now = time.perf_counter()
+                mlog.log({"kind": "step", "epoch": epoch, "step": step, "time_s": t_offset + now - t0,
+                          "lr": sched.get_last_lr()[0], "frames_per_s": since["frames"] / max(now - since["t"], 1e-9),
+                          **_terms_row(since["terms"], since["steps"])})
+                since = {"t": now, "frames": 0.0, "steps": 0, "terms": dict.fromkeys(LOSS_TERMS, 0.0)}
             post = {"loss": f"{run_loss / nb:.4f}"}
             if val_metrics:
                 post.update(jpe=f"{val_metrics['jpe_cm']:.2f}cm", joe=f"{val_metrics['joe_deg']:.1f}deg")
@@ -282,13 +340,16 @@ def _train(cfg: TrainConfig, progress: bool, dist: Dist, device: torch.device) -
             bar.update(1)
             if step >= total:
                 break
+        ep_seconds = time.perf_counter() - ep_t
         if dist.enabled:  # the global batch's loss is the mean of the ranks' parts
-            run_loss, nb = dist.all_sum([run_loss, nb], device)
+            run_loss, nb, ep_frames, *tv = dist.all_sum([run_loss, nb, ep_frames,
+                                                         *(ep_terms[k] for k in LOSS_TERMS)], device)
             nb = int(nb)
+            ep_terms = dict(zip(LOSS_TERMS, tv))  # / nb (now steps x ranks): the mean of the ranks' parts
         if val_ranges:
             vcap = math.ceil(cfg.val_max_frames / dist.world_size) if cfg.val_max_frames else None
             val_metrics = validate(model, _loader(vstream, cfg.workers, device) if vstream else None, device,
-                                   vcap, dist)
+                                   vcap, dist, constrained)
         history.append({"epoch": epoch, "step": step, "loss": run_loss / max(nb, 1), **val_metrics})
         if val_metrics:
             bar.set_postfix(loss=f"{run_loss / max(nb, 1):.4f}", jpe=f"{val_metrics['jpe_cm']:.2f}cm",
@@ -303,7 +364,15 @@ def _train(cfg: TrainConfig, progress: bool, dist: Dist, device: torch.device) -
                              rest_offsets=rest_offsets, training=training,
                              optimizer=opt.state_dict(), scheduler=sched.state_dict(), epoch=epoch, step=step)
         save_checkpoint(cfg.out, ck)
+        mlog.log({"kind": "epoch", "epoch": epoch, "step": step, "time_s": t_offset + time.perf_counter() - t0,
+                  "lr": sched.get_last_lr()[0], "frames_per_s": ep_frames / max(ep_seconds, 1e-9),
+                  **_terms_row(ep_terms, nb), "val_jpe_cm": val_metrics.get("jpe_cm"),
+                  "val_joe_deg": val_metrics.get("joe_deg"),
+                  "val_joe_constrained_deg": val_metrics.get("joe_constrained_deg")})
     bar.close()
+    if mlog.enabled:
+        mlog.close()
+        plot_metrics(mlog.paths["csv"], mlog.paths["png"])
     dist.barrier()  # every rank returns after the last checkpoint is in place
     return {"out": cfg.out, "epochs": epoch + 1, "steps": step, "seconds": time.perf_counter() - t0,
             "history": history, "validation": val_metrics, "device": str(device), "rank": dist.rank,

@@ -1,0 +1,205 @@
+"""Subject augmentation: other bodies and other hands placing the markers (issue 12, item 3).
+
+The generator places every marker by the layout's landmark rules on a bank body, with a small per-subject jitter.
+Real subjects differ more: a marker sits 1-3 cm from where our rule puts it (along the skin, a few mm off it), some
+markers of the set are not worn, and bodies are taller, shorter and otherwise proportioned. :class:`SubjectAugment`
+draws such a *subject* per sequence and applies it to every frame of that sequence in a batch (the batch carries
+each frame's sequence key, :data:`SEQUENCE_KEY`):
+
+* **placement**: per marker a displacement fixed to the bone the marker rides on: ``u·a + v·(a×n) + w·n`` with
+  ``a`` the bone's axis, ``n`` the outward direction from that axis to the marker (the skin normal, approximated by
+  the marker's radial direction: the solver's data has no mesh), ``(u, v)`` of length U(placement_min,
+  placement_max) in a uniformly random direction of the tangent plane, ``w`` ~ N(0, placement_normal). The three
+  coefficients are constant over the sequence, so the marker moves with the bone like a misplaced real marker.
+* **dropped markers**: up to ``drop_max`` markers of the set are missing in the whole sequence (a marker-set
+  variant); the targets still hold them, the network has to predict them.
+* **scale and proportions**: the whole body scaled about the root joint by ``exp(N(0, scale_sigma))``, and each limb
+  chain's bones by a further ``exp(N(0, proportion_sigma))`` (joints re-chained from the root, every marker moved
+  with its joint). Global rotations are unchanged: lengthening a bone does not turn it.
+
+Markers, observed points and joints are changed together (an observed point keeps its measurement offset, shifted
+markers stay shifted); the outputs the network learns are the subject's markers and the true skeleton. Everything is
+drawn from ``numpy.random.default_rng([*key, sequence])``: the same key and sequence give the same subject, in any
+batch and on any rank, and other keys (the training seed and epoch) give other subjects.
+
+Which joint a marker rides on is :func:`assign_markers`: the joint in whose frame it moves least over sample
+frames (data only; no names needed). Which bone axis a joint has is :func:`joint_axes`.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+#: the per-frame key of a batch with each frame's sequence (the frame index where its sequence starts)
+SEQUENCE_KEY = "sequence"
+
+
+def assign_markers(markers: np.ndarray, joints: np.ndarray, rotations: np.ndarray | None = None) -> np.ndarray:
+    """(M,) index of the joint each marker rides on.
+
+    markers (T, M, 3), joints (T, J, 3); rotations (T, J, 3, 3) global: the joint in whose frame the marker moves
+    least (the spread of ``R_j^T (m - p_j)`` over the frames, plus 1 % of the median distance to break ties between
+    joints that turn together). Without rotations: the nearest joint by median distance."""
+    d = np.linalg.norm(markers[:, :, None] - joints[:, None], axis=-1)  # (T, M, J)
+    score = np.nanmedian(d, axis=0)
+    if rotations is not None:
+        local = np.einsum("tjba,tmjb->tmja", rotations, markers[:, :, None] - joints[:, None])  # R^T (m - p)
+        spread = np.sqrt(np.nanvar(local, axis=0).sum(-1))  # (M, J)
+        score = spread + 0.01 * score
+    return np.argmin(np.where(np.isfinite(score), score, np.inf), axis=1).astype(np.int64)
+
+
+def joint_axes(parents) -> np.ndarray:
+    """(J, 2) per joint ``(from, to)`` joint indices whose difference is the joint's bone axis: to its child with the
+    largest subtree (the first in order on ties), or, for a leaf, from its parent (turned into the leaf's own frame
+    by the caller). The root without children: (0, 0)."""
+    parents = np.asarray(parents, dtype=np.int64)
+    n = len(parents)
+    size = np.ones(n, np.int64)
+    for j in range(n - 1, -1, -1):  # parents come before children in the hierarchy order
+        if parents[j] >= 0:
+            size[parents[j]] += size[j]
+    out = np.zeros((n, 2), np.int64)
+    for j in range(n):
+        kids = [k for k in range(n) if parents[k] == j]
+        if kids:
+            out[j] = (j, max(kids, key=lambda k: (size[k], -k)))
+        elif parents[j] >= 0:
+            out[j] = (parents[j], j)
+        else:
+            out[j] = (j, j)
+    return out
+
+
+def limb_chains(parents) -> np.ndarray:
+    """(J,) chain id per joint: a new chain starts at the root's children and after every branching joint, and a
+    joint of a non-branching parent continues its parent's chain. The root is chain 0 (never scaled alone)."""
+    parents = np.asarray(parents, dtype=np.int64)
+    n = len(parents)
+    n_kids = np.bincount(parents[parents >= 0], minlength=n)
+    chain = np.zeros(n, np.int64)
+    nxt = 1
+    for j in range(n):
+        p = parents[j]
+        if p < 0:
+            chain[j] = 0
+        elif parents[p] < 0 or n_kids[p] > 1:
+            chain[j] = nxt
+            nxt += 1
+        else:
+            chain[j] = chain[p]
+    return chain
+
+
+def _unit(v: np.ndarray, eps: float = 1e-9) -> tuple[np.ndarray, np.ndarray]:
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    return v / np.maximum(n, eps), n[..., 0] > eps
+
+
+@dataclass
+class SubjectAugment:
+    """Per-sequence subject variation (see the module docstring). Lengths in metres; 0 turns a part off."""
+
+    placement_min: float = 0.01
+    placement_max: float = 0.03
+    placement_normal: float = 0.003
+    placement_p: float = 1.0  # share of the markers displaced in a sequence
+    drop_max: int = 4
+    drop_p: float = 0.5  # share of the sequences with dropped markers
+    scale_sigma: float = 0.05
+    proportion_sigma: float = 0.04
+    min_visible: int = 4
+
+    def subject(self, key, sequence: int, n_markers: int, n_chains: int) -> dict[str, np.ndarray]:
+        """The subject of one sequence: ``tangent`` (M, 2) and ``normal`` (M,) displacement coefficients, ``dropped``
+        (M,) bool, ``scale`` () and ``chain_scale`` (n_chains,)."""
+        rng = np.random.default_rng([*[int(k) for k in key], int(sequence)])
+        m = n_markers
+        length = rng.uniform(self.placement_min, self.placement_max, m)
+        ang = rng.uniform(-np.pi, np.pi, m)
+        on = rng.random(m) < self.placement_p
+        tangent = np.stack([np.cos(ang), np.sin(ang)], -1) * (length * on)[:, None]
+        normal = rng.normal(0.0, 1.0, m) * self.placement_normal * on
+        if self.placement_max <= 0:
+            tangent[:] = 0.0
+            normal[:] = 0.0
+        dropped = np.zeros(m, bool)
+        k = int(rng.integers(1, self.drop_max + 1)) if self.drop_max > 0 else 0
+        if rng.random() < self.drop_p and k:
+            dropped[rng.choice(m, size=min(k, m), replace=False)] = True
+        scale = float(np.exp(rng.normal(0.0, self.scale_sigma))) if self.scale_sigma > 0 else 1.0
+        chain_scale = (np.exp(rng.normal(0.0, self.proportion_sigma, n_chains)) if self.proportion_sigma > 0
+                       else np.ones(n_chains))
+        chain_scale[0] = 1.0
+        return {"tangent": tangent, "normal": normal, "dropped": dropped, "scale": scale, "chain_scale": chain_scale}
+
+    def __call__(self, batch: dict[str, np.ndarray], key, marker_joint: np.ndarray, parents) -> dict[str, np.ndarray]:
+        """Apply each frame's subject to ``batch`` (numpy; needs :data:`SEQUENCE_KEY`); returns a new dict."""
+        parents = np.asarray(parents, dtype=np.int64)
+        marker_joint = np.asarray(marker_joint, dtype=np.int64)
+        axes = joint_axes(parents)
+        chains = limb_chains(parents)
+        n_chains = int(chains.max()) + 1
+        seq = np.asarray(batch[SEQUENCE_KEY], dtype=np.int64)
+        b, m = batch["visible"].shape
+        mk = batch["markers"].astype(np.float64)
+        ob = batch["observed"].astype(np.float64)
+        jt = batch["joints"].astype(np.float64)
+        vis = batch["visible"].copy()
+        tangent = np.zeros((b, m, 2))
+        normal = np.zeros((b, m))
+        dropped = np.zeros((b, m), bool)
+        scale = np.ones(b)
+        chain_scale = np.ones((b, n_chains))
+        for s in np.unique(seq):
+            rows = seq == s
+            sub = self.subject(key, int(s), m, n_chains)
+            tangent[rows], normal[rows], dropped[rows] = sub["tangent"], sub["normal"], sub["dropped"]
+            scale[rows], chain_scale[rows] = sub["scale"], sub["chain_scale"]
+
+        # placement: a displacement fixed to the bone each marker rides on
+        rot = batch["joint_rotations"].astype(np.float64)
+        src, dst = axes[marker_joint, 0], axes[marker_joint, 1]
+        # the axis in the marker's own bone frame: R_j R_from^T (p_to - p_from) (for a leaf, from = the parent)
+        a = np.einsum("bmij,bmkj,bmk->bmi", rot[:, marker_joint], rot[:, src], jt[:, dst] - jt[:, src])
+        a, _ = _unit(a)  # (B, M, 3)
+        r = mk - jt[:, marker_joint]
+        radial = r - (r * a).sum(-1, keepdims=True) * a
+        n, ok = _unit(radial)
+        # a marker on the bone axis (or a bone of zero length): any direction perpendicular to the axis
+        alt, _ = _unit(np.cross(a, np.array([0.0, 0.0, 1.0])) + np.cross(a, np.array([1.0, 0.0, 0.0])) * 1e-3)
+        n = np.where(ok[..., None], n, alt)
+        t2 = np.cross(a, n)
+        disp = tangent[..., :1] * a + tangent[..., 1:] * t2 + normal[..., None] * n
+        mk = mk + disp
+        ob = ob + disp
+
+        # proportions and scale: bones re-chained from the root with per-chain and whole-body factors
+        root = jt[:, :1]
+        f = chain_scale[:, chains] * scale[:, None]  # (B, J)
+        new_j = jt.copy()
+        for j in range(len(parents)):
+            p = parents[j]
+            if p < 0:
+                new_j[:, j] = jt[:, j] + (jt[:, j] - root[:, 0]) * (scale - 1.0)[:, None]
+            else:
+                new_j[:, j] = new_j[:, p] + f[:, j, None] * (jt[:, j] - jt[:, p])
+        # a marker moves with its joint; its offset from the joint scales with the whole body
+        off_mk = mk - jt[:, marker_joint]
+        off_ob = ob - jt[:, marker_joint]
+        mk = new_j[:, marker_joint] + off_mk * scale[:, None, None]
+        ob = new_j[:, marker_joint] + off_ob * scale[:, None, None]
+
+        # dropped markers: missing for the whole sequence, unless the frame would keep too few
+        drop = dropped & vis
+        keep = (vis & ~drop).sum(1) >= self.min_visible
+        drop &= keep[:, None]
+        vis &= ~drop
+        out = dict(batch)
+        out["markers"] = mk.astype(np.float32)
+        out["joints"] = new_j.astype(np.float32)
+        out["observed"] = np.where(vis[..., None], ob, np.nan).astype(np.float32)
+        out["visible"] = vis
+        out["shifted"] = batch["shifted"] & vis
+        return out
