@@ -166,6 +166,22 @@ def test_body_mesh_and_camera_flags(dataset, tmp_path):
     assert per_frame <= _bytes_per_frame(m, j, j, c) + 20, per_frame
 
 
+def test_camera_flags_of_the_physical_model(tmp_path):
+    """With --sim-params (several rays per marker, the angle to the skin normal) the recomputed flags still give
+    the file's camera counts: the placement the angle test needs is replayed from the sequence's seed."""
+    from occlu.formats.hdf5 import open_dataset
+    from occlu.visibility.physical import SimParams
+    from occlu.viz.webview import dataset_scene
+
+    out = tmp_path / "phys.h5"
+    generate(GenerateConfig(**{**SMALL, "window": 20, "sim_params": SimParams.physical().to_dict()}), out,
+             quiet=True)
+    scene = dataset_scene(out, mesh=False)
+    with open_dataset(out) as ds:
+        counts = ds.sequence(0).camera_count
+    assert (scene.camera_seen.sum(-1) == counts).mean() > 0.99, scene.rays_note
+
+
 def test_size_budget_strides_a_long_sequence():
     frames, notes = frame_selection(10_000, bytes_per_frame=1000, max_bytes=1_000_000)
     assert len(frames) <= 1000 and frames[1] - frames[0] == 10 and notes

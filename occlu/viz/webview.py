@@ -172,11 +172,13 @@ def _skinning(low, rot: np.ndarray, joints: np.ndarray) -> np.ndarray | None:
     return skinning_matrices(world_transforms(rot, joints, rest[:, :3, :3]), rest)[..., :3, :]
 
 
-def recompute_camera_flags(rig, cfg: dict, name: str, mats: np.ndarray, clean: np.ndarray):
+def recompute_camera_flags(rig, cfg: dict, name: str, mats: np.ndarray, clean: np.ndarray, seed: int | None = None):
     """Which cameras see each marker, ``(counts (T, M), seen (T, M, C), in_view (T, M, C))``, traced as the
     generator did (occlu/pipeline/sequence.py, read only): against the low-res occluder pushed out along its normals
     (``--occluder low``, the default) or the full mesh (``full``, and files written before the option), with the
-    file's ``--backend`` and ``--merge-px``. ``mats``: the skinning matrices (T, J, 3|4, 4)."""
+    file's ``--backend``, ``--merge-px`` and ``--sim-params`` (the physical model, whose angle test needs the skin
+    normals at the markers: :func:`_marker_normals`, from the sequence's ``seed``). ``mats``: the skinning matrices
+    (T, J, 3|4, 4)."""
     from occlu.body.bank import load_body
     from occlu.body.normals import vertex_normals
     from occlu.body.skinning import lbs
@@ -184,14 +186,103 @@ def recompute_camera_flags(rig, cfg: dict, name: str, mats: np.ndarray, clean: n
     from occlu.visibility import make_visibility
     from occlu.visibility.base import in_view
 
+    sim = None
+    if cfg.get("sim_params"):  # the physical model (--sim-params): its marker model and image settings
+        from occlu.visibility.physical import SimParams
+
+        sim = SimParams.from_dict(cfg["sim_params"], "sim_params")
+        if sim.min_marker_px is not None:
+            for cam in rig.cameras:
+                cam.min_marker_px = float(sim.min_marker_px)
+    merge_px = cfg.get("merge_px") if cfg.get("merge_px") is not None else getattr(sim, "merge_px", None)
     low = cfg.get("occluder", "full") == "low"
     mesh = load_body(name, lowres=low)
     verts = lbs(mesh.rest_vertices, mesh.skin_indices, mesh.skin_weights, mats)
     if low and LOWRES_INFLATE_M:
         verts += np.float32(LOWRES_INFLATE_M) * vertex_normals(verts, mesh.faces)
-    tracer = make_visibility(cfg.get("backend") or "numba", rig, mesh.rest_vertices, mesh.faces)
-    counts, seen = tracer(clean, verts, per_camera=True, merge_px=cfg.get("merge_px"))
+    tracer = make_visibility(cfg.get("backend") or "numba", rig, mesh.rest_vertices, mesh.faces,
+                             model=None if sim is None else sim.marker)
+    normals = None
+    if getattr(tracer, "model", None) is not None:  # its angle test needs the skin normals at the markers
+        normals = _marker_normals(load_body(name), mats, clean, cfg, seed)
+    counts, seen = tracer(clean, verts, per_camera=True, merge_px=merge_px, normals=normals)
     return counts, seen, in_view(rig, clean)
+
+
+def _replayed_layout(cfg: dict, seed: int, body, mats: np.ndarray, clean: np.ndarray):
+    """The marker layout as the generator placed it on this sequence's body, redrawn with the generator's own
+    functions from the sequence's seed (body, heading, then placement: occlu/pipeline/sequence.py); None unless the
+    redrawn body is this one and the layout, posed, lands on the stored markers of the first frame (to 0.1 mm)."""
+    from types import SimpleNamespace
+
+    from occlu.markers.layout import load_layout, place_markers
+    from occlu.pipeline.plan import GenerateConfig
+    from occlu.pipeline.resources import Resources
+    from occlu.pipeline.sequence import draw_subject, place_layout
+
+    try:
+        known = GenerateConfig.__dataclass_fields__
+        gc = GenerateConfig(**{k: v for k, v in cfg.items() if k in known})
+        res = SimpleNamespace(config=gc, layout=load_layout(gc.marker_layout))
+        res.body = lambda rng: Resources.body(res, rng)
+        rng = np.random.default_rng(int(seed))
+        drawn, _yaw = draw_subject(res, rng)
+        if drawn.name != body.name:
+            return None
+        placed = place_layout(res, drawn, rng)
+        first = place_markers(placed, _posed(body, mats[:1]), body.faces)[0]
+    except (InputError, TypeError, ValueError, KeyError, AttributeError, IndexError):
+        return None
+    ok = np.isfinite(clean[0]).all(1)
+    if first.shape != clean[0].shape or not np.allclose(first[ok], clean[0][ok], atol=1e-4):
+        return None
+    return placed
+
+
+def _posed(body, mats: np.ndarray) -> np.ndarray:
+    from occlu.body.skinning import lbs
+
+    return lbs(body.rest_vertices, body.skin_indices, body.skin_weights, mats)
+
+
+def _marker_normals(body, mats: np.ndarray, clean: np.ndarray, cfg: dict | None = None,
+                    seed: int | None = None) -> np.ndarray:
+    """(T, M, 3) unit skin normals at the markers, as the generator takes them (a marker sits along the normal
+    from its base on the skin). The file does not keep the placement: it is replayed from the sequence's seed
+    (:func:`_replayed_layout`, exact); failing that, the base is the point of the full mesh nearest each marker in
+    its first finite frame, kept as (triangle, barycentric) and posed every frame (a few degrees off)."""
+    import trimesh
+
+    from occlu.pipeline.sequence import skin_normals
+
+    verts = _posed(body, mats)
+    placed = _replayed_layout(cfg, seed, body, mats, clean) if cfg is not None and seed is not None else None
+    if placed is not None:
+        return np.nan_to_num(skin_normals(placed, clean, verts, body.faces))
+    verts = verts.astype(np.float64)
+    faces = np.asarray(body.faces)
+    t_count, m_count = clean.shape[:2]
+    normals = np.zeros((t_count, m_count, 3), np.float32)
+    vert_faces = [[] for _ in range(len(verts[0]))]
+    for f, tri in enumerate(faces):
+        for v in tri:
+            vert_faces[v].append(f)
+    for m in range(m_count):
+        ok = np.nonzero(np.isfinite(clean[:, m]).all(1))[0]
+        if not len(ok):
+            continue
+        t0, x = ok[0], clean[ok[0], m].astype(np.float64)
+        near = np.argsort(((verts[t0] - x) ** 2).sum(1))[:24]
+        cand = np.unique([f for v in near for f in vert_faces[v]])
+        tris = verts[t0][faces[cand]]
+        pts = trimesh.triangles.closest_point(tris, np.repeat(x[None], len(cand), 0))
+        k = int(((pts - x) ** 2).sum(1).argmin())
+        bary = trimesh.triangles.points_to_barycentric(tris[k:k + 1], pts[k:k + 1])[0]
+        base = np.einsum("k,tkd->td", bary, verts[:, faces[cand[k]]])
+        d = clean[:, m].astype(np.float64) - base
+        n = np.linalg.norm(d, axis=1, keepdims=True)
+        normals[:, m] = np.where(n > 1e-7, d / np.maximum(n, 1e-12), 0.0)
+    return np.nan_to_num(normals)
 
 
 def dataset_scene(path: str | os.PathLike, sequence: str | None = None, *, start: int = 0,
@@ -245,7 +336,7 @@ def dataset_scene(path: str | os.PathLike, sequence: str | None = None, *, start
                                          np.asarray(low.faces, np.int64), np.asarray(low.skin_indices, np.uint8),
                                          np.asarray(low.skin_weights, np.float32), mats.astype(np.float32))
                 if rays and rig is not None and cfg.get("occlusion", "both") != "random":
-                    counts, seen, inview = recompute_camera_flags(rig, cfg, low.name, mats, clean)
+                    counts, seen, inview = recompute_camera_flags(rig, cfg, low.name, mats, clean, seq.seed)
                     agree = float((counts == count).mean()) if count.size else 1.0
                     rays_note = (f"per-camera flags recomputed for the embedded frames; the camera count matches "
                                  f"the file's in {100 * agree:.2f} % of marker samples")
