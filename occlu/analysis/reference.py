@@ -184,7 +184,7 @@ def pool_references(refs: list[tuple[str, dict]] | list[dict]) -> dict:
     edges = pairs[0][1]["gap_duration"]["bin_edges"]
     r_edges = pairs[0][1]["occluded_ratio"]["bin_edges"]
     for name, s in pairs[1:]:
-        if not np.allclose(s["gap_duration"]["bin_edges"], edges) or len(s["gap_duration"]["bin_edges"]) != len(edges):
+        if len(s["gap_duration"]["bin_edges"]) != len(edges) or not np.allclose(s["gap_duration"]["bin_edges"], edges):
             raise InputError(name, "gap_duration.bin_edges", f"differs from {pairs[0][0]}'s; cannot pool")
         if len(s["occluded_ratio"]["bin_edges"]) != len(r_edges) or not np.allclose(s["occluded_ratio"]["bin_edges"], r_edges):
             raise InputError(name, "occluded_ratio.bin_edges", f"differs from {pairs[0][0]}'s; cannot pool")
