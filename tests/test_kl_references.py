@@ -134,3 +134,16 @@ def test_comparison_plots_and_stats_cli(tmp_path, sim):
     assert bad.exit_code == 2 and "--reference" in bad.output
     bad = CliRunner().invoke(main, ["stats", str(files["after"]), str(files["rnd"])])
     assert bad.exit_code == 2 and "only input" in bad.output
+
+
+def test_a_region_level_reference_alone_plots(tmp_path):
+    from occlu.analysis.kl_select import plot_selection
+    from occlu.viz.stats_plot import plot_selection_comparison
+
+    res = run_selection(SelectConfig(**{**SMALL, "reference": "rolling", "candidates": ["rig4", "rig8"], "top": 1}))
+    assert res["reference"]["level"] == "region" and res["candidates"][0]["marker_level"] == "region"
+    assert len(res["reference"]["marker_names"]) == 64  # its own labels, not the simulation's
+    assert set(res["candidates"][0]["regions"]) == set(res["reference"]["regions"])
+    for fn, p in ((plot_selection, tmp_path / "a.png"), (plot_selection_comparison, tmp_path / "b.png")):
+        fn(res, p)
+        assert p.read_bytes()[:4] == b"\x89PNG" and p.stat().st_size > 30_000

@@ -691,6 +691,8 @@ def plot_marker_probabilities(result: dict, ax) -> None:
 
     from occlu.viz.stats_plot import body_order
 
+    if result["reference"].get("level") == "region":
+        return _plot_region_probabilities(result, ax)
     names = result["reference"]["marker_names"]
     regs = [body_region(n) for n in names]
     order = body_order(names)
@@ -711,6 +713,23 @@ def plot_marker_probabilities(result: dict, ax) -> None:
     ax.set_ylabel("occluded samples (%)")
     ax.set_title("Per-marker occlusion probability")
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(0.0, 0.9))
+
+
+def _plot_region_probabilities(result: dict, ax) -> None:
+    """A region-level reference: occlusion probability (%) per body region, every series side by side."""
+    regs = list(result["reference"]["regions"])
+    x = np.arange(len(regs))
+    series = _series(result)
+    width = 0.8 / len(series)
+    for k, (label, block, colour) in enumerate(series):
+        by = dict(zip(block.get("regions", []), block.get("region_probability", [])))
+        ax.bar(x - 0.4 + width * (k + 0.5), [100.0 * by.get(r, 0.0) for r in regs], width=width, color=colour,
+               label=f"{label}: {100 * block['missing_frac']:.1f} %")
+    ax.set_xticks(x, regs)
+    ax.set_ylabel("occluded samples (%)")
+    ax.set_title("Occlusion probability per body region (a region-level reference)")
+    ax.legend(fontsize=7, loc="upper left")
+    ax.grid(alpha=0.3, axis="y")
 
 
 def plot_gap_durations(result: dict, ax) -> None:
