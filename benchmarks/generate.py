@@ -7,7 +7,9 @@
 Default motions: the CMU BVH in ../shared/data/bvh (cmu/ and cmu-iclone/). Rows, each for every worker count:
 ``before`` (``--occluder full``, no motion cache: the generator before issue 13), ``after`` (``--occluder low``,
 the motion cache empty at the start), ``warm`` (the same again: a second run over the same files finds them in
-the cache); each ``--dask`` cluster gets an ``after`` and a ``warm`` row. Every row runs
+the cache), ``physical`` (``after`` with the physical visibility model of issue 14: ``--sim-params physical``, or
+the file given with ``--sim-params``; a kind may be repeated, e.g. ``--rows after,physical,after,physical``, to
+interleave them on a shared machine); each ``--dask`` cluster gets an ``after`` and a ``warm`` row. Every row runs
 ``occlu.pipeline.generate.generate`` in a fresh subprocess, into a temporary folder (never the repository; the
 cache too), so its CPU seconds (the process and its workers) and peak resident memory (the main process; the
 largest worker process) are its own. Printed per row: wall-clock frames/s of the whole call (planning and the final
@@ -111,6 +113,7 @@ def main(argv=None):
     ap.add_argument("--fps", type=float, default=None)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--occlusion", default="both")
+    ap.add_argument("--sim-params", default="physical", help="the physical rows' model (a YAML or 'physical')")
     ap.add_argument("--profile", type=int, default=0, help="an extra cProfile 1-worker row, print top N")
     ap.add_argument("--keep", default=None, help="keep the output files in this folder (not the repository!)")
     ap.add_argument("--json", default=None, help="write the results as JSON")
@@ -132,18 +135,23 @@ def main(argv=None):
     out_dir.mkdir(parents=True, exist_ok=True)
     print(f"{len(files)} motion files, layout {args.layout}, occlusion {args.occlusion}, cpu_count {os.cpu_count()}, "
           f"load average before {os.getloadavg()[0]:.2f}")
+    from occlu.visibility.physical import load_sim_params
+
+    sim = load_sim_params(args.sim_params).to_dict()
     plan = [(k, w, None) for w in [int(x) for x in args.workers.split(",")] for k in kinds]
     plan += [(k, 1, d) for d in args.dask for k in kinds if k != "before"]
     if args.profile:
         plan.append((kinds[0], 1, "profile"))
     rows = []
     try:
-        for kind, w, dask in plan:
+        for i, (kind, w, dask) in enumerate(plan):
             config = {**base, "occluder": "full" if kind == "before" else "low"}
-            name = f"{kind}-w{w}" + (f"-{dask.replace(':', '')}" if dask else "")
+            if kind == "physical":
+                config["sim_params"] = sim
+            name = f"{kind}{i}-w{w}" + (f"-{dask.replace(':', '')}" if dask else "")
             out = str(out_dir / f"{name}.h5")
             cache = out_dir / f"cache-w{w}-{(dask or '').replace(':', '')}"
-            if kind == "after":
+            if kind in ("after", "physical"):
                 shutil.rmtree(cache, ignore_errors=True)
             env = {**os.environ, "CMU_OCCLU_MOTION_CACHE": "off" if kind == "before" else str(cache)}
             spec = {"config": config, "out": out, "workers": w, "dask": None if dask == "profile" else dask,

@@ -142,7 +142,7 @@ def random_point(rng: np.random.Generator, n_rigs: int) -> dict:
             ch = _choices(name, n_rigs)
             x[name] = ch[int(rng.integers(len(ch)))]
         elif spec[0] == "log":
-            x[name] = float(math.exp(rng.uniform(math.log(spec[1]), math.log(spec[2]))))
+            x[name] = float(np.clip(math.exp(rng.uniform(math.log(spec[1]), math.log(spec[2]))), spec[1], spec[2]))
         else:
             x[name] = float(rng.uniform(spec[1], spec[2]))
     return x
@@ -163,7 +163,7 @@ def mutate(x: dict, rng: np.random.Generator, n_rigs: int, scale: float = 0.15, 
             lo, hi = spec[1], spec[2]
             if spec[0] == "log":
                 a, b, v = math.log(lo), math.log(hi), math.log(x[name])
-                y[name] = float(math.exp(np.clip(v + scale * (b - a) * rng.standard_normal(), a, b)))
+                y[name] = float(np.clip(math.exp(v + scale * (b - a) * rng.standard_normal()), lo, hi))
             else:
                 y[name] = float(np.clip(x[name] + scale * (hi - lo) * rng.standard_normal(), lo, hi))
     return y
@@ -325,26 +325,70 @@ def _capture(names, visible, fps, sid):
 
 
 # --------------------------------------------------------------------------------------------------- scoring
+def _signature(reference: dict) -> tuple:
+    """What :func:`occlu.analysis.kl_select.stats_like` reads of a reference: two references with the same
+    signature get the same statistics of the same captures."""
+    from occlu.analysis.reference import reference_level
+    from occlu.core.marker_names import REGIONS
+
+    level = reference_level(reference)
+    if level == "marker":
+        what = tuple(reference["markers"]["names"])
+    else:
+        what = tuple(g for g in REGIONS if reference.get("regions", {}).get(g, {}).get("samples"))
+    return (level, what, tuple(reference["gap_duration"]["bin_edges"]), tuple(reference["occluded_ratio"]["bin_edges"]))
+
+
+def score_many(references: dict[str, dict], captures: list, eps: float = 1e-3) -> dict[str, dict]:
+    """:func:`score_against` for several references, the statistics computed once per distinct
+    :func:`_signature` (marker-level references of one marker set share them)."""
+    from occlu.analysis.kl_select import compare_stats, stats_like
+
+    cache: dict[tuple, dict | None] = {}
+    out = {}
+    for name, ref in references.items():
+        sig = _signature(ref)
+        if sig not in cache:
+            try:
+                cache[sig] = stats_like(ref, captures)
+            except InputError:
+                cache[sig] = None
+        st = cache[sig]
+        try:
+            row = None if st is None else compare_stats(ref, st, eps)
+        except InputError:
+            row = None
+        out[name] = _summary(row) if row is not None else score_against(ref, captures, eps)
+    return out
+
+
+def _summary(row: dict) -> dict:
+    p = np.asarray(row["occlusion_probability"], np.float64)
+    order = np.argsort(-p, kind="stable")[:5]
+    top = [(row["marker_names"][i], round(100 * float(p[i]), 1)) for i in order]
+    return {"kl_marker": row["kl_marker"], "kl_gap": row["kl_gap"], "kl_total": row["kl_total"],
+            "marker_level": row.get("marker_level", "marker"), "missing_frac": row["missing_frac"], "top5": top}
+
+
 def score_against(reference: dict, captures: list, eps: float = 1e-3) -> dict:
-    """kl-select's comparison of ``captures`` with one reference: ``kl_marker`` (None when the reference shares
-    no marker name with them), ``kl_gap``, ``kl_total`` (the gap term alone without shared markers), the missing
-    share and the top-5 lost markers."""
-    from occlu.analysis.kl_select import compare_stats, kl_divergence, stats_like
+    """kl-select's comparison of ``captures`` with one reference (:func:`occlu.analysis.kl_select.score_captures`:
+    per marker for a production-set reference, per body region for another marker set): ``kl_marker``,
+    ``kl_gap``, ``kl_total``, ``marker_level``, the missing share and the top-5 lost markers. A reference that
+    shares neither markers nor regions counts with its gap term only (``kl_marker`` None)."""
+    from occlu.analysis.kl_select import kl_divergence, score_captures
     from occlu.analysis.stats import compute_stats
 
-    shared = set(reference["markers"]["names"]) & set(captures[0].marker_names)
-    if shared:
-        row = compare_stats(reference, stats_like(reference, captures), eps)
-        order = np.argsort(-np.asarray(row["occlusion_probability"]))[:5]
-        top = [(row["marker_names"][i], round(100 * row["occlusion_probability"][i], 1)) for i in order]
-        return {"kl_marker": row["kl_marker"], "kl_gap": row["kl_gap"], "kl_total": row["kl_total"],
-                "missing_frac": row["missing_frac"], "top5": top}
+    try:
+        return _summary(score_captures(reference, captures, eps))
+    except InputError:
+        pass
     st = compute_stats(captures, gap_edges_s=reference["gap_duration"]["bin_edges"],
                        ratio_edges=reference["occluded_ratio"]["bin_edges"])
     kg = kl_divergence(reference["gap_duration"]["interior"]["counts"], st["gap_duration"]["interior"]["counts"], eps)
     p = np.asarray(st["markers"]["occlusion_probability"])
-    order = np.argsort(-p)[:5]
-    return {"kl_marker": None, "kl_gap": kg, "kl_total": kg, "missing_frac": float(st["totals"]["missing_frac"]),
+    order = np.argsort(-p, kind="stable")[:5]
+    return {"kl_marker": None, "kl_gap": kg, "kl_total": kg, "marker_level": "none",
+            "missing_frac": float(st["totals"]["missing_frac"]),
             "top5": [(st["markers"]["names"][i], round(100 * float(p[i]), 1)) for i in order]}
 
 
@@ -358,9 +402,10 @@ def reference_top5(reference: dict, names: list[str] | None = None) -> list:
 
 
 def _load_refs(specs: list[str]) -> dict[str, dict]:
-    from occlu.analysis.reference import load_reference
+    """spec -> statistics (:func:`occlu.analysis.reference.load_references`: each checked usable)."""
+    from occlu.analysis.reference import load_references
 
-    return {s: load_reference(s) for s in specs}
+    return {s: load_references([s])[0][1] for s in specs}
 
 
 # --------------------------------------------------------------------------------------------------- the search
@@ -414,7 +459,7 @@ def fit(config: CalibrateConfig, sample: Sample | None = None, state: str | os.P
         else:
             params = decode(x, rigs)
             caps = sample.visible(params)
-            per = {name: score_against(ref, caps, config.eps) for name, ref in refs.items()}
+            per = score_many(refs, caps, config.eps)
             e = {"x": json.loads(json.dumps(x)), "score": float(np.mean([r["kl_total"] for r in per.values()])),
                  "per_reference": {n: {k2: v for k2, v in r.items() if k2 != "top5"} for n, r in per.items()}}
             _state_write(state_path, digest, evals + [e])
@@ -456,9 +501,9 @@ def assess(sample: Sample, references: dict[str, dict], params: SimParams, eps: 
     caps_a = sample.holden(0.1)
     caps_b = sample.visible(SimParams(layouts=params.layouts))
     caps_c = sample.visible(params)
+    sa, sb, sc = (score_many(references, caps, eps) for caps in (caps_a, caps_b, caps_c))
     for name, ref in references.items():
-        rows[name] = {"holden": score_against(ref, caps_a, eps), "centre_ray": score_against(ref, caps_b, eps),
-                      "calibrated": score_against(ref, caps_c, eps),
+        rows[name] = {"holden": sa[name], "centre_ray": sb[name], "calibrated": sc[name],
                       "reference_top5": reference_top5(ref, sample.names),
                       "reference_missing_frac": float(ref["totals"]["missing_frac"])}
     return rows
@@ -509,7 +554,8 @@ def loro_table(report: dict) -> str:
     def f(v):
         return "–" if v is None else f"{v:.3f}"
 
-    lines = ["| held out | fitted on | model | KL marker | KL gap | KL total | missing % | top-5 lost |",
+    lines = ["| held out | fitted on | model | KL marker (region: by body region) | KL gap | KL total | missing % "
+             "| top-5 lost |",
              "|---|---|---|---:|---:|---:|---:|---|"]
     for held, row in report.get("leave_one_out", {}).items():
         lines.append(f"| {held} | – | real capture | | | | {100 * row['reference_missing_frac']:.2f} | "
@@ -517,7 +563,8 @@ def loro_table(report: dict) -> str:
         for key, label in (("holden", "(a) Holden random σ=0.1"), ("centre_ray", "(b) centre ray, rigs"),
                            ("calibrated", "(c) calibrated, rigs")):
             r = row[key]
-            lines.append(f"| {held} | {', '.join(row['fitted_on'])} | {label} | {f(r['kl_marker'])} | "
+            lvl = " (region)" if r.get("marker_level") == "region" else ""
+            lines.append(f"| {held} | {', '.join(row['fitted_on'])} | {label} | {f(r['kl_marker'])}{lvl} | "
                          f"{f(r['kl_gap'])} | {f(r['kl_total'])} | {100 * r['missing_frac']:.2f} | "
                          + ", ".join(f"{n} {p}" for n, p in r["top5"]) + " |")
     return "\n".join(lines)

@@ -1,0 +1,115 @@
+"""cmu-occlu calibrate: the search space, a seeded budgeted fit, resuming from the state file, the CLI and the
+YAML it writes for generate --sim-params (a tiny built-in-motion sample: seconds, not minutes)."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from occlu.analysis.calibrate import (SPACE, CalibrateConfig, Sample, decode, encode, fit, mutate, random_point,
+                                      run_calibration, score_many, targets)
+from occlu.core.errors import InputError
+from occlu.visibility.physical import SimParams, load_sim_params
+
+RIGS = ["rig6", "rig8"]
+
+
+def tiny(**kw):
+    base = dict(references=["sfu", "squat"], rigs=RIGS, motions=["builtin:walk", "builtin:squat"], max_motions=2,
+                window=48, fps=60.0, bodies=1, budget=5, population=3)
+    return CalibrateConfig(**{**base, **kw})
+
+
+@pytest.fixture(scope="module")
+def sample():
+    return Sample(tiny())
+
+
+def test_space_decode_encode_mutate():
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        x = random_point(rng, len(RIGS))
+        p = decode(x, RIGS)
+        assert isinstance(p, SimParams) and set(p.layouts) <= set(RIGS) and p.layouts
+        y = encode(p, RIGS)
+        for k in ("rays", "min_fraction", "max_normal_angle_deg", "merge_px", "rig"):
+            assert y[k] == x[k], k
+        for k in ("flicker_rate", "flicker_median_s", "flicker_sigma", "flicker_boost"):
+            assert y[k] == pytest.approx(x[k], rel=1e-3), k
+        z = mutate(x, rng, len(RIGS), scale=0.5)
+        for k, spec in SPACE.items():
+            if spec[0] != "choice":
+                assert spec[1] <= z[k] <= spec[2]
+    a = mutate(x, np.random.default_rng(5), len(RIGS))
+    assert a == mutate(x, np.random.default_rng(5), len(RIGS))
+    assert decode({**x, "rig": len(RIGS)}, RIGS).layouts == tuple(RIGS)
+
+
+def test_fit_is_seeded_and_resumes_where_it_stopped(sample, tmp_path):
+    full = fit(tiny(), sample)
+    again = fit(tiny(), sample)
+    assert [e["x"] for e in full["evaluations"]] == [e["x"] for e in again["evaluations"]]
+    assert [e["score"] for e in full["evaluations"]] == [e["score"] for e in again["evaluations"]]
+    assert full["best"]["score"] == min(e["score"] for e in full["evaluations"])
+    # the first candidates are the physical defaults and the centre-ray model
+    assert full["evaluations"][0]["x"]["rays"] == SimParams.physical().marker.rays
+    assert full["evaluations"][1]["x"]["rays"] == 1
+    state = tmp_path / "state.json"
+    part = fit(tiny(budget=2), sample, state=state)
+    assert len(json.loads(state.read_text())["evaluations"]) == 2
+    rest = fit(tiny(), sample, state=state, resume=True)
+    assert [e["x"] for e in rest["evaluations"]] == [e["x"] for e in full["evaluations"]]
+    assert [e["score"] for e in rest["evaluations"]] == pytest.approx([e["score"] for e in full["evaluations"]])
+    assert part["evaluations"][0]["score"] == pytest.approx(full["evaluations"][0]["score"])
+    with pytest.raises(InputError, match="other settings"):
+        fit(tiny(seed=3), sample, state=state, resume=True)
+
+
+def test_scores_flicker_changes_the_gap_term(sample):
+    from occlu.analysis.calibrate import _load_refs
+
+    refs = _load_refs(["sfu", "shoulder"])
+    p = SimParams(layouts=("rig8",))
+    no = score_many(refs, sample.visible(p))
+    yes = score_many(refs, sample.visible(p.with_flicker(rate=2.0, median_s=0.02, sigma=0.3)))
+    assert no["shoulder"]["marker_level"] == "region" and no["sfu"]["marker_level"] == "marker"
+    for name in refs:
+        assert yes[name]["kl_gap"] != no[name]["kl_gap"]
+        assert yes[name]["missing_frac"] > no[name]["missing_frac"]
+    # common random numbers: the same parameters, the same masks
+    a, b = sample.visible(p.with_flicker(rate=2.0)), sample.visible(p.with_flicker(rate=2.0))
+    assert all(np.array_equal(x.visible, y.visible) for x, y in zip(a, b))
+
+
+def test_run_calibration_leave_one_out(sample):
+    rep = run_calibration(tiny(budget=3, holdout=["rolling"]), loro=True)
+    assert set(rep["assessment"]) == {"sfu", "squat", "rolling"}
+    assert rep["assessment"]["rolling"]["role"] == "held out"
+    assert set(rep["leave_one_out"]) == {"sfu", "squat"}
+    assert rep["leave_one_out"]["sfu"]["fitted_on"] == ["squat"]
+    t = targets(rep)
+    assert set(t) == {"sfu", "squat"} and all(isinstance(v["total_half_of_random"], bool) for v in t.values())
+    for row in rep["leave_one_out"].values():
+        assert {"holden", "centre_ray", "calibrated"} <= set(row)
+
+
+def test_calibrate_cli_writes_what_generate_reads(tmp_path):
+    from cli.occlu_cli import main
+
+    out = tmp_path / "params.yaml"
+    args = ["calibrate", "--reference", "sfu", "--rigs", "rig8", "--motions", "builtin:walk", "--max-motions", "1",
+            "--window", "40", "--fps", "60", "--bodies", "1", "--budget", "2", "--population", "2", "-q",
+            "--out", str(out), "--state", str(tmp_path / "st.json")]
+    r = CliRunner().invoke(main, args)
+    assert r.exit_code == 0, r.output
+    p = load_sim_params(out)
+    assert p.layouts == ("rig8",)
+    assert "fit" in out.read_text()
+    r = CliRunner().invoke(main, args)  # exists, no --force
+    assert r.exit_code == 2 and "--force" in r.output
+    r = CliRunner().invoke(main, ["calibrate", "--reference", "nosuch", "--out", str(tmp_path / "x.yaml"), "-q"])
+    assert r.exit_code == 2 and not (tmp_path / "x.yaml").exists() and len(r.output.strip().splitlines()) == 1
+    r = CliRunner().invoke(main, ["calibrate", "--reference", "sfu", "--resume", "--out", str(tmp_path / "y.yaml")])
+    assert r.exit_code == 2 and "--state" in r.output
