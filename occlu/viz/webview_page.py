@@ -6,7 +6,8 @@ Controls: drag to orbit, shift-drag or right-drag to pan, wheel to zoom; the sli
 time; hover a marker for its label, click it (or pick it in the list) to select it and draw its trajectory, the
 strip under the slider showing its state per frame (gaps in the colour of their state), and (generated data) the
 rays of the cameras that see it, the cameras that have it in view but are blocked dashed. The address may
-carry ``#frame=N&select=LABEL&labels=1&mesh=0&rays=0`` (frame index in the embedded frames).
+carry ``#frame=N&select=LABEL&labels=1&mesh=0&rays=0`` (frame index in the embedded frames), and
+``yaw=&pitch=&zoom=`` for the view; ``bench=N`` draws N frames and logs the milliseconds per frame.
 
 Generated data comes with a body mesh (the bank's low-res mesh and one set of skinning matrices per frame): it is
 skinned here, every frame, and drawn with the markers far to near (flat shaded, back faces culled); markers the
@@ -221,13 +222,15 @@ VIEWER_JS = r"""
       }
     }
     items.sort(function (a, b) { return b[0] - a[0]; });
-    ctx.lineWidth = 0.7; ctx.lineJoin = "round";
     items.forEach(function (it) {
       if (it[1] < 0) { drawMarker(proj[-1 - it[1]], false); return; }
+      // each triangle grown by half a pixel about its centre: no background through the anti-aliased seams
       var f = it[1], a = 3 * BFc[3 * f], b = 3 * BFc[3 * f + 1], c = 3 * BFc[3 * f + 2];
-      ctx.beginPath(); ctx.moveTo(bodyProj[a], bodyProj[a + 1]); ctx.lineTo(bodyProj[b], bodyProj[b + 1]);
-      ctx.lineTo(bodyProj[c], bodyProj[c + 1]); ctx.closePath();
-      ctx.fillStyle = ctx.strokeStyle = SHADES[it[2]]; ctx.fill(); ctx.stroke(); tris++;
+      var cx = (bodyProj[a] + bodyProj[b] + bodyProj[c]) / 3, cy = (bodyProj[a + 1] + bodyProj[b + 1] + bodyProj[c + 1]) / 3;
+      ctx.beginPath();
+      grow(bodyProj[a], bodyProj[a + 1], cx, cy, true); grow(bodyProj[b], bodyProj[b + 1], cx, cy, false);
+      grow(bodyProj[c], bodyProj[c + 1], cx, cy, false); ctx.closePath();
+      ctx.fillStyle = SHADES[it[2]]; ctx.fill(); tris++;
     });
     if (showSkel && JP) {
       ctx.strokeStyle = "#e8e8e8"; ctx.lineWidth = tris ? 1.5 : 2; ctx.beginPath();
@@ -263,6 +266,10 @@ VIEWER_JS = r"""
     bd.setAttribute("data-frame", String(frame));
   }
 
+  function grow(x, y, cx, cy, first) {
+    var dx = x - cx, dy = y - cy, k = 0.5 / (Math.sqrt(dx * dx + dy * dy) || 1);
+    if (first) ctx.moveTo(x + dx * k, y + dy * k); else ctx.lineTo(x + dx * k, y + dy * k);
+  }
   function radius(q) { return Math.max(2.5, Math.min(9, 0.018 * B.f / q[2])); }
   function drawMarker(q, ring) {
     ctx.beginPath(); ctx.arc(q[0], q[1], radius(q), 0, 2 * Math.PI);
@@ -462,5 +469,11 @@ VIEWER_JS = r"""
   document.title = D.title + " · viewer";
   console.log("viewer ready: " + T + " frames, " + M + " markers" + (BODY ? ", body mesh " + BF + " triangles" : "")
               + (CSEEN ? ", camera rays" : ""));
+  if (opts.bench) {  // #bench=N: draw N frames in a row (skinning included) and log the time per frame
+    var n = Math.max(1, parseInt(opts.bench, 10) || 100), t0 = performance.now(), f0 = frame;
+    for (var b = 0; b < n; b++) { frame = (f0 + b) % T; draw(); }
+    frame = f0; draw();
+    console.log("viewer bench: " + ((performance.now() - t0) / n).toFixed(2) + " ms per frame over " + n + " frames");
+  }
 })();
 """
