@@ -12,7 +12,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from occlu.analysis.kl_select import plot_selection, selection_table  # noqa: E402
-from occlu.analysis.reference import load_catalogue, load_reference  # noqa: E402
+from occlu.analysis.reference import load_catalogue  # noqa: E402
 
 
 def _top5(names, probs, k=5):
@@ -97,7 +97,6 @@ def main(argv):
     if sel.get("leave_one_out"):
         print("\n## leave one reference out\n")
         print(loo_table(sel))
-    _ = load_reference  # the tables read the shipped references through the catalogue
 
 
 if __name__ == "__main__":

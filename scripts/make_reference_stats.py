@@ -15,7 +15,6 @@ reason when not shipped, and PROVENANCE.md in the same folder says where each sh
 from __future__ import annotations
 
 import hashlib
-import json
 import re
 import sys
 from pathlib import Path
