@@ -26,6 +26,9 @@ from cli.common import ListOption, force_option, quiet_option, refuse_overwrite,
 @click.option("--fps", type=float, default=120.0, show_default=True, help="Simulation frame rate.")
 @click.option("--budget", type=int, default=60, show_default=True, help="Evaluations of the search (per fit).")
 @click.option("--population", type=int, default=8, show_default=True, help="Candidates per generation.")
+@click.option("--objective", type=click.Choice(["all", "total"]), default="all", show_default=True,
+              help="What is minimised per reference: kl-select's KL marker + KL gap ('total': blind to how many "
+                   "markers are lost) plus, with 'all', the per-frame occluded-ratio KL (sees the rate).")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--markers", "marker_layout", default="production56", show_default=True)
 @click.option("--backend", type=click.Choice(["numba", "embree"]), default="numba", show_default=True)
@@ -40,7 +43,7 @@ from cli.common import ListOption, force_option, quiet_option, refuse_overwrite,
 @quiet_option
 @user_errors
 def calibrate(references, holdout, loro, rigs, motions, max_motions, window, windows_per_motion, bodies, fps, budget,
-              population, seed, marker_layout, backend, state, resume, out, json_out, force, quiet):
+              population, objective, seed, marker_layout, backend, state, resume, out, json_out, force, quiet):
     """Fit the physical model (marker sphere rays, normal angle, 2D merge, rig family, flicker) to real captures by
     minimising kl-select's KL (per-marker + gap durations), and write the parameters as YAML."""
     from occlu.analysis.calibrate import CalibrateConfig, loro_table, run_calibration, targets
@@ -57,11 +60,12 @@ def calibrate(references, holdout, loro, rigs, motions, max_motions, window, win
     kw = {"rigs": list(rigs)} if rigs else {}
     cfg = CalibrateConfig(references=list(references), holdout=list(holdout), motions=list(motions),
                           max_motions=max_motions, window=window, windows_per_motion=windows_per_motion, bodies=bodies,
-                          fps=fps, seed=seed, budget=budget, population=population, marker_layout=marker_layout,
+                          fps=fps, seed=seed, budget=budget, population=population, objective=objective,
+                          marker_layout=marker_layout,
                           backend=backend, **kw)
     report = run_calibration(cfg, state=state, resume=resume, progress=not quiet, loro=loro)
     params = SimParams.from_dict(report["params"])
-    fit = {"references": list(references), "score_mean_kl_total": round(report["best"]["score"], 4),
+    fit = {"references": list(references), "objective": objective, "score": round(report["best"]["score"], 4),
            "per_reference": report["best"]["per_reference"], "evaluations": report["evaluations"],
            "budget": budget, "seed": seed, "sample_frames": report["sample"]["frames"],
            "seconds": report["seconds"]}
@@ -71,7 +75,7 @@ def calibrate(references, holdout, loro, rigs, motions, max_motions, window, win
         from occlu.core.atomic import write_json
 
         write_json(json_out, report)
-    click.echo(f"fitted on {', '.join(references)}: mean KL total {report['best']['score']:.3f} "
+    click.echo(f"fitted on {', '.join(references)}: mean objective ({objective}) {report['best']['score']:.3f} "
                f"({report['evaluations']} evaluations, {report['sample']['frames']} frames, {report['seconds']:.0f} s)")
     for name, row in report["assessment"].items():
         a, b, c = row["holden"], row["centre_ray"], row["calibrated"]

@@ -44,15 +44,18 @@ STATE_KIND = "cmu-occlu calibrate state"
 SPACE: dict[str, tuple] = {
     "rays": ("choice", (1, 3, 5, 7)),
     "min_fraction": ("choice", (0.2, 0.4, 0.6, 0.8, 1.0)),
-    "max_normal_angle_deg": ("choice", (60.0, 70.0, 80.0, 90.0, 100.0, 120.0, 180.0)),
+    "max_normal_angle_deg": ("choice", (40.0, 50.0, 60.0, 70.0, 80.0, 90.0, 100.0, 120.0, 180.0)),
     "merge_px": ("choice", (0.0, 2.0, 4.0, 8.0)),
     "rig": ("choice", None),  # filled per run: 0..len(rigs)-1 one rig, len(rigs) = all of them
     "flicker_rate": ("log", 0.01, 3.0),
-    "flicker_median_s": ("log", 0.005, 0.1),
+    "flicker_median_s": ("log", 0.002, 0.1),
     "flicker_sigma": ("lin", 0.05, 1.5),
     "flicker_boost": ("log", 1.0, 30.0),
 }
-GEOMETRY = ("rays", "min_fraction", "max_normal_angle_deg", "merge_px")
+#: what is minimised (per reference, then the mean): kl-select's rank-by terms. ``total`` is blind to how many
+#: markers are lost (both of its terms are shapes); ``all`` adds the per-frame occluded-ratio histogram, which sees
+#: the rate (docs/visibility.md: fitted on ``total`` alone the model loses 30 % of the markers)
+OBJECTIVES = {"total": ("kl_marker", "kl_gap"), "all": ("kl_marker", "kl_gap", "kl_ratio")}
 
 
 @dataclass
@@ -69,6 +72,7 @@ class CalibrateConfig:
     seed: int = 0
     budget: int = 60  # evaluations
     population: int = 8
+    objective: str = "all"  # kl-select's --rank-by terms: "total" (marker + gap) or "all" (+ the occluded ratio)
     eps: float = 1e-3
     marker_layout: str = "production56"
     backend: str = "numba"
@@ -86,6 +90,8 @@ class CalibrateConfig:
             raise InputError(None, "--window", "--window >= 2, --bodies >= 1, --windows-per-motion >= 1")
         if self.fps is not None and not self.fps > 0:
             raise InputError(None, "--fps", "must be positive")
+        if self.objective not in OBJECTIVES:
+            raise InputError(None, "--objective", f"must be one of {', '.join(OBJECTIVES)}, got {self.objective!r}")
 
     def digest(self) -> str:
         """What the state file must match to be resumed (everything but the budget)."""
@@ -281,9 +287,11 @@ class Sample:
             self.traced_frames += p.markers.shape[0]
         return self._counts[key]
 
-    def visible(self, params: SimParams) -> list:
-        """The sample's captures (:class:`occlu.core.capture.Capture`, visibility masks) under ``params``."""
-        from occlu.core.capture import Capture
+    def visible(self, params: SimParams, fps: float | None = None) -> list:
+        """The sample's captures (:class:`occlu.core.capture.Capture`, visibility masks) under ``params``, at
+        ``fps`` (default: the simulation's): the ray-traced camera counts are resampled in time (nearest earlier
+        simulated frame) and the flicker drawn at that rate, so a reference at another frame rate is compared
+        with whole frames of its own (a 200 Hz capture's 5 ms drop-outs)."""
         from occlu.corruption import flicker_mask
         from occlu.pipeline.plan import sequence_seed
 
@@ -292,28 +300,46 @@ class Sample:
         for i, p in enumerate(self.posed):
             rig = self.rig_of(i, fam)
             c = self.counts(i, rig, params.marker, params.merge_px)
+            rate = p.fps if fps is None else float(fps)
+            if rate != p.fps:
+                c = c[_resample_index(c.shape[0], p.fps, rate)]
             mc = self.rigs[rig].min_cameras
             seen = c >= mc
             f = params.flicker
             if f.enabled:
-                r = np.random.default_rng(sequence_seed(self.config.seed, "flicker:" + p.sid))
-                seen = seen & ~flicker_mask(seen, r, fps=p.fps, rate=f.rate, median_s=f.median_s, sigma=f.sigma,
+                r = np.random.default_rng(sequence_seed(self.config.seed, f"flicker:{p.sid}@{rate:g}"))
+                seen = seen & ~flicker_mask(seen, r, fps=rate, rate=f.rate, median_s=f.median_s, sigma=f.sigma,
                                             max_s=f.max_s, counts=c, min_cameras=mc, marginal_boost=f.marginal_boost)
-            out.append(_capture(self.names, seen, p.fps, p.sid))
+            out.append(_capture(self.names, seen, rate, p.sid))
         return out
 
-    def holden(self, sigma: float = 0.1) -> list:
-        """The sample under Holden-style random occlusion (occlusion sigma ``sigma``, no shifts, no cameras)."""
+    def holden(self, sigma: float = 0.1, fps: float | None = None) -> list:
+        """The sample under Holden-style random occlusion (occlusion sigma ``sigma``, no shifts, no cameras), at
+        ``fps`` (default: the simulation's; the process is per frame, so it is drawn at that rate)."""
         from occlu.corruption import random_occlusion_and_shift
         from occlu.pipeline.plan import sequence_seed
 
         out = []
         for p in self.posed:
-            r = np.random.default_rng(sequence_seed(self.config.seed, "holden:" + p.sid))
-            res = random_occlusion_and_shift(p.markers, r, visible=np.ones(p.markers.shape[:2], bool),
+            rate = p.fps if fps is None else float(fps)
+            n = len(_resample_index(p.markers.shape[0], p.fps, rate))
+            r = np.random.default_rng(sequence_seed(self.config.seed, f"holden:{p.sid}@{rate:g}"))
+            res = random_occlusion_and_shift(np.zeros((n, p.markers.shape[1], 3)), r, visible=np.ones((n, p.markers.shape[1]), bool),
                                              occlusion_sigma=sigma, shift_sigma=0.0)
-            out.append(_capture(self.names, res.visible, p.fps, p.sid))
+            out.append(_capture(self.names, res.visible, rate, p.sid))
         return out
+
+
+def _resample_index(frames: int, fps: float, rate: float) -> np.ndarray:
+    """Indices of the ``fps`` frames at the times of ``rate`` frames covering the same take."""
+    n = max(1, int(math.floor((frames - 1) * rate / fps)) + 1)
+    return np.minimum(frames - 1, np.floor(np.arange(n) * fps / rate + 1e-9).astype(np.int64))
+
+
+def reference_rate(reference: dict, default: float = 120.0) -> float:
+    """A reference's frame rate (the highest of its takes')."""
+    rates = [float(i["fps"]) for i in reference.get("inputs", []) if i.get("fps")]
+    return max(rates) if rates else default
 
 
 def _capture(names, visible, fps, sid):
@@ -339,18 +365,28 @@ def _signature(reference: dict) -> tuple:
     return (level, what, tuple(reference["gap_duration"]["bin_edges"]), tuple(reference["occluded_ratio"]["bin_edges"]))
 
 
-def score_many(references: dict[str, dict], captures: list, eps: float = 1e-3) -> dict[str, dict]:
+def score_many(references: dict[str, dict], captures, eps: float = 1e-3) -> dict[str, dict]:
     """:func:`score_against` for several references, the statistics computed once per distinct
-    :func:`_signature` (marker-level references of one marker set share them)."""
+    :func:`_signature` and frame rate (marker-level references of one marker set share them). ``captures``: a
+    list, or a function of a frame rate giving the captures at that rate (each reference is then compared at
+    its own, :func:`reference_rate`)."""
     from occlu.analysis.kl_select import compare_stats, stats_like
 
     cache: dict[tuple, dict | None] = {}
+    by_rate: dict[float, list] = {}
     out = {}
     for name, ref in references.items():
-        sig = _signature(ref)
+        if callable(captures):
+            rate = reference_rate(ref)
+            if rate not in by_rate:
+                by_rate[rate] = captures(rate)
+            caps = by_rate[rate]
+        else:
+            rate, caps = None, captures
+        sig = _signature(ref) + (rate,)
         if sig not in cache:
             try:
-                cache[sig] = stats_like(ref, captures)
+                cache[sig] = stats_like(ref, caps)
             except InputError:
                 cache[sig] = None
         st = cache[sig]
@@ -358,8 +394,14 @@ def score_many(references: dict[str, dict], captures: list, eps: float = 1e-3) -
             row = None if st is None else compare_stats(ref, st, eps)
         except InputError:
             row = None
-        out[name] = _summary(row) if row is not None else score_against(ref, captures, eps)
+        out[name] = _summary(row) if row is not None else score_against(ref, caps, eps)
     return out
+
+
+def objective(row: dict, which: str = "all") -> float:
+    """The fitted score of one reference's row: the :data:`OBJECTIVES` terms summed (a missing per-marker term
+    counts 0: that reference has only its gaps and ratios)."""
+    return float(sum(row[k] or 0.0 for k in OBJECTIVES[which]))
 
 
 def _summary(row: dict) -> dict:
@@ -367,7 +409,8 @@ def _summary(row: dict) -> dict:
     order = np.argsort(-p, kind="stable")[:5]
     top = [(row["marker_names"][i], round(100 * float(p[i]), 1)) for i in order]
     return {"kl_marker": row["kl_marker"], "kl_gap": row["kl_gap"], "kl_total": row["kl_total"],
-            "marker_level": row.get("marker_level", "marker"), "missing_frac": row["missing_frac"], "top5": top}
+            "kl_ratio": row.get("kl_ratio"), "marker_level": row.get("marker_level", "marker"),
+            "missing_frac": row["missing_frac"], "top5": top}
 
 
 def score_against(reference: dict, captures: list, eps: float = 1e-3) -> dict:
@@ -385,15 +428,23 @@ def score_against(reference: dict, captures: list, eps: float = 1e-3) -> dict:
     st = compute_stats(captures, gap_edges_s=reference["gap_duration"]["bin_edges"],
                        ratio_edges=reference["occluded_ratio"]["bin_edges"])
     kg = kl_divergence(reference["gap_duration"]["interior"]["counts"], st["gap_duration"]["interior"]["counts"], eps)
+    kr = kl_divergence(reference["occluded_ratio"]["counts"], st["occluded_ratio"]["counts"], eps)
     p = np.asarray(st["markers"]["occlusion_probability"])
     order = np.argsort(-p, kind="stable")[:5]
-    return {"kl_marker": None, "kl_gap": kg, "kl_total": kg, "marker_level": "none",
+    return {"kl_marker": None, "kl_gap": kg, "kl_total": kg, "kl_ratio": kr, "marker_level": "none",
             "missing_frac": float(st["totals"]["missing_frac"]),
             "top5": [(st["markers"]["names"][i], round(100 * float(p[i]), 1)) for i in order]}
 
 
 def reference_top5(reference: dict, names: list[str] | None = None) -> list:
-    """The five most-lost markers of a reference (of ``names`` when given and shared)."""
+    """The five most-lost markers of a reference (of ``names`` when given and shared); for a region-level
+    reference its most-lost body regions."""
+    from occlu.analysis.reference import reference_level
+
+    if reference_level(reference) == "region":
+        regs = [(g, float(v["occlusion_probability"])) for g, v in reference.get("regions", {}).items()
+                if v.get("samples")]
+        return [(g, round(100 * p, 1)) for g, p in sorted(regs, key=lambda r: -r[1])[:5]]
     n = list(reference["markers"]["names"])
     p = np.asarray(reference["markers"]["occlusion_probability"], np.float64)
     keep = [i for i, x in enumerate(n) if names is None or x in names] or list(range(len(n)))
@@ -458,9 +509,9 @@ def fit(config: CalibrateConfig, sample: Sample | None = None, state: str | os.P
                 raise InputError(state_path, "evaluations", f"evaluation {k} differs from this run's; not resumable")
         else:
             params = decode(x, rigs)
-            caps = sample.visible(params)
-            per = score_many(refs, caps, config.eps)
-            e = {"x": json.loads(json.dumps(x)), "score": float(np.mean([r["kl_total"] for r in per.values()])),
+            per = score_many(refs, lambda rate: sample.visible(params, rate), config.eps)
+            e = {"x": json.loads(json.dumps(x)), "score": float(np.mean([objective(r, config.objective)
+                                                                            for r in per.values()])),
                  "per_reference": {n: {k2: v for k2, v in r.items() if k2 != "top5"} for n, r in per.items()}}
             _state_write(state_path, digest, evals + [e])
         evals.append(e)
@@ -498,10 +549,10 @@ def assess(sample: Sample, references: dict[str, dict], params: SimParams, eps: 
     """Per reference: the scores of (a) Holden random sigma 0.1, (b) the centre-ray model with ``params``'s rig
     family, (c) ``params``; with each one's top-5 lost markers and the reference's."""
     rows = {}
-    caps_a = sample.holden(0.1)
-    caps_b = sample.visible(SimParams(layouts=params.layouts))
-    caps_c = sample.visible(params)
-    sa, sb, sc = (score_many(references, caps, eps) for caps in (caps_a, caps_b, caps_c))
+    centre = SimParams(layouts=params.layouts)
+    sa = score_many(references, lambda rate: sample.holden(0.1, rate), eps)
+    sb = score_many(references, lambda rate: sample.visible(centre, rate), eps)
+    sc = score_many(references, lambda rate: sample.visible(params, rate), eps)
     for name, ref in references.items():
         rows[name] = {"holden": sa[name], "centre_ray": sb[name], "calibrated": sc[name],
                       "reference_top5": reference_top5(ref, sample.names),
@@ -554,18 +605,19 @@ def loro_table(report: dict) -> str:
     def f(v):
         return "–" if v is None else f"{v:.3f}"
 
-    lines = ["| held out | fitted on | model | KL marker (region: by body region) | KL gap | KL total | missing % "
-             "| top-5 lost |",
-             "|---|---|---|---:|---:|---:|---:|---|"]
+    lines = ["| held out | fitted on | model | KL marker (region: by body region) | KL gap | KL total | KL ratio "
+             "| missing % | top-5 lost |",
+             "|---|---|---|---:|---:|---:|---:|---:|---|"]
     for held, row in report.get("leave_one_out", {}).items():
-        lines.append(f"| {held} | – | real capture | | | | {100 * row['reference_missing_frac']:.2f} | "
+        lines.append(f"| {held} | – | real capture | | | | | {100 * row['reference_missing_frac']:.2f} | "
                      + ", ".join(f"{n} {p}" for n, p in row["reference_top5"]) + " |")
         for key, label in (("holden", "(a) Holden random σ=0.1"), ("centre_ray", "(b) centre ray, rigs"),
                            ("calibrated", "(c) calibrated, rigs")):
             r = row[key]
             lvl = " (region)" if r.get("marker_level") == "region" else ""
             lines.append(f"| {held} | {', '.join(row['fitted_on'])} | {label} | {f(r['kl_marker'])}{lvl} | "
-                         f"{f(r['kl_gap'])} | {f(r['kl_total'])} | {100 * r['missing_frac']:.2f} | "
+                         f"{f(r['kl_gap'])} | {f(r['kl_total'])} | {f(r.get('kl_ratio'))} | "
+                         f"{100 * r['missing_frac']:.2f} | "
                          + ", ".join(f"{n} {p}" for n, p in r["top5"]) + " |")
     return "\n".join(lines)
 
