@@ -6,6 +6,13 @@ solve, and measure the error of the filled markers on the hidden samples (their 
 Default files: ../shared/data/c3d/nimblephysics/squat.c3d and ../shared/data/sfu/0005_Jogging001.txt. Prints one
 table row per file: frames, matched markers, input gaps, the residual on the (still) visible samples and the
 hold-out error (mean / median / 95th percentile, mm).
+
+    python benchmarks/holdout.py --compare shipped=solver/default_model.pt new=build/candidate_model.pt \
+        [--synthetic test.h5] [FILES ...]
+
+compares models in one run: the network's residual on the visible samples of every file (default: every shared
+real capture whose labels are production-set names, :data:`PRODUCTION_FILES`) and, with ``--synthetic``, held-out
+synthetic JPE / JOE / constrained JOE (``mocap-solve eval``'s frame mode). No hold-out in this mode.
 """
 from __future__ import annotations
 
@@ -28,6 +35,51 @@ from solver.checkpoint import load_checkpoint  # noqa: E402
 
 DATA = REPO.parent / "shared" / "data"
 DEFAULT_FILES = [DATA / "c3d" / "nimblephysics" / "squat.c3d", DATA / "sfu" / "0005_Jogging001.txt"]
+#: the shared real captures labelled with production-set names: production 53 (squat, SFU) and the CMU 41-marker
+#: captures (28 of the model's 56 names); the other shared C3D files use other marker sets (< 28 names match)
+PRODUCTION_FILES = DEFAULT_FILES + [DATA / "c3d" / "nimblephysics" / "cmu_02_05.c3d",
+                                    DATA / "c3d" / "nimblephysics" / "cmu_dribble_shoot_basketball.c3d",
+                                    DATA / "c3d" / "mocaprecovery" / "85_02.c3d",
+                                    DATA / "c3d" / "mocaprecovery" / "HDM_mm_01-02_03_120.c3d"]
+
+
+def visible_residual(path: Path, model, ck) -> dict:
+    """The network alone over every frame: |measured - predicted| on the visible matched samples (mm)."""
+    cap = load_capture(path)
+    match = match_markers(cap, ck["marker_names"])
+    s = summarise(solve_capture(model, ck, cap, match))
+    return {"file": path.name, "frames": cap.n_frames, "matched": match.n_matched, "mean": s["residual_mm_mean"],
+            "median": s["residual_mm_median"], "p95": s["residual_mm_p95"]}
+
+
+def compare(models: list[tuple[str, str]], files: list[Path], synthetic: str | None, device: str) -> None:
+    from solver.evaluate import evaluate
+
+    loaded = [(label, path, *load_checkpoint(path, device)) for label, path in models]
+    print("models: " + "; ".join(f"{label} = {path}" for label, path, *_ in loaded) + "\n")
+    if synthetic:
+        print(f"held-out synthetic ({synthetic}), the network alone, per frame:\n")
+        print("| model | frames | JPE cm | JOE deg | constrained JOE deg | occluded-marker cm | visible-marker cm |")
+        print("|---|---:|---:|---:|---:|---:|---:|")
+        for label, _, model, ck in loaded:
+            r = evaluate(model, synthetic, device=device, progress=False)
+            print(f"| {label} | {r['frames']} | {r['jpe_cm']:.3f} | {r['joe_deg']:.2f} | "
+                  f"{r['joe_constrained_deg']:.2f} | {r['occluded_marker_error_cm']:.3f} | "
+                  f"{r['visible_marker_error_cm']:.3f} |", flush=True)
+        print()
+    print("real captures: the network's residual on visible samples, mm (mean / median / p95)\n")
+    print("| file | frames | matched | " + " | ".join(label for label, *_ in loaded) + " |")
+    print("|---|---:|---:|" + "---:|" * len(loaded))
+    means = {label: [] for label, *_ in loaded}
+    for f in files:
+        cells, head = [], None
+        for label, _, model, ck in loaded:
+            r = visible_residual(f, model, ck)
+            head = head or r
+            means[label].append(r["mean"])
+            cells.append(f"{r['mean']:.1f} / {r['median']:.1f} / {r['p95']:.1f}")
+        print(f"| {f.name} | {head['frames']} | {head['matched']} | " + " | ".join(cells) + " |", flush=True)
+    print("| mean over files | | | " + " | ".join(f"{np.mean(v):.1f}" for v in means.values()) + " |")
 
 
 def run_file(path: Path, model, ck, fraction: float, seed: int) -> dict:
@@ -63,7 +115,14 @@ def main(argv=None):
     ap.add_argument("--fraction", type=float, default=0.1)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--compare", nargs="+", metavar="LABEL=MODEL", default=None,
+                    help="compare models: visible residual on every production-set capture (and --synthetic)")
+    ap.add_argument("--synthetic", default=None, help="with --compare: a held-out HDF5 for JPE / JOE")
     a = ap.parse_args(argv)
+    if a.compare:
+        pairs = [tuple(x.split("=", 1)) if "=" in x else (Path(x).stem, x) for x in a.compare]
+        compare(pairs, a.files or PRODUCTION_FILES, a.synthetic, a.device)
+        return
     model, ck = load_checkpoint(a.model or default_model_path(), a.device)
     files = a.files or DEFAULT_FILES
     t0 = time.perf_counter()

@@ -1,12 +1,16 @@
-"""Inference speed of the shipped solver by number format, side by side in one run: fp32 as shipped, and the
-transformer blocks in bf16 (``torch.autocast`` around the attention/MLP stacks; the SVD/Procrustes alignment and
-the 6D rotation head stay fp32, where bf16 is not implemented on the CPU).
+"""Inference speed of the shipped solver through ``solver.infer.solve``, side by side in one run: fp32 with the
+whole batch in one forward pass (how solve ran before 2026-12-17), fp32 in chunks of 64 / 128 (solve's CPU
+default, ``CPU_CHUNK``) / 256 frames per pass, and the transformer blocks in bf16 (``torch.autocast`` around the
+attention/MLP stacks; the SVD/Procrustes alignment and the 6D rotation head stay fp32, where bf16 is not
+implemented on the CPU).
 
-    .venv/bin/python benchmarks/inference_dtype.py [--frames 2048] [--batch 256] [--repeat 3]
+    .venv/bin/python benchmarks/inference_dtype.py [--frames 4096] [--batch 2048] [--repeat 3] [--threads N]
 
 Prints the CPU's vector units as the kernel reports them (/proc/cpuinfo flags) and torch's kernel level, then a
-table: format, frames/s (best of ``--repeat``), ms per frame, and the bf16 result's difference from fp32 (joints, mm;
-rotations, degrees). Input: the shipped model on a synthetic marker cloud (random visible subsets), so it needs no
+table: variant, frames/s (best of ``--repeat``, the rounds interleaved so every variant sees the same shared
+machine), frames per CPU-second (process time, all threads: less disturbed by other jobs than wall time), ms per
+frame, and the difference from the first row (joints, mm; rotations, degrees; and the max abs difference of any
+output number). Input: the shipped model on a synthetic marker cloud (random visible subsets), so it needs no
 data files. bf16 pays only where the CPU has native bf16 units (AVX512_BF16 or AMX); elsewhere it is emulated.
 """
 from __future__ import annotations
@@ -55,10 +59,14 @@ def cpu_model() -> str:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--frames", type=int, default=2048)
-    ap.add_argument("--batch", type=int, default=256)
+    ap.add_argument("--frames", type=int, default=4096)
+    ap.add_argument("--batch", type=int, default=2048, help="solve's batch_size (its default: 2048)")
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    ap.add_argument("--no-bf16", action="store_true", help="leave out the bf16 row (slow where emulated)")
     a = ap.parse_args(argv)
+    if a.threads:
+        torch.set_num_threads(a.threads)
     model, ck = load_checkpoint(default_model_path(), "cpu")
     rng = np.random.default_rng(0)
     m = model.n_markers
@@ -73,29 +81,39 @@ def main(argv=None) -> int:
             y = plain(self, x, mask)
         return y.float()
 
-    results = {}
-    for name, fwd in (("fp32", plain), ("bf16 blocks (autocast)", bf16_forward)):
-        solver_model.Stack.forward = fwd
-        best = np.inf
-        out = None
-        for _ in range(a.repeat):
-            t0 = time.perf_counter()
-            out = solve(model, obs, vis, batch_size=a.batch)
-            best = min(best, time.perf_counter() - t0)
-        results[name] = (best, out)
+    from solver.infer import CPU_CHUNK
+
+    variants = [(f"fp32, {a.batch} frames a pass (before)", plain, a.batch)]
+    for c in sorted({64, CPU_CHUNK, 256}):
+        variants.append((f"fp32, {c} frames a pass" + (" (solve's default)" if c == CPU_CHUNK else ""), plain, c))
+    if not a.no_bf16:
+        variants.append((f"bf16 blocks (autocast), {CPU_CHUNK} a pass", bf16_forward, CPU_CHUNK))
+    best = {name: (np.inf, np.inf) for name, *_ in variants}
+    outs = {}
+    for _ in range(a.repeat):  # interleaved rounds
+        for name, fwd, chunk in variants:
+            solver_model.Stack.forward = fwd
+            t0, c0 = time.perf_counter(), time.process_time()
+            outs[name] = solve(model, obs, vis, batch_size=a.batch, chunk=chunk)
+            w, c = time.perf_counter() - t0, time.process_time() - c0
+            best[name] = (min(best[name][0], w), min(best[name][1], c))
     solver_model.Stack.forward = plain
+    results = {name: (best[name][0], best[name][1], outs[name]) for name, *_ in variants}
 
     print(f"CPU: {cpu_model()}; flags: {cpu_flags()}; torch {torch.__version__}, kernels "
           f"{torch.backends.cpu.get_cpu_capability()}, {torch.get_num_threads()} threads, {os.cpu_count()} CPUs; "
           f"{a.frames} frames, batch {a.batch}, best of {a.repeat}\n")
-    print("| format | frames/s | ms per frame | vs fp32 | joints diff mm | rotations diff deg |")
-    print("|---|---:|---:|---:|---:|---:|")
-    t32, ref = results["fp32"]
-    for name, (t, out) in results.items():
+    print("| variant | frames/s | frames per CPU-s | ms per frame | vs first | joints diff mm | rotations diff deg "
+          "| max abs diff |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|")
+    t32, _, ref = results[variants[0][0]]
+    for name, (t, c, out) in results.items():
         dj = np.linalg.norm(out[0] - ref[0], axis=-1).mean() * 1000
         rr = np.einsum("tjba,tjbc->tjac", out[1], ref[1])
         dr = np.degrees(np.arccos(np.clip((np.trace(rr, axis1=2, axis2=3) - 1) / 2, -1, 1))).mean()
-        print(f"| {name} | {a.frames / t:,.0f} | {1000 * t / a.frames:.2f} | {t32 / t:.2f}x | {dj:.2f} | {dr:.2f} |")
+        mx = max(float(np.nanmax(np.abs(o - r))) for o, r in zip(out, ref))
+        print(f"| {name} | {a.frames / t:,.0f} | {a.frames / c:,.0f} | {1000 * t / a.frames:.2f} | {t32 / t:.2f}x "
+              f"| {dj:.3f} | {dr:.3f} | {mx:.1e} |")
     return 0
 
 

@@ -7,6 +7,12 @@ from tqdm import tqdm
 
 from .model import OpenMoCapSolver
 
+#: frames per forward pass on a CPU. The network is small (d_model 64, 87 tokens a frame), so its speed there is
+#: memory traffic: at 128 frames a block's activations (128 x 87 x 192 floats for the attention input) stay in the
+#: caches, at 2,048 they do not (benchmarks/inference_dtype.py, docs/model_card.md "Speed"). Frames are independent,
+#: so the chunk changes the results only by float rounding.
+CPU_CHUNK = 128
+
 
 def pick_device(device: str | None = None) -> torch.device:
     """``None``/"auto": CUDA when available, else CPU."""
@@ -17,12 +23,13 @@ def pick_device(device: str | None = None) -> torch.device:
 
 @torch.inference_mode()
 def solve(model: OpenMoCapSolver, observed: np.ndarray, visible: np.ndarray | None = None, batch_size: int = 2048,
-          device: str | torch.device | None = None, progress: bool = False
+          device: str | torch.device | None = None, progress: bool = False, chunk: int | None = None
           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """observed (T, M, 3) metres, Z-up, NaN where missing; visible (T, M) bool (default: finite points).
 
     Returns ``joints`` (T, J, 3), ``joint_rotations`` (T, J, 3, 3) global, ``markers`` (T, M, 3) completed and
     corrected, all float32 numpy. The model is moved to ``device`` (default: the model's own device).
+    ``chunk``: frames per forward pass (default: ``batch_size`` on a GPU, at most :data:`CPU_CHUNK` on a CPU).
     """
     observed = np.asarray(observed, dtype=np.float32)
     if observed.ndim != 3 or observed.shape[1:] != (model.n_markers, 3):
@@ -34,15 +41,18 @@ def solve(model: OpenMoCapSolver, observed: np.ndarray, visible: np.ndarray | No
     was_training = model.training
     model.eval()
     t = len(observed)
+    if chunk is None:
+        chunk = batch_size if dev.type != "cpu" else min(batch_size, CPU_CHUNK)
+    step = max(1, int(chunk))
     joints = np.empty((t, model.n_joints, 3), np.float32)
     rots = np.empty((t, model.n_joints, 3, 3), np.float32)
     markers = np.empty((t, model.n_markers, 3), np.float32)
-    for s in tqdm(range(0, t, batch_size), disable=not progress, desc="solve", unit="batch"):
-        o = torch.from_numpy(observed[s:s + batch_size]).to(dev)
-        v = torch.from_numpy(visible[s:s + batch_size]).to(dev)
+    for s in tqdm(range(0, t, step), disable=not progress, desc="solve", unit="batch"):
+        o = torch.from_numpy(observed[s:s + step]).to(dev)
+        v = torch.from_numpy(visible[s:s + step]).to(dev)
         out = model(o, v)
-        joints[s:s + batch_size] = out["joints"].float().cpu().numpy()
-        rots[s:s + batch_size] = out["rotations"].float().cpu().numpy()
-        markers[s:s + batch_size] = out["markers"].float().cpu().numpy()
+        joints[s:s + step] = out["joints"].float().cpu().numpy()
+        rots[s:s + step] = out["rotations"].float().cpu().numpy()
+        markers[s:s + step] = out["markers"].float().cpu().numpy()
     model.train(was_training)
     return joints, rots, markers

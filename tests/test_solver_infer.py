@@ -1,0 +1,55 @@
+"""solver.infer.solve: frames go through the network in chunks (CPU_CHUNK on a CPU); the chunk changes nothing but
+float rounding, every frame lands in its own row, and the shipped model's output on a real-sized input matches the
+one-pass result."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from solver import infer
+from solver.checkpoint import load_checkpoint
+from solver.capture.solve import DEFAULT_MODEL
+from solver.infer import solve
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def _inputs(model, t, seed=0):
+    rng = np.random.default_rng(seed)
+    obs = (rng.normal(0, 0.3, (t, model.n_markers, 3)) + [0, 0, 1.0]).astype(np.float32)
+    vis = rng.random((t, model.n_markers)) > 0.15
+    obs[~vis] = np.nan
+    return obs, vis
+
+
+@pytest.mark.skipif(not DEFAULT_MODEL.exists(), reason="no packaged model")
+def test_chunks_change_only_float_rounding(monkeypatch):
+    model, _ = load_checkpoint(DEFAULT_MODEL)
+    obs, vis = _inputs(model, 300)
+    one = solve(model, obs, vis, chunk=300)  # the whole input in one pass (how solve ran before chunking)
+    default = solve(model, obs, vis)
+    odd = solve(model, obs, vis, chunk=7, batch_size=50)
+    for a, b, c in zip(one, default, odd):
+        np.testing.assert_allclose(b, a, atol=2e-5, rtol=0)
+        np.testing.assert_allclose(c, a, atol=2e-5, rtol=0)
+    # each row is its own frame's answer: frame 123 alone gives the same
+    alone = solve(model, obs[123:124], vis[123:124])
+    for a, b in zip(alone, one):
+        np.testing.assert_allclose(a[0], b[123], atol=2e-5, rtol=0)
+    # and the chunk really is what runs: count the forward passes
+    calls = []
+    real = type(model).forward
+    monkeypatch.setattr(type(model), "forward", lambda self, o, v: calls.append(len(o)) or real(self, o, v))
+    monkeypatch.setattr(infer, "CPU_CHUNK", 64)
+    solve(model, obs, vis)
+    assert calls == [64, 64, 64, 64, 44]
+    calls.clear()
+    solve(model, obs, vis, batch_size=32)  # a smaller batch is never enlarged
+    assert max(calls) == 32
