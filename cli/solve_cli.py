@@ -160,8 +160,8 @@ def _exists(path):
               help="With --out-dir: also write NAME_filled.c3d / NAME.npz per take (repeatable).")
 @click.option("--model", "-m", "model_path", type=click.Path(dir_okay=False),
               help="Checkpoint (.pt); default: the packaged model (solver/default_model.pt).")
-@click.option("--fill", "fill", type=click.Choice(["auto", "kinematic", "rigid", "spline", "pattern", "linear",
-                                                   "network"]), default="auto", show_default=True,
+@click.option("--fill", "fill", type=click.Choice(["auto", "kinematic", "regression", "rigid", "spline", "pattern",
+                                                   "linear", "network"]), default="auto", show_default=True,
               help="Gap fill: auto = per gap, the method the take's own data says is best (cross-validated).")
 @click.option("--static", "static", type=click.Path(dir_okay=False),
               help="A static/ROM trial of the same subject and labels to calibrate from.")

@@ -197,7 +197,7 @@ def test_other_marker_set_gets_classical_fills_and_says_so(tmp_path, model_path)
     z = np.load(tmp_path / "f.npz")
     assert "joints" not in z.files
     m = z["fill_method"]
-    assert set(m[20:30, 4]) <= {"rigid", "spline", "pattern", "linear"} and (m[~gaps] == "measured").all()
+    assert set(m[20:30, 4]) <= {"regression", "rigid", "spline", "pattern", "linear"} and (m[~gaps] == "measured").all()
     r = run([path, tmp_path / "o.bvh", "--model", model_path, "-q"])          # a BVH needs the skeleton
     assert r.exit_code == 2 and "only 0 of the model's 56" in r.output
     assert not (tmp_path / "o.bvh").exists()

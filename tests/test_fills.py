@@ -245,8 +245,9 @@ def test_chain_reports_methods_and_keeps_measured_samples():
     res = F.fill(p, v, fps=100.0)
     assert res.positions.shape == pos.shape and res.method.shape == vis.shape
     assert (res.method[v] == F.MEASURED).all()
-    assert (res.method[50:110, 0] == "rigid").all()
-    assert (res.method[20:25, 5] == "spline").all()        # the free marker has no rigid donors
+    assert F.DEFAULT_CHAIN[0] == "regression" and (res.method[50:110, 0] == "regression").all()
+    assert np.abs(res.positions[50:110, 0] - pos[50:110, 0]).max() < 1e-5   # the free marker's small frame weight
+    assert (res.method[20:25, 5] == "spline").all()        # the free marker has no rigid donors (nor context)
     assert (res.method[190:, 5] == "pattern").all()        # edge gap: spline/linear never extrapolate
     assert res.filled.sum() == (~v).sum()
     assert np.array_equal(res.positions[v], pos[v])
@@ -385,5 +386,5 @@ def test_real_sfu_chain_fills_everything_under_a_centimetre(shared_data):
         return res["r"].positions
 
     s = _holdout(path, chain)
-    assert s.coverage == 1.0 and s.mean_mm < 10.0
-    assert (res["r"].method == "rigid").sum() > 0.9 * s.n_hidden
+    assert s.coverage == 1.0 and s.mean_mm < 5.0
+    assert (res["r"].method == F.DEFAULT_CHAIN[0]).sum() > 0.9 * s.n_hidden

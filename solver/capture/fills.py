@@ -14,6 +14,9 @@ where they have none (they do fill gaps at a take's edges, from the donors). Eve
                       Kabsch fit of the donors from the nearest reference frames before and after to now, applied
                       to the target and blended
 :func:`fill_pattern`  the trajectory of the most correlated donor across the gap, offset to join both edges
+:func:`fill_regression`  (:mod:`solver.capture.regression`) the target in the local frame of up to 6 context
+                      markers, regressed on how their shape deviates from its mean: the rigid fill plus skin
+                      sliding; each gap joined to its edges
 :func:`fill`          a chain of the above; also returns which method filled each sample
 ====================  =========================================================================================
 
@@ -31,12 +34,12 @@ from scipy.interpolate import CubicSpline
 from occlu.core.units import DEFAULT_FPS
 
 __all__ = ["Gap", "find_gaps", "gap_lengths", "max_gap_frames", "fill_linear", "fill_spline", "fill_rigid",
-           "fill_pattern", "rank_rigid_donors", "rank_pattern_donors", "fill", "FillResult", "METHODS",
+           "fill_pattern", "fill_regression", "rank_rigid_donors", "rank_pattern_donors", "fill", "FillResult", "METHODS",
            "MEASURED", "DEFAULT_CHAIN", "DEFAULT_SPLINE_SECONDS"]
 
 MEASURED = "measured"                                # method code of a measured (visible) sample
 DEFAULT_SPLINE_SECONDS = 0.25                        # the spline's default longest gap
-DEFAULT_CHAIN = ("rigid", "spline", "pattern", "linear")   # best order on the real captures' hold-out
+DEFAULT_CHAIN = ("regression", "rigid", "spline", "pattern", "linear")   # best order on the real captures' hold-out
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -605,10 +608,14 @@ def fill_pattern(pos: np.ndarray, visible: np.ndarray, min_covisible: int = 20, 
 # ---------------------------------------------------------------------------------------------------------------
 # chain
 
+# the local-frame regression fill lives in its own module, which builds on this one's rigid-fill pieces
+from solver.capture.regression import fill_regression  # noqa: E402
+
 METHODS: dict[str, Callable[..., np.ndarray]] = {
     "linear": fill_linear,
     "spline": fill_spline,
     "rigid": fill_rigid,
+    "regression": fill_regression,
     "pattern": fill_pattern,
 }
 

@@ -254,8 +254,8 @@ def solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None, 
             cand_cv["blend"] = blend(cand_cv["kinematic"], cand_cv["rigid"], _widen_mask(vis_cv, n), w, capture.fps)
             cand_real["blend"] = blend(cand_real["kinematic"], cand_real["rigid"], measured, w, capture.fps)
             sol_info_blend = [float(x) for x in w]
-        order = [m for m in ("blend", "kinematic", "rigid", "spline", "pattern", "network", "linear")
-                 if m in cand_real]
+        order = [m for m in ("blend", "kinematic", "regression", "rigid", "spline", "pattern", "network",
+                             "linear") if m in cand_real]
         cand_real = {m: cand_real[m] for m in order}
         cand_cv = {m: cand_cv[m] for m in order}
         scores = score_methods(cand_cv, full_pos, hid, capture.fps)

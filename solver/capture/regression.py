@@ -1,0 +1,198 @@
+"""Local-frame regression fill: a missing marker predicted from the shape of the markers around it.
+
+The rigid fill assumes the target rides rigidly with its donors. Skin markers do not: a thigh marker slides as the
+knee bends, a chest marker as the arms rise, and the donors that stay closest to rigid are not always the ones that
+see the gap. This fill keeps the rigid fill's frame but lets what the rigid fill treats as noise predict the target.
+
+Per marker, the context is up to ``context`` markers whose distance to it varies least over the take
+(:func:`~solver.capture.fills.rank_rigid_donors` with looser thresholds). For each set of context markers visible
+in a gap frame:
+
+1. the training frames are those where the target and that set are all measured;
+2. the set's mean shape is found by generalised Procrustes (two rounds of Kabsch alignment to the mean);
+3. each frame gets a local frame: the set's centroid and the rotation that best aligns the set to the mean shape,
+   both weighted by how rigidly each context marker moves with the target (1 / (distance std + 2 mm)^2), so the
+   markers riding with the target define the frame and the others mostly feed the regression;
+4. features are the set's deviation from the mean shape in that local frame (3 per marker), the output is the
+   target in the local frame; a ridge regression maps one to the other (the rigid fill is the special case of a
+   constant output);
+5. in the gap, the local frame and features come from the measured set, the regression gives the target's local
+   position, the frame puts it back in the room.
+
+Each gap's prediction is then moved to join the measured samples at its edges: the prediction's error in the last
+measured frame before the gap and the first after it is removed, blended linearly across the gap (what is left is
+slow and the edges measure it). Gaps at a take's edges take the one correction they have. Where a frame's set of
+visible context markers has fewer than ``min_train`` training frames (or 6 per context marker), its best-ranked 4,
+then 3, are tried. Frames where fewer than ``min_context`` context markers are visible, or no set has enough training
+frames, stay NaN (a marker measured in too few frames to learn from is the rigid fill's: in a chain it fills them;
+giving such sets the target's mean local position instead was far worse than the rigid fill's donor choice, 9 ->
+34 mm on Gait.c3d's long gaps).
+
+On the real captures' hold-out (``benchmarks/gapfill.py``, runs of 10-60 frames) this halves the rigid fill's error on
+the SFU jog (4.5 -> 2.2 mm) and cuts it by a quarter on the CMU 41-marker take 85_02 (9.8 -> 7.3 mm); see
+docs/gapfill_results.md for every take. Deterministic; measured samples are returned bit for bit.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from solver.capture.fills import _best_rotations, _check, _distance_stats, _out, _runs, rank_rigid_donors
+
+__all__ = ["fill_regression", "LocalModel"]
+
+MAX_TRAIN = 512    # training frames per model, evenly spread over the take (1,024 gave the same fills, slower)
+MAX_SHAPE = 128    # frames for the mean shape
+FRAME_NOISE = 0.002   # m: a context marker's weight in the local frame is 1 / (its distance std to the target + this)^2
+
+
+def _spread(rows: np.ndarray, most: int) -> np.ndarray:
+    """At most ``most`` of ``rows``, evenly spread (all of them when there are few enough)."""
+    if rows.size <= most:
+        return rows
+    return rows[np.linspace(0, rows.size - 1, most).round().astype(np.int64)]
+
+
+def _align(x: np.ndarray, ref: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Rotations (N, 3, 3) that best carry the centred point sets ``x`` (N, K, 3) onto the centred ``ref`` (K, 3),
+    weighted least squares with weights ``w`` (K,), no reflection."""
+    h = np.einsum("nki,kj->ijn", x * w[:, None], ref).reshape(9, -1)           # sum_k w_k a_k b_k^T, row-major
+    return _best_rotations(h).reshape(3, 3, -1).transpose(2, 0, 1)
+
+
+class LocalModel:
+    """The ridge regression of one target marker on one set of context markers (see the module docstring).
+
+    ``weights`` (K,): each context marker's weight in the local frame (its centroid and rotation), so the markers
+    that stay rigid with the target define the frame and the others mostly inform the features."""
+
+    def __init__(self, pos: np.ndarray, target: int, cols: np.ndarray, train: np.ndarray, ridge: float,
+                 weights: np.ndarray):
+        self.cols, self.wk = np.asarray(cols), np.asarray(weights, dtype=np.float64) / np.sum(weights)
+        train = _spread(train, MAX_TRAIN)
+        p = pos[train][:, cols]                                                   # (N, K, 3)
+        x = p - np.einsum("nki,k->ni", p, self.wk)[:, None]
+        shape_x = x[_spread(np.arange(len(x)), MAX_SHAPE)]
+        ref = shape_x[0]
+        for _ in range(2):                                                        # generalised Procrustes
+            ref = np.einsum("nij,nkj->nki", _align(shape_x, ref, self.wk), shape_x).mean(axis=0)
+            ref = ref - self.wk @ ref
+        self.ref = ref
+        c, r, feats = self._frames(p)
+        y = np.einsum("nij,nj->ni", r, pos[train, target] - c)                    # target in the local frame
+        self.mu, self.y_mean = feats.mean(axis=0), y.mean(axis=0)
+        a = feats - self.mu
+        g = a.T @ a
+        lam = ridge * np.trace(g) / g.shape[0] + 1e-12
+        self.w = np.linalg.solve(g + lam * np.eye(g.shape[0]), a.T @ (y - self.y_mean))
+
+    def _frames(self, p: np.ndarray):
+        c = np.einsum("nki,k->ni", p, self.wk)
+        x = p - c[:, None]
+        r = _align(x, self.ref, self.wk)
+        return c, r, (np.einsum("nij,nkj->nki", r, x) - self.ref).reshape(len(p), -1)
+
+    def predict(self, pos: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """(R, 3) the target at ``rows`` of ``pos`` (NaN where missing); NaN where a context marker is missing."""
+        p = pos[rows][:, self.cols]
+        out = np.full((len(rows), 3), np.nan)
+        ok = np.isfinite(p).all(axis=(1, 2))
+        if ok.any():
+            c, r, feats = self._frames(p[ok])
+            local = self.y_mean + (feats - self.mu) @ self.w
+            out[ok] = np.einsum("nji,nj->ni", r, local) + c
+        return out
+
+
+def _first_bits(bits: np.ndarray, k: int) -> np.ndarray:
+    """``bits`` with only the ``k`` lowest set bits of each kept (the ``k`` best-ranked visible context markers)."""
+    out = np.zeros_like(bits)
+    rest = bits.copy()
+    for _ in range(k):
+        low = rest & -rest
+        out |= low
+        rest ^= low
+    return out
+
+
+def _predict_grouped(model, measured: np.ndarray, rows: np.ndarray, keys: np.ndarray) -> np.ndarray:
+    """(R, 3) predictions at ``rows``, each from ``model(key)`` of its context set (NaN where there is none)."""
+    out = np.full((rows.size, 3), np.nan)
+    for b in np.unique(keys):
+        m = model(int(b))
+        if m is not None:
+            sel = keys == b
+            out[sel] = m.predict(measured, rows[sel])
+    return out
+
+
+def fill_regression(pos: np.ndarray, visible: np.ndarray, context: int = 6, candidates: int = 10,
+                    min_context: int = 3, max_std: float = 0.06, max_rel_std: float = 0.3, min_covisible: int = 20,
+                    ridge: float = 1e-2, min_train: int = 40, max_gap: int | None = None,
+                    donors: list[np.ndarray] | None = None) -> np.ndarray:
+    """Local-frame regression fill (see the module docstring).
+
+    ``candidates``: context markers per target, ranked by :func:`~solver.capture.fills.rank_rigid_donors` with
+    ``max_std``, ``max_rel_std`` and ``min_covisible`` (or ``donors``, a ranked index array per marker); a frame's
+    model uses the best-ranked ``context`` of them that are visible. ``ridge``: the
+    regularisation, relative to the features' mean variance. ``min_train``: the fewest training frames a set needs
+    (and at least 6 per context marker). ``max_gap``: only fill gaps up to this many frames.
+    """
+    pos, visible = _check(pos, visible)
+    out = _out(pos, visible)
+    mk, st, sp = _runs(visible)
+    if max_gap is not None:
+        keep = (sp - st) <= max_gap
+        mk, st, sp = mk[keep], st[keep], sp[keep]
+    if mk.size == 0:
+        return out
+    t = pos.shape[0]
+    measured = np.where(visible[..., None], pos, np.nan)
+    stats = _distance_stats(pos, visible)
+    if donors is None:
+        donors = rank_rigid_donors(pos, visible, max_std, max_rel_std, min_covisible, candidates, stats)
+    for j in np.unique(mk):
+        cj = np.asarray(donors[j], dtype=np.int64)[:min(candidates, 62)]
+        if cj.size < min_context:
+            continue
+        bits = _first_bits((visible[:, cj].astype(np.int64) << np.arange(cj.size)).sum(axis=1), context)
+        models: dict[int, LocalModel | None] = {}
+
+        def model(b: int) -> LocalModel | None:
+            """The model on the visible context set ``b`` (bits over ``cj``); where that set has too few training
+            frames, the one on its best-ranked 4, then 3, members."""
+            if b not in models:
+                members = [i for i in range(cj.size) if (b >> i) & 1]
+                m = None
+                for size in sorted({len(members), 4, 3}, reverse=True):
+                    if size > len(members) or size < min_context or m is not None:
+                        continue
+                    cols = cj[members[:size]]
+                    train = np.flatnonzero(visible[:, j] & visible[:, cols].all(axis=1))
+                    if train.size >= max(min_train, 6 * cols.size):
+                        key = sum(1 << i for i in members[:size])
+                        m = models[key] if key in models and key != b else LocalModel(
+                            pos, int(j), cols, train, ridge, 1.0 / (np.nan_to_num(stats[0][j, cols], posinf=1.0)
+                                                                    + FRAME_NOISE) ** 2)
+                models[b] = m
+            return models[b]
+
+        gs, ge = st[mk == j], sp[mk == j]
+        lens = ge - gs
+        rows = np.repeat(gs - np.concatenate([[0], np.cumsum(lens)[:-1]]), lens) + np.arange(lens.sum())
+        gap_of = np.repeat(np.arange(gs.size), lens)
+        pred = _predict_grouped(model, measured, rows, bits[rows])
+        # join the measured samples at the edges, with the model of the gap frame next to each edge
+        has_b, has_a = gs > 0, ge < t
+        first, last = np.cumsum(np.concatenate([[0], lens[:-1]])), np.cumsum(lens) - 1
+        edge_b = _predict_grouped(model, measured, np.maximum(gs - 1, 0), bits[gs])
+        edge_a = _predict_grouped(model, measured, np.minimum(ge, t - 1), bits[ge - 1])
+        corr_b = np.where((has_b & np.isfinite(pred[first]).all(-1))[:, None], pos[np.maximum(gs - 1, 0), j] - edge_b,
+                          np.nan)
+        corr_a = np.where((has_a & np.isfinite(pred[last]).all(-1))[:, None], pos[np.minimum(ge, t - 1), j] - edge_a,
+                          np.nan)
+        ok_b, ok_a = np.isfinite(corr_b).all(-1), np.isfinite(corr_a).all(-1)
+        corr_b = np.where(ok_b[:, None], corr_b, np.where(ok_a[:, None], corr_a, 0.0))   # one side: its value
+        corr_a = np.where(ok_a[:, None], corr_a, corr_b)
+        w = ((rows - (gs[gap_of] - 1)) / (lens[gap_of] + 1.0))[:, None]
+        out[rows, j] = pred + (1.0 - w) * corr_b[gap_of] + w * corr_a[gap_of]
+    return out

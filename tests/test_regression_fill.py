@@ -1,0 +1,110 @@
+"""The local-frame regression fill (solver/capture/regression.py): exact on rigid bodies, better than the rigid fill
+where skin slides with a joint, bit-exact on measured samples, NaN where it has no context, and on a real capture."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from solver.capture import fills as F
+from solver.capture import holdout as H
+from solver.capture.regression import fill_regression
+from tests.test_fills import holes, rigid_take
+
+
+def _rotation_z(angle: np.ndarray) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    r = np.zeros((angle.size, 3, 3))
+    r[:, 0, 0], r[:, 0, 1], r[:, 1, 0], r[:, 1, 1], r[:, 2, 2] = c, -s, s, c, 1.0
+    return r
+
+
+def sliding_limb(t: int = 600, seed: int = 0) -> np.ndarray:
+    """A thigh (markers 0-3) and a shank (markers 4-6) hinged at a knee that bends 0-90 degrees, the whole limb
+    tumbling in the room; marker 7 is a skin marker on the thigh that slides 4 cm along it as the knee bends (as
+    a real thigh marker does). Returns pos (T, 8, 3)."""
+    rng = np.random.default_rng(seed)
+    time = np.arange(t) / 100.0
+    knee = 0.8 * (1.0 - np.cos(4.0 * time))                                   # 0 .. 1.6 rad
+    thigh = np.array([[0.05, 0.20, 0.0], [-0.04, 0.25, 0.03], [0.0, 0.10, -0.05], [0.05, 0.05, 0.04]])
+    shank = np.array([[0.04, -0.10, 0.0], [-0.04, -0.20, 0.03], [0.0, -0.30, -0.04]])
+    shank_pos = np.einsum("tij,mj->tmi", _rotation_z(knee), shank)           # about the knee at the origin
+    slide = np.stack([0.06 + 0.0 * knee, 0.12 + 0.025 * knee, 0.045 + 0.0 * knee], axis=1)
+    local = np.concatenate([np.broadcast_to(thigh, (t, 4, 3)), shank_pos, slide[:, None]], axis=1)
+    axis = np.array([0.3, 1.0, 0.2]) / np.linalg.norm([0.3, 1.0, 0.2])
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    ang = 1.2 * np.sin(0.7 * time)
+    rot = np.eye(3) + np.sin(ang)[:, None, None] * k + (1 - np.cos(ang))[:, None, None] * (k @ k)
+    trans = np.stack([0.4 * time, 0.1 * np.sin(time), 0.9 + 0.05 * np.cos(2 * time)], axis=1)
+    return np.einsum("tij,tmj->tmi", rot, local) + trans[:, None] + rng.normal(size=(t, 8, 3)) * 2e-4
+
+
+def test_regression_fills_a_rigid_body_exactly():
+    pos, vis = rigid_take(t=300)
+    p, v = holes(pos, vis, [(0, 40, 90), (2, 150, 200), (1, 0, 25)])
+    out = fill_regression(p, v, max_std=0.03)
+    gap = ~v[:, :5]
+    assert np.isfinite(out[:, :5][gap]).all()
+    assert np.abs(out[:, :5][gap] - pos[:, :5][gap]).max() < 1e-9
+
+
+def test_regression_beats_rigid_on_a_sliding_skin_marker():
+    pos = sliding_limb()
+    vis = np.ones(pos.shape[:2], dtype=bool)
+    spans = [(7, a, a + 120) for a in range(30, 480, 150)]   # 1-2 knee bends per gap
+    p, v = holes(pos, vis, spans)
+    gap = ~v
+    err = {}
+    for name, fn in (("rigid", F.fill_rigid), ("regression", fill_regression)):
+        out = fn(p, v, max_std=0.1, max_rel_std=0.5)
+        assert np.isfinite(out[gap]).all(), name
+        err[name] = np.linalg.norm(out[gap] - pos[gap], axis=-1).mean()
+    assert err["regression"] < 0.5 * err["rigid"], err
+    assert err["regression"] < 2e-3, err
+
+
+def test_regression_measured_bits_exact_deterministic_and_whole_samples():
+    pos = sliding_limb(seed=3)
+    vis = np.ones(pos.shape[:2], dtype=bool)
+    p, v = holes(pos, vis, [(7, 100, 160), (0, 10, 40), (5, 300, 420), (7, 560, 600)])
+    one, two = fill_regression(p, v), fill_regression(p, v)
+    assert np.array_equal(one, two, equal_nan=True)
+    assert np.array_equal(one[v].view(np.int64), pos[v].view(np.int64))
+    nan = np.isnan(one)
+    assert (nan.all(axis=-1) == nan.any(axis=-1)).all()
+    assert np.isfinite(one[559:600, 7]).all()                                 # a gap at the take's end: filled
+
+
+def test_regression_needs_enough_context_and_training():
+    pos, vis = rigid_take(t=200)
+    p, v = holes(pos, vis, [(0, 50, 80)] + [(m, 40, 100) for m in (1, 2, 3)])   # 1 context marker left in the gap
+    out = fill_regression(p, v, max_std=0.03)
+    assert np.isnan(out[50:80, 0]).all()
+    p, v = holes(pos[:30], vis[:30], [(0, 10, 11)])
+    short = fill_regression(p, v, max_std=0.03)
+    assert np.isnan(short[10, 0]).all()                                      # 29 training frames < min_train
+    loose = fill_regression(p, v, max_std=0.03, min_train=20, context=4)   # 6 x 4 <= 29
+    assert np.abs(loose[10, 0] - pos[10, 0]).max() < 1e-9
+
+
+def test_regression_degenerate_takes():
+    pos, vis = rigid_take(t=50)
+    never = vis.copy()
+    never[:, 2] = False
+    for p, v in [(pos, vis), (pos, never), (pos[:, :1], vis[:, :1]), (pos[:1], never[:1]), (pos[:0], vis[:0])]:
+        p = np.where(v[..., None], p, np.nan)
+        out = fill_regression(p, v)
+        assert out.shape == p.shape and np.array_equal(out[v], p[v])
+
+
+def test_real_sfu_regression_beats_rigid(shared_data):
+    path = shared_data / "sfu" / "0005_Jogging001.txt"
+    if not path.is_file():
+        pytest.skip(f"{path} not found")
+    from occlu.formats import load_capture
+
+    cap = load_capture(path)
+    hidden = H.hide_runs(cap.visible, H.usable_columns(cap.visible), 0.1, np.random.default_rng(0), 10, 60)
+    p, v = H.apply_holdout(cap.positions, cap.visible, hidden)
+    rig = H.score_holdout(F.fill_rigid(p, v), cap.positions, hidden)
+    reg = H.score_holdout(fill_regression(p, v), cap.positions, hidden)
+    assert reg.coverage > 0.95 and reg.mean_mm < 0.75 * rig.mean_mm, (reg, rig)
