@@ -46,12 +46,15 @@ from cli.common import ListOption, force_option, quiet_option, refuse_nonempty_d
 @click.option("--plot-compare", "plot_compare", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Real vs simulated vs random figure (PNG): every reference, the selected mix and the random "
                    "baseline side by side (per-marker bars in body order, region shares, gap durations).")
+@click.option("--plot-body", "plot_body", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Per-marker occlusion on a body silhouette (PNG, front and back): the production references, the "
+                   "selected mix and the random baseline.")
 @force_option
 @quiet_option
 @user_errors
 def kl_select(reference, leave_one_out, candidates, more_candidates, motions, max_motions, fps, window,
               windows_per_motion, bodies, seed, random_part, baseline_sigma, rank_by, top, worst, eps, marker_layout,
-              backend, out, plot, plot_compare, force, quiet):
+              backend, out, plot, plot_compare, plot_body, force, quiet):
     """Simulate each candidate camera rig on a motion sample (ray-traced occlusion) and rank the rigs by
     KL(reference || candidate) of the per-marker occlusion distribution and the gap-duration histogram."""
     from occlu.analysis.kl_select import SelectConfig, run_selection, selection_table, write_json_atomic
@@ -62,6 +65,7 @@ def kl_select(reference, leave_one_out, candidates, more_candidates, motions, ma
     refuse_overwrite(force, out, option="--out")
     refuse_overwrite(force, plot, option="--plot")
     refuse_overwrite(force, plot_compare, option="--plot-compare")
+    refuse_overwrite(force, plot_body, option="--plot-body")
     from occlu.analysis.reference import load_references, split_specs
 
     specs = split_specs(list(reference) or ["sfu"])
@@ -82,10 +86,13 @@ def kl_select(reference, leave_one_out, candidates, more_candidates, motions, ma
     if plot_compare:
         from occlu.viz.stats_plot import plot_selection_comparison
         plot_selection_comparison(result, plot_compare)
+    if plot_body:
+        from occlu.viz.stats_plot import plot_selection_body
+        plot_selection_body(result, plot_body)
     click.echo(selection_table(result))
     click.echo(f"{result['sample']['frames']} frames x {len(result['candidates']) + 1} simulations in "
                f"{result['seconds']:.1f} s; selected: " + ", ".join(r["layout"] for r in result["selected"]))
-    for dest in (out, plot, plot_compare):
+    for dest in (out, plot, plot_compare, plot_body):
         if dest:
             click.echo(f"wrote {dest}")
 

@@ -42,10 +42,13 @@ def _stats_of(files, fps, quiet) -> dict:
 @click.option("--before", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="With --reference: a stats JSON of an earlier simulation; the plot shows before and after (FILES).")
 @click.option("--label", default=None, help="Name of FILES in the comparison (default: simulated / after).")
+@click.option("--plot-body", "plot_body", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Per-marker occlusion on a body silhouette (PNG, front and back): FILES, and with --reference "
+                   "the production references, --before and --baseline beside it.")
 @force_option
 @quiet_option
 @user_errors
-def stats(files, out, plot, fps, title, references, baseline, before, label, force, quiet):
+def stats(files, out, plot, fps, title, references, baseline, before, label, plot_body, force, quiet):
     """Occlusion statistics of FILES (.c3d, SFU .txt, .trc, OpenMoCap .npz, our .h5, or one stats .json):
     per-marker occlusion probability, gap durations (seconds, interior vs start/end of take), per-frame occluded
     ratio, body regions."""
@@ -53,6 +56,7 @@ def stats(files, out, plot, fps, title, references, baseline, before, label, for
 
     refuse_overwrite(force, out, option="--out")
     refuse_overwrite(force, plot, option="--plot")
+    refuse_overwrite(force, plot_body, option="--plot-body")
     if (baseline or before) and not references:
         raise InputError(None, "--baseline/--before", "need --reference")
     refs = extra = None
@@ -79,7 +83,9 @@ def stats(files, out, plot, fps, title, references, baseline, before, label, for
     click.echo("worst markers: " + ", ".join(f"{n} {100 * p:.1f} %" for n, p in worst if p > 0))
     if refs is not None:
         _compare(result, refs, extra, plot, title, label)
-    for dest in (out, plot):
+    if plot_body:
+        _body(result, refs or [], extra or {}, plot_body, title, label)
+    for dest in (out, plot, plot_body):
         if dest:
             click.echo(f"wrote {dest}")
 
@@ -113,3 +119,15 @@ def _compare(result, refs, extra, plot, title, label) -> None:
         else:
             plot_real_vs_sim(refs, result, plot, random=extra.get("baseline"), sim_label=label or "simulated",
                              title=title)
+
+
+def _body(result, refs, extra, plot_body, title, label) -> None:
+    from occlu.viz.stats_plot import plot_body_occlusion, series_from_stats
+
+    series = [series_from_stats(st, f"real: {name}", "real") for name, st in refs]
+    if "before" in extra:
+        series.append(series_from_stats(extra["before"], "before", "before"))
+    series.append(series_from_stats(result, label or ("after" if "before" in extra else "FILES"), "sim"))
+    if "baseline" in extra:
+        series.append(series_from_stats(extra["baseline"], "baseline", "random"))
+    plot_body_occlusion(series, plot_body, title=title)

@@ -147,3 +147,18 @@ def test_a_region_level_reference_alone_plots(tmp_path):
     for fn, p in ((plot_selection, tmp_path / "a.png"), (plot_selection_comparison, tmp_path / "b.png")):
         fn(res, p)
         assert p.read_bytes()[:4] == b"\x89PNG" and p.stat().st_size > 30_000
+
+
+def test_body_silhouette_plot(tmp_path, sim):
+    from occlu.viz.stats_plot import _body_points, _front_or_back, plot_body_occlusion, series_from_stats
+
+    names, pts, tris = _body_points()
+    front = dict(zip(names, _front_or_back(pts, tris)))
+    assert front["LFHD"] and front["STRN"] and front["LFWT"] and not front["LBHD"] and not front["T10"]
+    assert not front["LBWT"] and front["LTOE"] and not front["LHEL"]
+    st = compute_stats(sim.captures["rig4"])
+    p = plot_body_occlusion([series_from_stats(load_reference("sfu"), "sfu", "real"),
+                             series_from_stats(st, "rig4", "sim")], tmp_path / "body.png")
+    assert p.read_bytes()[:4] == b"\x89PNG" and p.stat().st_size > 20_000
+    with pytest.raises(ValueError):  # a region-level reference has no markers to place
+        plot_body_occlusion([series_from_stats(load_reference("rolling"), "rolling", "real")], tmp_path / "x.png")

@@ -357,3 +357,102 @@ def plot_selection_comparison(result: dict, out_path, title: str | None = None) 
     return plot_comparison(series, out_path, title or (
         f"Real vs simulated vs random: {len(refs)} reference(s), {len(s['sequences'])} sequences, "
         f"{s['frames']} frames at {s['fps']:g} fps"))
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# on a body silhouette
+
+def _body_points(layout: str = "production56", body: str | int = 0):
+    """(marker names, (M, 3) rest positions, (F, 3, 3) low-res triangles) of a bank body with a layout bound to
+    it; Z up, the body facing -Y, its left at +X."""
+    from occlu.body.bank import load_body
+    from occlu.markers.layout import bind_layout, load_layout
+
+    full = load_body(body)
+    placed = bind_layout(load_layout(layout), full)
+    low = load_body(body, lowres=True)
+    return list(placed.names), placed.rest_positions(full), low.rest_vertices[low.faces]
+
+
+def _front_or_back(points: np.ndarray, tris: np.ndarray) -> np.ndarray:
+    """True where a marker is on the front half of the body: in front of the mean depth of the mesh around it."""
+    verts = tris.reshape(-1, 3)
+    out = np.zeros(len(points), bool)
+    for i, p in enumerate(points):
+        near = verts[(np.abs(verts[:, 2] - p[2]) < 0.04) & (np.abs(verts[:, 0] - p[0]) < 0.08)]
+        out[i] = p[1] < (near[:, 1].mean() if len(near) else 0.0)
+    return out
+
+
+def plot_body_occlusion(series: list[dict], out_path, title: str | None = None, layout: str = "production56",
+                        body: str | int = 0, label_top: int = 5) -> Path:
+    """Per-marker occlusion on a body silhouette, front and back, one pair of views per series (marker-level
+    series; markers the layout does not have are left out). Circle colour and size = % of samples lost, one scale
+    for all; each series' ``label_top`` most-lost markers are named."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.collections import PolyCollection
+
+    series = [s for s in series if s["level"] == "marker"]
+    if not series:
+        raise ValueError("no marker-level series to draw on a body")
+    names, pts, tris = _body_points(layout, body)
+    front = _front_or_back(pts, tris)
+    at = {n: i for i, n in enumerate(names)}
+    vmax = max(1.0, max(100.0 * max((p for n, p in zip(s["names"], s["probs"]) if n in at), default=0.0)
+                        for s in series))
+    fig, axes = plt.subplots(1, 2 * len(series), figsize=(2.5 * 2 * len(series) + 1.4, 4.9),
+                             constrained_layout=True)
+    axes = np.atleast_1d(axes)
+    cmap = plt.get_cmap("inferno_r")
+    sc = None
+    for k, s in enumerate(series):
+        prob = {n: 100.0 * p for n, p in zip(s["names"], s["probs"]) if n in at}
+        top = [n for n in sorted(prob, key=lambda n: -prob[n])[:label_top] if prob[n] > 0]
+        for v, (ax, is_front) in enumerate(((axes[2 * k], True), (axes[2 * k + 1], False))):
+            sign = 1.0 if is_front else -1.0  # seen from the back, the body's left is on the viewer's left
+            poly = tris[:, :, [0, 2]].copy()
+            poly[:, :, 0] *= sign
+            ax.add_collection(PolyCollection(poly, facecolors="#e4e4e4", edgecolors="none"))
+            sel = [n for n in prob if front[at[n]] == is_front]
+            xy = np.array([[sign * pts[at[n], 0], pts[at[n], 2]] for n in sel]).reshape(-1, 2)
+            val = np.array([prob[n] for n in sel])
+            never = val <= 0
+            if never.any():
+                ax.scatter(xy[never, 0], xy[never, 1], s=14, facecolors="none", edgecolors="#888888", lw=0.7)
+            if (~never).any():
+                sc = ax.scatter(xy[~never, 0], xy[~never, 1], c=val[~never], cmap=cmap, vmin=0, vmax=vmax,
+                                s=18 + 260 * val[~never] / vmax, edgecolors="black", linewidths=0.5, zorder=3)
+            for n, (x, y) in zip(sel, xy):
+                if n in top:
+                    right = x >= 0  # labels point away from the body's midline, so a left/right pair does not overlap
+                    ax.annotate(f"{n} {prob[n]:.0f}%", (x, y), xytext=(7 if right else -7, 4),
+                                textcoords="offset points", ha="left" if right else "right", fontsize=7.5,
+                                fontweight="bold", zorder=4,
+                                bbox=dict(boxstyle="round,pad=0.1", fc="white", ec="none", alpha=0.7))
+            ax.set_xlim(-0.9, 0.9)
+            ax.set_ylim(-0.03, 1.82)
+            ax.set_aspect("equal")
+            ax.set_axis_off()
+            view = "front" if is_front else "back"
+            ax.set_title(f"{s['label']}\n{view}, {100 * s['missing_frac']:.1f} % lost" if v == 0 else view,
+                         fontsize=9)
+    if sc is not None:
+        fig.colorbar(sc, ax=list(axes), shrink=0.6, label="occluded samples (%)")
+    if title:
+        fig.suptitle(title, fontsize=11)
+    return save_figure(fig, out_path)
+
+
+def plot_selection_body(result: dict, out_path, title: str | None = None) -> Path:
+    """:func:`plot_body_occlusion` of a kl-select selection JSON: the marker-level references, the selected mix and
+    the random baseline."""
+    edges = result["reference"]["gap_bin_edges_s"]
+    refs = [b for b in (result.get("references") or [result["reference"]]) if b.get("level", "marker") == "marker"]
+    series = [series_from_block(b, f"real: {b['name']}", "real", edges) for b in refs]
+    series.append(series_from_block({**result["mix"], "level": "marker"},
+                                    "ray traced: " + "+".join(r["name"] for r in result["selected"]), "sim", edges))
+    series.append(series_from_block({**result["baseline"], "level": "marker"}, "Holden random", "random", edges))
+    return plot_body_occlusion(series, out_path, title=title)
