@@ -53,8 +53,10 @@ def test_fit_is_seeded_and_resumes_where_it_stopped(sample, tmp_path):
     assert [e["x"] for e in full["evaluations"]] == [e["x"] for e in again["evaluations"]]
     assert [e["score"] for e in full["evaluations"]] == [e["score"] for e in again["evaluations"]]
     assert full["best"]["score"] == min(e["score"] for e in full["evaluations"])
-    # the first candidates are the physical defaults and the centre-ray model
-    assert full["evaluations"][0]["x"]["rays"] == SimParams.physical().marker.rays
+    # the first candidates are the search's fixed start and the centre-ray model
+    from occlu.analysis.calibrate import SEARCH_START
+
+    assert full["evaluations"][0]["x"]["rays"] == SEARCH_START["marker"]["rays"]
     assert full["evaluations"][1]["x"]["rays"] == 1
     state = tmp_path / "state.json"
     part = fit(tiny(budget=2), sample, state=state)

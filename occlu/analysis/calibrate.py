@@ -49,13 +49,18 @@ SPACE: dict[str, tuple] = {
     "rig": ("choice", None),  # filled per run: 0..len(rigs)-1 one rig, len(rigs) = all of them
     "flicker_rate": ("log", 0.01, 3.0),
     "flicker_median_s": ("log", 0.002, 0.1),
-    "flicker_sigma": ("lin", 0.05, 1.5),
+    "flicker_sigma": ("lin", 0.05, 2.5),
     "flicker_boost": ("log", 1.0, 30.0),
 }
 #: what is minimised (per reference, then the mean): kl-select's rank-by terms. ``total`` is blind to how many
 #: markers are lost (both of its terms are shapes); ``all`` adds the per-frame occluded-ratio histogram, which sees
 #: the rate (docs/visibility.md: fitted on ``total`` alone the model loses 30 % of the markers)
 OBJECTIVES = {"total": ("kl_marker", "kl_gap"), "all": ("kl_marker", "kl_gap", "kl_ratio")}
+#: where the search starts (with the centre-ray model beside it): a first-principles guess made before any fit,
+#: not the measured defaults of :meth:`SimParams.physical` -- those were fitted on every shipped reference, so a
+#: leave-one-out fold starting from them would have seen the reference it is scored on
+SEARCH_START = {"marker": dict(rays=5, min_fraction=0.6, max_normal_angle_deg=85.0, floor=True),
+                "flicker": dict(rate=0.3, median_s=0.0125, sigma=0.9, max_s=0.25, marginal_boost=4.0)}
 
 
 @dataclass
@@ -98,6 +103,8 @@ class CalibrateConfig:
         d = asdict(self)
         d.pop("budget")
         d.pop("holdout")
+        d["start"] = SEARCH_START
+        d["space"] = {k: list(v[1:]) if v[1] is not None else None for k, v in SPACE.items()}
         return hashlib.sha1(json.dumps(d, sort_keys=True).encode()).hexdigest()[:12]
 
 
@@ -519,8 +526,8 @@ def fit(config: CalibrateConfig, sample: Sample | None = None, state: str | os.P
         bar.set_postfix(best=f"{min(v['score'] for v in evals):.3f}")
         return e
 
-    phys = SimParams.physical()
-    first = [encode(SimParams(marker=phys.marker, flicker=phys.flicker, layouts=tuple(rigs)), rigs),
+    first = [encode(SimParams(marker=MarkerModel(**SEARCH_START["marker"]), flicker=FlickerModel(**SEARCH_START["flicker"]),
+                              layouts=tuple(rigs)), rigs),
              encode(SimParams(layouts=tuple(rigs)), rigs)]
     first[1]["flicker_rate"] = SPACE["flicker_rate"][1]  # the centre-ray model: (almost) no flicker
     pop = first[:config.population]
