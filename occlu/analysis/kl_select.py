@@ -19,6 +19,12 @@ uniform ``p`` when a histogram is empty) and ``K`` bins, so no KL is infinite. C
 ``kl_total = kl_marker + kl_gap`` (or another ``rank_by``); the best ``top`` and the worst ``worst`` are selected.
 A Holden-style random-occlusion row (no cameras) is computed on the same sample as a baseline, and the union of the
 selected rigs' takes (the "mix", what ``generate`` with those layouts produces) is scored too.
+
+Several references (:func:`occlu.analysis.reference.load_references`): the ranking is against their pool
+(:func:`occlu.analysis.reference.pool_references`, each take weighted equally), every row is also scored against each
+reference (``per_reference``), and :func:`leave_one_out` cross-validates the selection. A reference of another marker
+set is compared by body region (``marker_level: "region"``, see :func:`compare_stats`). :func:`simulate`,
+:func:`score_captures` and :func:`score_simulation` are the pieces of :func:`run_selection` for other callers.
 """
 from __future__ import annotations
 
