@@ -268,6 +268,12 @@ def ray_pixels(img) -> int:
     return int(((r > 220) & (g > 190) & (b < 160) & (b > 50)).sum())
 
 
+def live_ray_pixels(img) -> int:
+    """Pixels in the colour of a seeing camera's ray in the live view (235, 175, 0)."""
+    r, g, b = img[..., 0], img[..., 1], img[..., 2]
+    return int(((r > 200) & (g > 140) & (g < 215) & (b < 90)).sum())
+
+
 def load_png(png) -> np.ndarray:
     from PIL import Image
 
@@ -381,6 +387,10 @@ def test_live_view_builds_and_steps(dataset, solved):
             x = scene.positions[6, 3].astype(float)
             eye = x + np.array([3.0, -2.0, 0.5])
             assert view.pick(eye, x - eye) == 3 and view.pick(eye, eye - x) == -1  # a click's ray selects
+            lo, hi = view.trail_range(6)
+            assert lo == 0 and hi == min(scene.num_frames, 7 + int(round(2 * scene.fps)))
+            view.trail.value = 0
+            assert view.trail_range(6) == (0, scene.num_frames)
             if scene.body is not None:  # generated data: the mesh and the rays of the cameras that see it
                 assert view.body_handle is not None and view.body_handle.vertices.shape == (1229, 3)
                 np.testing.assert_allclose(view.body_handle.vertices, scene.body.posed(6))
@@ -407,20 +417,28 @@ def test_live_view_renders_in_headless_chromium(dataset, tmp_path):
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     view = build_live_view(dataset_scene(dataset), "127.0.0.1", port)
-    png = tmp_path / "live.png"
+    seen = []
     try:
         view.marker.value = label
         view.slider.value = frame
         view.show(frame)
-        cmd = [CHROMIUM, "--headless=new", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
-               "--no-first-run", f"--user-data-dir={tmp_path / 'live-profile'}", "--window-size=1000,700",
-               "--virtual-time-budget=8000", f"--screenshot={png}", f"http://127.0.0.1:{port}/"]
-        p = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+        # the client draws what arrives over its websocket; chromium's virtual time can run ahead of a loaded
+        # machine, so a second look with a longer budget before calling it a failure
+        for attempt, budget in enumerate((8000, 20000)):
+            png = tmp_path / f"live{attempt}.png"
+            cmd = [CHROMIUM, "--headless=new", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+                   "--no-first-run", f"--user-data-dir={tmp_path / f'live-profile{attempt}'}",
+                   "--window-size=1000,700", f"--virtual-time-budget={budget}", f"--screenshot={png}",
+                   f"http://127.0.0.1:{port}/"]
+            p = subprocess.run(cmd, capture_output=True, text=True, timeout=150)
+            assert png.exists(), p.stderr[-2000:]
+            img = load_png(png)
+            seen.append((budget, mesh_pixels(img), live_ray_pixels(img)))
+            if mesh_pixels(img) > 800 and live_ray_pixels(img) > 150 * min(n_seen, 2):
+                break
     finally:
         view.server.stop()
-    assert png.exists(), p.stderr[-2000:]
-    img = load_png(png)
-    assert mesh_pixels(img) > 800 and ray_pixels(img) > 100 * min(n_seen, 2), (mesh_pixels(img), ray_pixels(img))
+    assert seen[-1][1] > 800 and seen[-1][2] > 150 * min(n_seen, 2), seen
 
 
 def test_hostile_labels_stay_inside_the_data(tmp_path):

@@ -7,7 +7,8 @@ time; hover a marker for its label, click it (or pick it in the list) to select 
 strip under the slider showing its state per frame (gaps in the colour of their state), and (generated data) the
 rays of the cameras that see it, the cameras that have it in view but are blocked dashed. The address may
 carry ``#frame=N&select=LABEL&labels=1&mesh=0&rays=0`` (frame index in the embedded frames), and
-``yaw=&pitch=&zoom=`` for the view; ``bench=N`` draws N frames and logs the milliseconds per frame.
+``trail=S`` (the trajectory S seconds each side of the frame; default 2, 0 = all),
+``yaw=&pitch=&zoom=&follow=1`` for the view (follow: the camera keeps the subject's markers centred); ``bench=N`` draws N frames and logs the milliseconds per frame.
 
 Generated data comes with a body mesh (the bank's low-res mesh and one set of skinning matrices per frame): it is
 skinned here, every frame, and drawn with the markers far to near (flat shaded, back faces culled); markers the
@@ -24,7 +25,7 @@ PAGE_TEMPLATE = """<!DOCTYPE html>
 <style>
 html,body{margin:0;height:100%;background:#16181d;color:#d8dbe2;font:13px system-ui,sans-serif;overflow:hidden}
 #view{position:absolute;left:0;top:0;width:100%;height:calc(100% - 74px);display:block;cursor:grab}
-#top{position:absolute;left:10px;top:8px;pointer-events:none}
+#top{position:absolute;left:6px;top:4px;pointer-events:none;background:#16181db0;padding:4px 6px;border-radius:5px}
 #top h1{font-size:15px;margin:0 0 2px 0;font-weight:600}
 #top div{color:#9aa0ac}
 #legend{position:absolute;right:10px;top:8px;background:#1f2229e0;padding:6px 9px;border-radius:5px}
@@ -112,7 +113,8 @@ VIEWER_JS = r"""
   slider.max = String(Math.max(0, T - 1));
 
   // camera: orbit about target, Z up
-  var cam = {yaw: -1.2, pitch: 0.35, dist: Math.max(2.5, D.radius * 3.2), target: D.centre.slice(), fov: 0.9};
+  var cam = {yaw: -1.2, pitch: 0.35, dist: Math.max(2.5, D.radius * 3.2), target: D.centre.slice(), fov: 0.9,
+             pan: [0, 0, 0], follow: false};
   var frame = 0, playing = false, selected = -1, hover = -1, lastT = null, acc = 0;
   var W = 0, H = 0, dpr = window.devicePixelRatio || 1, proj = [];
 
@@ -134,22 +136,34 @@ VIEWER_JS = r"""
     l.appendChild(cb); l.appendChild(document.createTextNode(text)); legend.appendChild(l);
   }
   var showSkel = J > 0, showCams = D.cameras.length > 0, showTraj = true, showMesh = !!BODY, showRays = !!CSEEN;
-  var opts = {};
+  var opts = {}, step = D.frame_numbers.length > 1 ? D.frame_numbers[1] - D.frame_numbers[0] : 1;
   location.hash.replace(/^#/, "").split("&").forEach(function (kv) {
     var p = kv.split("="); if (p[0]) opts[p[0]] = decodeURIComponent(p[1] || "");
   });
   if (opts.mesh === "0") showMesh = false;
   if (opts.rays === "0") showRays = false;
+  var trail = "trail" in opts ? Math.max(0, parseFloat(opts.trail) || 0) : 2;  // seconds each side; 0: all frames
   if (BODY) toggle("body mesh (" + BF + " triangles)", showMesh, function (v) { showMesh = v; });
   if (J > 0) toggle("skeleton", true, function (v) { showSkel = v; });
   if (D.cameras.length) toggle("cameras (" + D.cameras.length + ")", true, function (v) { showCams = v; });
   if (CSEEN) toggle("camera rays", showRays, function (v) { showRays = v; });
-  toggle("trajectory", true, function (v) { showTraj = v; });
+  toggle(trail > 0 ? "trajectory (\u00b1" + trail + " s)" : "trajectory", true, function (v) { showTraj = v; });
+  cam.follow = opts.follow === "1";
+  toggle("follow the subject", cam.follow, function (v) { cam.follow = v; cam.pan = [0, 0, 0]; if (!v) cam.target = D.centre.slice(); });
   D.labels.forEach(function (n, k) {
     var o = document.createElement("option"); o.value = String(k); o.textContent = n; sel.appendChild(o);
   });
 
+  function followTarget() {  // "follow": the target is the mean of this frame's markers (plus any panning)
+    var c = [0, 0, 0], n = 0;
+    for (var m = 0; m < M; m++) {
+      var o = 3 * (frame * M + m);
+      if (isFinite(P[o])) { c[0] += P[o]; c[1] += P[o + 1]; c[2] += P[o + 2]; n++; }
+    }
+    if (n) for (var i = 0; i < 3; i++) cam.target[i] = c[i] / n + cam.pan[i];
+  }
   function basis() {
+    if (cam.follow) followTarget();
     var cy = Math.cos(cam.yaw), sy = Math.sin(cam.yaw), cp = Math.cos(cam.pitch), sp = Math.sin(cam.pitch);
     var back = [cy * cp, sy * cp, sp];                 // from target towards the eye
     var eye = [cam.target[0] + back[0] * cam.dist, cam.target[1] + back[1] * cam.dist,
@@ -349,19 +363,26 @@ VIEWER_JS = r"""
     return txt;
   }
 
-  function drawTrajectory(m) {  // the selected marker over the embedded frames; samples not in state 0 are gaps
-    var prev = null;
+  function drawTrajectory(m) {  // the selected marker over the trail; samples not in state 0 are gaps
+    var prev = null, style = null;  // consecutive segments of one style go into one path
+    var half = trail > 0 ? Math.max(1, Math.round(trail * D.fps / step)) : T;
     ctx.lineWidth = 1.5;
-    for (var t = 0; t < T; t++) {
+    function flush() { if (style !== null) { ctx.stroke(); style = null; } }
+    for (var t = Math.max(0, frame - half); t < Math.min(T, frame + half + 1); t++) {
       var x = mk(t, m), s = S[t * M + m];
       var p = isFinite(x[0]) ? project(x[0], x[1], x[2]) : null;
       if (p && prev) {
-        ctx.beginPath(); ctx.strokeStyle = s === 0 && prev[3] === 0 ? "#c9ced8" : colors[s];
-        ctx.setLineDash(s === 0 && prev[3] === 0 ? [] : [4, 3]);
-        ctx.moveTo(prev[0], prev[1]); ctx.lineTo(p[0], p[1]); ctx.stroke();
-      }
+        var solid = s === 0 && prev[3] === 0, st = solid ? -1 : s;
+        if (st !== style) {
+          flush(); style = st; ctx.beginPath();
+          ctx.strokeStyle = solid ? "#c9ced8" : colors[s]; ctx.setLineDash(solid ? [] : [4, 3]);
+          ctx.moveTo(prev[0], prev[1]);
+        }
+        ctx.lineTo(p[0], p[1]);
+      } else flush();
       prev = p ? [p[0], p[1], p[2], s] : null;
     }
+    flush();
     ctx.setLineDash([]);
   }
 
@@ -372,10 +393,12 @@ VIEWER_JS = r"""
     sctx.fillStyle = "#101216"; sctx.fillRect(0, 0, w, h);
     var bw = w / Math.max(1, T);
     if (selected >= 0) {
-      for (var t = 0; t < T; t++) {
-        var x = P[3 * (t * M + selected)];
-        sctx.fillStyle = isFinite(x) ? colors[S[t * M + selected]] : "#000000";
-        sctx.fillRect(t * bw, 2, Math.max(1, bw + 0.5), h - 4);
+      for (var t = 0, t0 = 0, c0 = null; t <= T; t++) {  // one rectangle per run of one colour
+        var c = t < T ? (isFinite(P[3 * (t * M + selected)]) ? colors[S[t * M + selected]] : "#000000") : null;
+        if (c !== c0) {
+          if (c0 !== null) { sctx.fillStyle = c0; sctx.fillRect(t0 * bw, 2, Math.max(1, (t - t0) * bw + 0.5), h - 4); }
+          c0 = c; t0 = t;
+        }
       }
     } else {
       sctx.fillStyle = "#6b7280"; sctx.fillText("select a marker to see its gaps", 4, 11);
@@ -412,7 +435,10 @@ VIEWER_JS = r"""
       drag.x = e.clientX; drag.y = e.clientY;
       if (drag.pan) {
         var k = cam.dist / B.f;
-        for (var i = 0; i < 3; i++) cam.target[i] += (-dx * B.r[i] + dy * B.u[i]) * k;
+        for (var i = 0; i < 3; i++) {
+          var d = (-dx * B.r[i] + dy * B.u[i]) * k;
+          cam.target[i] += d; cam.pan[i] += d;
+        }
       } else {
         cam.yaw -= dx * 0.008;
         cam.pitch = Math.max(-1.45, Math.min(1.45, cam.pitch + dy * 0.008));
@@ -446,7 +472,6 @@ VIEWER_JS = r"""
     else if (e.key === "ArrowRight") setFrame(frame + 1);
     else if (e.key === "ArrowLeft") setFrame(frame - 1);
   });
-  var step = D.frame_numbers.length > 1 ? D.frame_numbers[1] - D.frame_numbers[0] : 1;
   function tick(now) {
     if (!playing) return;
     if (lastT !== null) {

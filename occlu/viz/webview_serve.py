@@ -20,7 +20,7 @@ from occlu.core.errors import InputError
 
 MARKER_SIZE = 0.022  # metres
 BODY_COLOR = (150, 158, 182)
-RAY_SEEN = (255, 224, 102)
+RAY_SEEN = (235, 175, 0)  # darker than the page's #ffe066: viser's background is white
 RAY_BLOCKED = (150, 70, 95)
 PICK_RADIUS = 0.05  # metres: how close to the clicked ray a marker must be to be picked
 
@@ -53,6 +53,7 @@ class LiveView:
         self.marker = gui.add_dropdown("marker", ["(none)", *scene.labels], initial_value="(none)")
         self.info = gui.add_markdown("click a marker, or pick it in the list")
         self.labels = gui.add_checkbox("all labels", False)
+        self.trail = gui.add_number("trail ± s (0: all)", 2.0, min=0.0, step=0.5)
         has_body, has_rays = scene.body is not None, scene.camera_seen is not None
         self.mesh = gui.add_checkbox("body mesh", has_body, visible=has_body)
         self.skeleton = gui.add_checkbox("skeleton", scene.joints is not None, visible=scene.joints is not None)
@@ -81,7 +82,8 @@ class LiveView:
                                                             thickness_units="screen")
             for c in scene.cameras:
                 server.scene.add_label(f"/camera_names/{c['name']}", c["name"], position=tuple(c["centre"]))
-        for handle in (self.slider, self.marker, self.labels, self.skeleton, self.cams, self.mesh, self.rays):
+        for handle in (self.slider, self.marker, self.labels, self.skeleton, self.cams, self.mesh, self.rays,
+                       self.trail):
             handle.on_update(lambda _event: self.show(int(self.slider.value)))
         self.show(0)
 
@@ -161,17 +163,29 @@ class LiveView:
             show = ok[m] and (bool(self.labels.value) or m == sel)
             api.add_label(f"/labels/{m}", name, position=tuple(pos[m]) if ok[m] else (0.0, 0.0, 0.0),
                           visible=bool(show))
-        if sel >= 0:
-            track, st = sc.positions[:, sel], sc.state[:, sel]
+        seg = np.zeros((0, 2, 3), np.float32)
+        if sel >= 0:  # the trail: the selected marker +-trail seconds about the frame, each piece in its state's colour
+            lo, hi = self.trail_range(t)
+            track, st = sc.positions[lo:hi, sel], sc.state[lo:hi, sel]
             good = np.isfinite(track).all(1)
             pair = good[1:] & good[:-1]
             seg = np.stack([track[:-1], track[1:]], 1)[pair]
             col = self.colors[np.maximum(st[:-1], st[1:])[pair]]
-            if len(seg):
-                api.add_line_segments("/trajectory", seg.astype(np.float32), np.repeat(col[:, None], 2, 1),
-                                      thickness=2.0, thickness_units="screen")
+        if len(seg):
+            api.add_line_segments("/trajectory", seg.astype(np.float32), np.repeat(col[:, None], 2, 1),
+                                  thickness=2.0, thickness_units="screen")
         else:
-            api.add_line_segments("/trajectory", np.zeros((0, 2, 3), np.float32), (0, 0, 0), visible=False)
+            api.add_line_segments("/trajectory", np.zeros((1, 2, 3), np.float32), (0, 0, 0), visible=False)
+
+    def trail_range(self, t: int) -> tuple[int, int]:
+        """Frames [lo, hi) of the selected marker's trajectory around frame ``t`` (all with a trail of 0)."""
+        sc = self.scene
+        secs = float(self.trail.value or 0.0)
+        if secs <= 0:
+            return 0, sc.num_frames
+        step = sc.frame_numbers[1] - sc.frame_numbers[0] if sc.num_frames > 1 else 1
+        half = max(1, int(round(secs * sc.fps / max(1, step))))
+        return max(0, t - half), min(sc.num_frames, t + half + 1)
 
     def _show_rays(self, sel: int) -> None:
         sc, api, t = self.scene, self.server.scene, self.frame
@@ -183,8 +197,8 @@ class LiveView:
                     seen_seg.append([cam["centre"], x])
                 elif sc.camera_in_view[t, sel, c]:
                     blocked_seg.append([cam["centre"], x])
-        for name, seg, color, width in (("/rays/seen", seen_seg, RAY_SEEN, 2.5),
-                                        ("/rays/blocked", blocked_seg, RAY_BLOCKED, 1.0)):
+        for name, seg, color, width in (("/rays/seen", seen_seg, RAY_SEEN, 3.5),
+                                        ("/rays/blocked", blocked_seg, RAY_BLOCKED, 1.2)):
             arr = np.asarray(seg, np.float32).reshape(-1, 2, 3)
             api.add_line_segments(name, arr if len(arr) else np.zeros((1, 2, 3), np.float32), color,
                                   thickness=width, thickness_units="screen", visible=bool(len(arr)))
