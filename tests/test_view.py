@@ -20,7 +20,7 @@ from cli.occlu_cli import main as occlu_main
 from cli.solve_cli import main as solve_main
 from occlu.core.marker_names import PRODUCTION53
 from occlu.pipeline.generate import GenerateConfig, generate
-from occlu.viz.webview import _bytes_per_frame, frame_selection
+from occlu.viz.webview import SHIFTED_SHARE, _bytes_per_frame, frame_selection
 from test_solve_cli import _capture_points, model_path, skel, write_test_c3d  # noqa: F401  (fixtures)
 
 SMALL = dict(layouts=["rig8"], motions=["builtin:walk"], fps=30, window=40, seed=3)
@@ -150,6 +150,11 @@ def test_body_mesh_and_camera_flags(dataset, tmp_path):
     assert (seen <= inview).all()
     assert (seen.sum(-1) == counts).mean() > 0.99 and "matches the file's" in d["rays_note"]
     assert d["min_cameras"] >= 1
+    # the true positions of markers drawn elsewhere: exactly the shifted samples, at the clean markers
+    state = np.frombuffer(base64.b64decode(d["state"]), np.uint8)
+    true_index = np.frombuffer(base64.b64decode(d["true_index"]), "<u4")
+    np.testing.assert_array_equal(true_index, np.nonzero(state == 2)[0])
+    np.testing.assert_allclose(floats(d["true_positions"]).reshape(-1, 3), clean.reshape(-1, 3)[true_index])
     # --no-mesh leaves the mesh out: ~100 kB once (mesh, weights) and its 3x4 float32 matrices per frame (base64)
     size = {}
     for name, extra in (("full", []), ("short", ["--max-frames", 10]), ("bare", ["--no-mesh"]),
@@ -163,7 +168,7 @@ def test_body_mesh_and_camera_flags(dataset, tmp_path):
     once = size["short"] - size["bare_short"] - 10 * mesh_per_frame
     assert 80_000 < once < 120_000, once
     per_frame = (size["full"] - size["short"]) / (t - 10)
-    assert per_frame <= _bytes_per_frame(m, j, j, c) + 20, per_frame
+    assert per_frame <= _bytes_per_frame(m, j, j, c, SHIFTED_SHARE) + 20, per_frame
 
 
 def test_camera_flags_of_the_physical_model(tmp_path):

@@ -35,6 +35,7 @@ from occlu.core.errors import InputError
 #: the default budget of embedded data; a longer sequence is strided to fit (and the CLI says so)
 DEFAULT_MAX_BYTES = 40_000_000
 FRUSTUM_DEPTH = 0.45  # metres: how far the drawn camera frustums reach
+SHIFTED_SHARE = 0.1  # the share of shifted samples the size budget allows for (the default corruption: ~7 %)
 
 GENERATED_STATES = (("visible", "#3ccf6e"), ("occluded", "#e5484d"), ("shifted", "#f5a524"))
 MEASURED_COLOR = "#3ccf6e"
@@ -84,6 +85,7 @@ class ViewScene:
     body: BodyMesh | None = None
     camera_seen: np.ndarray | None = None  # (T, M, C) bool: camera c sees marker m
     camera_in_view: np.ndarray | None = None  # (T, M, C) bool: marker m inside camera c's field of view
+    true_positions: np.ndarray | None = None  # (T, M, 3) where the markers really are (rays end there), if not drawn there
     min_cameras: int = 0  # cameras needed to reconstruct a marker (0: unknown)
     rays_note: str = ""  # how the recomputed per-camera flags agree with the file's camera counts
     notes: list[str] = field(default_factory=list)  # what was cut (stride, frame limit), for the CLI to print
@@ -122,10 +124,12 @@ def frame_selection(length: int, start: int = 0, max_frames: int | None = None, 
     return frames, notes
 
 
-def _bytes_per_frame(m: int, j: int, skin_joints: int = 0, cameras: int = 0) -> int:
+def _bytes_per_frame(m: int, j: int, skin_joints: int = 0, cameras: int = 0, shifted_share: float = 0.0) -> int:
     """Embedded bytes per frame (base64): float32 positions, states, camera counts, joints, the body mesh's 3x4
-    float32 skinning matrices, two bit-packed per-camera flags per marker."""
-    raw = m * 3 * 4 + m * 2 + j * 3 * 4 + skin_joints * 12 * 4 + 2 * m * (-(-cameras // 8))
+    float32 skinning matrices, two bit-packed per-camera flags per marker, and for the share of samples drawn away
+    from their true position (shifted) that position and its index (16 bytes)."""
+    raw = (m * 3 * 4 + m * 2 + j * 3 * 4 + skin_joints * 12 * 4 + 2 * m * (-(-cameras // 8))
+           + int(m * 16 * shifted_share))
     return int(raw * 4 / 3) + 1
 
 
@@ -305,7 +309,7 @@ def dataset_scene(path: str | os.PathLike, sequence: str | None = None, *, start
         except InputError as err:  # the markers are still worth seeing
             rig, rig_err = None, err
         n_cams = len(rig.cameras) if rig is not None and rays else 0
-        per_frame = _bytes_per_frame(m, j, j if mesh else 0, n_cams)
+        per_frame = _bytes_per_frame(m, j, j if mesh else 0, n_cams, SHIFTED_SHARE)
         idx, notes = frame_selection(seq.length, start, max_frames, stride, per_frame, max_bytes)
         lo, hi = int(idx[0]), int(idx[-1]) + 1
         rows = idx - lo
@@ -352,7 +356,7 @@ def dataset_scene(path: str | os.PathLike, sequence: str | None = None, *, start
             state=state, state_names=[s for s, _ in GENERATED_STATES], state_colors=[c for _, c in GENERATED_STATES],
             joints=joints.astype(np.float32), joint_parents=[int(p) for p in ds.joint_parents],
             joint_names=list(ds.joint_names), cameras=cameras, camera_count=count.astype(np.uint8),
-            body=body_mesh, camera_seen=seen, camera_in_view=inview,
+            body=body_mesh, camera_seen=seen, camera_in_view=inview, true_positions=clean.astype(np.float32),
             min_cameras=int(rig.min_cameras) if rig is not None else 0, rays_note=rays_note, notes=notes)
 
 
@@ -498,6 +502,15 @@ def scene_payload(scene: ViewScene) -> dict:
         out["camera_in_view"] = _b64(np.packbits(scene.camera_in_view, axis=-1, bitorder="little"), "u1")
         out["camera_bytes"] = int(-(-scene.camera_seen.shape[2] // 8))
         out["rays_note"] = scene.rays_note
+    # where a marker is drawn elsewhere than it is (shifted: drawn where it was reported), its true position, sparse
+    out["true_index"] = out["true_positions"] = None
+    if scene.true_positions is not None:
+        tp = np.asarray(scene.true_positions, np.float32)
+        with np.errstate(invalid="ignore"):
+            off = np.isfinite(tp).all(-1) & ~(np.abs(tp - pos) <= 1e-6).all(-1)
+        flat = np.nonzero(off.ravel())[0]
+        out["true_index"] = _b64(flat, "<u4")
+        out["true_positions"] = _b64(tp.reshape(-1, 3)[flat], "<f4")
     return out
 
 

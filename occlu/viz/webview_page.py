@@ -5,7 +5,8 @@ perspective renderer (no library, no network). ``@@TITLE@@``, ``@@DATA@@`` (the 
 Controls: drag to orbit, shift-drag or right-drag to pan, wheel to zoom; the slider / space / arrow keys move in
 time; hover a marker for its label, click it (or pick it in the list) to select it and draw its trajectory, the
 strip under the slider showing its state per frame (gaps in the colour of their state), and (generated data) the
-rays of the cameras that see it, the cameras that have it in view but are blocked dashed. The address may
+rays of the cameras that see it, the cameras that have it in view but are blocked dashed (to its true position:
+a shifted marker is drawn where it was reported, and a dotted line joins the two). The address may
 carry ``#frame=N&select=LABEL&labels=1&mesh=0&rays=0`` (frame index in the embedded frames), and
 ``trail=S`` (the trajectory S seconds each side of the frame; default 2, 0 = all),
 ``yaw=&pitch=&zoom=&follow=1`` for the view (follow: the camera keeps the subject's markers centred); ``bench=N`` draws N frames and logs the milliseconds per frame.
@@ -84,6 +85,11 @@ VIEWER_JS = r"""
   var CC = D.camera_count ? b64(D.camera_count, Uint8Array) : null;
   var CSEEN = D.camera_seen ? b64(D.camera_seen, Uint8Array) : null;
   var CVIEW = D.camera_in_view ? b64(D.camera_in_view, Uint8Array) : null, NB = D.camera_bytes;
+  var TRUE = {};  // t * M + m -> the true position of a marker drawn elsewhere (shifted)
+  if (D.true_index) {
+    var TI = b64(D.true_index, Uint32Array), TP = b64(D.true_positions, Float32Array);
+    for (var q = 0; q < TI.length; q++) TRUE[TI[q]] = [TP[3 * q], TP[3 * q + 1], TP[3 * q + 2]];
+  }
   function camBit(A, t, m, c) { return (A[(t * M + m) * NB + (c >> 3)] >> (c & 7)) & 1; }
   // the body mesh: rest vertices, skin indices / weights, faces, per-frame 3x4 skinning matrices
   var BODY = D.body, BV = 0, BF = 0, BK = 0, BJ = 0, BR, BI, BW, BFc, BM, bodyPos, bodyProj, skinned = -1;
@@ -323,7 +329,14 @@ VIEWER_JS = r"""
 
   function drawRays(m) {  // the rays of the cameras that see marker m now; in view but blocked: dashed
     if (!CSEEN) return [0, 0];
-    var x = mk(frame, m);
+    var x = mk(frame, m), real = TRUE[frame * M + m];
+    if (real) {  // drawn where it was reported: the rays go to where it is, a dotted line joins the two
+      ctx.beginPath(); ctx.setLineDash([2, 3]); ctx.lineWidth = 1; ctx.strokeStyle = "#ffffff";
+      line(real, x); ctx.stroke();
+      var p = project(real[0], real[1], real[2]);
+      if (p) { ctx.beginPath(); ctx.setLineDash([]); ctx.arc(p[0], p[1], 4, 0, 2 * Math.PI); ctx.stroke(); }
+      x = real;
+    }
     if (!isFinite(x[0])) return [0, 0];
     var seen = 0, blocked = 0;
     ctx.lineWidth = 1.5;

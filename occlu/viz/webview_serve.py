@@ -190,8 +190,8 @@ class LiveView:
     def _show_rays(self, sel: int) -> None:
         sc, api, t = self.scene, self.server.scene, self.frame
         seen_seg, blocked_seg = [], []
-        if sel >= 0 and sc.camera_seen is not None and bool(self.rays.value) and np.isfinite(sc.positions[t, sel]).all():
-            x = sc.positions[t, sel]
+        x = sc.positions[t, sel] if sc.true_positions is None else sc.true_positions[t, sel]  # rays end where it is
+        if sel >= 0 and sc.camera_seen is not None and bool(self.rays.value) and np.isfinite(x).all():
             for c, cam in enumerate(sc.cameras):
                 if sc.camera_seen[t, sel, c]:
                     seen_seg.append([cam["centre"], x])
