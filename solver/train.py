@@ -288,6 +288,7 @@ def _train(cfg: TrainConfig, progress: bool, dist: Dist, device: torch.device) -
     bar = tqdm(total=total, initial=min(step, total), disable=not progress, desc="train", unit="step",
                dynamic_ncols=True)
     epoch = start_epoch - 1
+    done = start_epoch  # epochs finished (the loop's index runs one past the last when max_steps ends it)
     for epoch in range(start_epoch, cfg.epochs):
         if step >= total:
             break
@@ -351,6 +352,7 @@ def _train(cfg: TrainConfig, progress: bool, dist: Dist, device: torch.device) -
             val_metrics = validate(model, _loader(vstream, cfg.workers, device) if vstream else None, device,
                                    vcap, dist, constrained)
         history.append({"epoch": epoch, "step": step, "loss": run_loss / max(nb, 1), **val_metrics})
+        done = epoch + 1
         if val_metrics:
             bar.set_postfix(loss=f"{run_loss / max(nb, 1):.4f}", jpe=f"{val_metrics['jpe_cm']:.2f}cm",
                             joe=f"{val_metrics['joe_deg']:.1f}deg")
@@ -374,6 +376,6 @@ def _train(cfg: TrainConfig, progress: bool, dist: Dist, device: torch.device) -
         mlog.close()
         plot_metrics(mlog.paths["csv"], mlog.paths["png"])
     dist.barrier()  # every rank returns after the last checkpoint is in place
-    return {"out": cfg.out, "epochs": epoch + 1, "steps": step, "seconds": time.perf_counter() - t0,
+    return {"out": cfg.out, "epochs": done, "steps": step, "seconds": time.perf_counter() - t0,
             "history": history, "validation": val_metrics, "device": str(device), "rank": dist.rank,
             "world_size": dist.world_size}

@@ -154,8 +154,9 @@ def test_init_fine_tunes_with_subject_augmentation(tmp_path, data):
     _train(data, base, 1)
     b = read_checkpoint(base)
     out = tmp_path / "ft.pt"
-    _train(data, out, 1, init=str(base), subject_augment=SubjectAugment(), lr=1e-4)
+    res = _train(data, out, 3, init=str(base), subject_augment=SubjectAugment(), lr=1e-4, max_steps=b["step"])
     ck = read_checkpoint(out)
+    assert res["epochs"] == ck["training"]["epochs"] == 1  # max_steps ended it after one epoch of three
     assert ck["normalisation"] == b["normalisation"]  # the statistics come from the initial checkpoint
     torch.testing.assert_close(ck["reference_shape"], b["reference_shape"])
     assert ck["training"]["train_config"]["init"] == str(base)
