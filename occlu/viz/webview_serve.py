@@ -70,6 +70,8 @@ class LiveView:
                                                             np.asarray(scene.body.faces, np.uint32),
                                                             color=BODY_COLOR, side="front")
         self._ray_counts = (0, 0)
+        self.label_handles = [server.scene.add_label(f"/labels/{m}", name, position=(0.0, 0.0, 0.0), visible=False)
+                              for m, name in enumerate(scene.labels)]
         server.scene.on_click()(self._on_click)
         if scene.cameras:
             seg = []
@@ -159,10 +161,12 @@ class LiveView:
         sel = sc.labels.index(self.marker.value) if self.marker.value in sc.labels else -1
         self._show_rays(sel)
         self.info.content = self.describe(sel) if sel >= 0 else "click a marker, or pick it in the list"
-        for m, name in enumerate(sc.labels):
-            show = ok[m] and (bool(self.labels.value) or m == sel)
-            api.add_label(f"/labels/{m}", name, position=tuple(pos[m]) if ok[m] else (0.0, 0.0, 0.0),
-                          visible=bool(show))
+        for m, handle in enumerate(self.label_handles):  # only the shown labels are moved (one message each)
+            show = bool(ok[m] and (bool(self.labels.value) or m == sel))
+            if show:
+                handle.position = tuple(float(v) for v in pos[m])
+            if handle.visible != show:
+                handle.visible = show
         seg = np.zeros((0, 2, 3), np.float32)
         if sel >= 0:  # the trail: the selected marker +-trail seconds about the frame, each piece in its state's colour
             lo, hi = self.trail_range(t)
@@ -204,9 +208,9 @@ class LiveView:
                                   thickness=width, thickness_units="screen", visible=bool(len(arr)))
         self._ray_counts = (len(seen_seg), len(blocked_seg))
 
-    def step(self) -> None:
-        """Advance one frame (play)."""
-        nxt = (self.frame + 1) % max(1, self.scene.num_frames)
+    def step(self, frames: int = 1) -> None:
+        """Advance ``frames`` frames (play), wrapping at the end."""
+        nxt = (self.frame + int(frames)) % max(1, self.scene.num_frames)
         self.slider.value = nxt  # viser may or may not run the update callback for a value set here
         if self.frame != nxt:
             self.show(nxt)
@@ -229,11 +233,19 @@ def serve(scene, host: str = "127.0.0.1", port: int = 8080, announce=print) -> N
     step = scene.frame_numbers[1] - scene.frame_numbers[0] if scene.num_frames > 1 else 1
     period = max(1.0 / 60.0, float(step) / max(scene.fps, 1e-3))
     stop = threading.Event()
-    try:
+    clock, owed = time.monotonic(), 0.0
+    try:  # play at the capture's rate: frames are skipped when drawing one takes longer than a frame lasts
         while not stop.is_set():
+            now = time.monotonic()
             if view.play.value:
-                view.step()
-            time.sleep(period)
+                owed += (now - clock) / period
+                if owed >= 1.0:
+                    view.step(int(owed))
+                    owed -= int(owed)
+            else:
+                owed = 0.0
+            clock = now
+            time.sleep(1.0 / 120.0)
     except KeyboardInterrupt:
         pass
     finally:
