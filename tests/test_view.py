@@ -171,6 +171,17 @@ def test_body_mesh_and_camera_flags(dataset, tmp_path):
     assert per_frame <= _bytes_per_frame(m, j, j, c, SHIFTED_SHARE) + 20, per_frame
 
 
+def test_a_body_outside_the_bank_has_no_mesh_or_rays_and_says_so(dataset, tmp_path, monkeypatch):
+    import occlu.viz.webview as webview
+
+    monkeypatch.setattr(webview, "_bank_body", lambda seq: None)  # as for an SMPL body
+    scene = webview.dataset_scene(dataset)
+    assert scene.body is None and scene.camera_seen is None and scene.cameras
+    assert any("not in the bank" in n for n in scene.notes), scene.notes
+    d = webview.scene_payload(scene)
+    assert d["body"] is None and d["camera_seen"] is None and d["camera_bytes"] == 0
+
+
 def test_camera_flags_of_the_physical_model(tmp_path):
     """With --sim-params (several rays per marker, the angle to the skin normal) the recomputed flags still give
     the file's camera counts: the placement the angle test needs is replayed from the sequence's seed."""
@@ -311,7 +322,8 @@ def not_blank(png, size):
                                              "the browser test needs the system browser, it downloads none")
 def test_pages_render_in_headless_chromium(dataset, solved, tmp_path):
     c3d, npz = solved
-    pages = {"gen": (occlu_main, ["view", dataset]), "sol": (solve_main, ["view", c3d, "--solution", npz])}
+    pages = {"gen": (occlu_main, ["view", dataset]), "sol": (solve_main, ["view", c3d, "--solution", npz]),
+             "bare": (occlu_main, ["view", dataset, "--no-mesh"])}
     for name, (main, args) in pages.items():
         html, png = tmp_path / f"{name}.html", tmp_path / f"{name}.png"
         assert run(main, [*args, "--html", html]).exit_code == 0
