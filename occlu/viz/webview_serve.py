@@ -231,7 +231,7 @@ def serve(scene, host: str = "127.0.0.1", port: int = 8080, announce=print) -> N
     view = build_live_view(scene, host, port)
     announce(f"viewing {scene.title} at http://{host}:{view.server.get_port()}  (Ctrl-C to stop)")
     step = scene.frame_numbers[1] - scene.frame_numbers[0] if scene.num_frames > 1 else 1
-    period = max(1.0 / 60.0, float(step) / max(scene.fps, 1e-3))
+    period = float(step) / max(scene.fps, 1e-3)  # seconds per embedded frame
     stop = threading.Event()
     clock, owed = time.monotonic(), 0.0
     try:  # play at the capture's rate: frames are skipped when drawing one takes longer than a frame lasts
