@@ -169,3 +169,19 @@ def test_generate_sim_params_cli(tmp_path):
         va, vb, vc = (d.read_field("visible", slice(0, d.num_frames)) for d in (a, b, c))
         np.testing.assert_array_equal(va, vb)  # same seed, same file
         assert va.sum() < vc.sum()  # the physical model (and its flicker) loses more than the centre ray
+
+
+def test_merge_blobs_is_merge_2d():
+    from occlu.cameras.rig import load_rig
+    from occlu.cameras.triangulation import merge_2d
+    from occlu.visibility.base import merge_blobs
+
+    rig = load_rig("rig8")
+    rng = np.random.default_rng(0)
+    m = rng.normal([0, 0, 1], [0.05, 0.05, 0.05], size=(20, 40, 3))
+    m[3, 4] = np.nan
+    f = (rng.random((20, 40, rig.num_cameras)) < 0.8).astype(np.uint8)
+    for px in (2.0, 6.0):
+        got = merge_blobs(rig, m, f, px)
+        assert 0 < got.sum() < f.sum()
+        np.testing.assert_array_equal(got, merge_2d(rig, m, f, px))

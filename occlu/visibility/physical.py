@@ -23,10 +23,10 @@ Two parts, kept apart because they are different things:
 family, read from / written to one YAML (``cmu-occlu generate --sim-params``, ``cmu-occlu calibrate``)::
 
     version: 1
-    marker: {radius: 0.007, rays: 5, ring: 0.7, min_fraction: 0.6, max_normal_angle_deg: 85}
+    marker: {radius: 0.007, rays: 1, ring: 0.7, min_fraction: 0.6, max_normal_angle_deg: 100}
     floor: {enabled: true, height: 0.0}
-    image: {merge_px: null, min_marker_px: null}
-    flicker: {rate: 0.3, median_s: 0.0125, sigma: 0.9, max_s: 0.25, marginal_boost: 4.0}
+    image: {merge_px: 4.0, min_marker_px: null}
+    flicker: {rate: 0.278, median_s: 0.0036, sigma: 0.49, max_s: 0.25, marginal_boost: 2.8}
     layouts: [rig4, rig6]          # optional: the rig family the parameters were fitted with
 
 A bad file gives one :class:`~occlu.core.errors.InputError` naming the file and the field.
@@ -131,7 +131,8 @@ class SimParams:
     @classmethod
     def physical(cls) -> "SimParams":
         """The physical model with its measured defaults (docs/visibility.md, "Physical model")."""
-        return cls(marker=MarkerModel(**DEFAULT_MARKER), flicker=FlickerModel(**DEFAULT_FLICKER))
+        return cls(marker=MarkerModel(**DEFAULT_MARKER), flicker=FlickerModel(**DEFAULT_FLICKER),
+                   merge_px=DEFAULT_MERGE_PX)
 
     # ------------------------------------------------------------------ dict / YAML
     def to_dict(self) -> dict:
@@ -293,10 +294,13 @@ def fit_flicker(references: list[dict], max_s: float = 0.25) -> FlickerModel:
                         max_s=max_s)
 
 
-#: the physical model's defaults (measured: docs/visibility.md, "Physical model")
-DEFAULT_MARKER = dict(radius=None, rays=5, ring=0.7, min_fraction=0.6, max_normal_angle_deg=85.0, floor=True,
+#: the physical model's defaults, measured: the best of ``cmu-occlu calibrate`` fitted on the six shipped references
+#: (docs/visibility.md, "Physical model"). One ray: the sphere's several rays scored no better on the KL (best
+#: 3-ray candidate 2.027 against 2.007) and cost 1.5-2x the tracing; the option stays (``marker.rays``).
+DEFAULT_MARKER = dict(radius=None, rays=1, ring=0.7, min_fraction=0.6, max_normal_angle_deg=100.0, floor=True,
                       floor_height=0.0)
-DEFAULT_FLICKER = dict(rate=0.3, median_s=0.0125, sigma=0.9, max_s=0.25, marginal_boost=4.0)
+DEFAULT_FLICKER = dict(rate=0.278, median_s=0.0036, sigma=0.49, max_s=0.25, marginal_boost=2.8)
+DEFAULT_MERGE_PX = 4.0
 
 __all__ = ["MarkerModel", "FlickerModel", "SimParams", "load_sim_params", "save_sim_params", "fit_flicker",
            "DEFAULT_MARKER", "DEFAULT_FLICKER"]
