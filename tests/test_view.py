@@ -10,6 +10,7 @@ import os
 import re
 import shutil
 import subprocess
+import time
 from html.parser import HTMLParser
 
 import numpy as np
@@ -357,6 +358,14 @@ def test_body_mesh_and_rays_are_drawn_in_headless_chromium(dataset, tmp_path):
     dom = browser_dom(html, fragment=base)
     assert int(dom["triangles"]) > 800 and int(dom["drawn"]) > 40, dom  # about half the 2,454 face the eye
     assert (int(dom["rays"]), int(dom["blocked"]), int(dom["frame"])) == (n_seen, n_blocked, frame), dom
+    m = page_data(html)["labels"].index(label)
+    from occlu.viz.webview import dataset_scene
+
+    sc = dataset_scene(dataset, mesh=False)
+    gap = (sc.state[:, m] != 0) | ~np.isfinite(sc.positions[:, m]).all(1)
+    starts = np.nonzero(gap & ~np.r_[False, gap[:-1]])[0]
+    if len(starts) >= 2:  # gap=N: the start of the selected marker's N-th gap
+        assert int(browser_dom(html, fragment=f"#select={label}&gap=2")["frame"]) == starts[1]
     off = browser_dom(html, fragment=base + "&mesh=0&rays=0")
     assert (off["triangles"], off["rays"], off["blocked"]) == ("0", "0", "0"), off
     shots = {}
@@ -404,6 +413,20 @@ def test_live_view_builds_and_steps(dataset, solved):
             x = scene.positions[6, 3].astype(float)
             eye = x + np.array([3.0, -2.0, 0.5])
             assert view.pick(eye, x - eye) == 3 and view.pick(eye, eye - x) == -1  # a click's ray selects
+            gap = (scene.state[:, 3] != 0) | ~np.isfinite(scene.positions[:, 3]).all(1)
+            starts = np.nonzero(gap & ~np.r_[False, gap[:-1]])[0]
+            assert [a for a, _ in view.gap_runs(3)] == starts.tolist()
+            if len(starts):  # the gap buttons step through them
+                view.show(0)
+                view.jump_gap(1)
+                assert view.frame == (starts[0] if starts[0] > 0 else (starts[1] if len(starts) > 1 else 0))
+                view.show(scene.num_frames - 1)
+                view.jump_gap(-1)
+                assert view.frame == starts[starts < scene.num_frames - 1][-1]
+                assert "gap" in view.info.content
+            view.slider.value = 6  # the slider's own update callbacks (run in viser's threads) then draw frame 6 too
+            time.sleep(0.3)  # and have run before the frame is drawn here
+            view.show(6)
             lo, hi = view.trail_range(6)
             assert lo == 0 and hi == min(scene.num_frames, 7 + int(round(2 * scene.fps)))
             view.trail.value = 0

@@ -7,7 +7,8 @@ time; hover a marker for its label, click it (or pick it in the list) to select 
 strip under the slider showing its state per frame (gaps in the colour of their state), and (generated data) the
 rays of the cameras that see it, the cameras that have it in view but are blocked dashed (to its true position:
 a shifted marker is drawn where it was reported, and a dotted line joins the two). The address may
-carry ``#frame=N&select=LABEL&labels=1&mesh=0&rays=0`` (frame index in the embedded frames), and
+carry ``#frame=N&select=LABEL&labels=1&mesh=0&rays=0`` (frame index in the embedded frames), ``gap=N`` (the
+start of the selected marker's N-th gap; "[" / "]" and the gap buttons step through them), and
 ``trail=S`` (the trajectory S seconds each side of the frame; default 2, 0 = all),
 ``yaw=&pitch=&zoom=&follow=1`` for the view (follow: the camera keeps the subject's markers centred); ``bench=N`` draws N frames and logs the milliseconds per frame.
 
@@ -56,6 +57,8 @@ button{background:#30343d;color:#d8dbe2;border:1px solid #454a55;border-radius:3
 <input id="slider" type="range" min="0" max="0" value="0">
 <span id="flabel"></span>
 <select id="sel"><option value="-1">select a marker</option></select>
+<button id="prevgap" title="the selected marker's previous gap ([)">&#9664; gap</button>
+<button id="nextgap" title="the selected marker's next gap (])">gap &#9654;</button>
 <label><input id="showlab" type="checkbox"> labels</label>
 </div>
 <canvas id="strip" height="14"></canvas>
@@ -357,8 +360,41 @@ VIEWER_JS = r"""
     D.cameras.forEach(function (cm, c) { if (camBit(A, t, m, c) === want) out.push(cm.name); });
     return out;
   }
+  var gapCache = {m: -1, runs: []};
+  function gapRuns(m) {  // [first, last] embedded frames of each run of samples not in state 0 (or missing)
+    if (gapCache.m === m) return gapCache.runs;
+    var runs = [], start = -1;
+    for (var t = 0; t <= T; t++) {
+      var g = t < T && (S[t * M + m] !== 0 || !isFinite(P[3 * (t * M + m)]));
+      if (g && start < 0) start = t;
+      if (!g && start >= 0) { runs.push([start, t - 1]); start = -1; }
+    }
+    gapCache = {m: m, runs: runs};
+    return runs;
+  }
+  function jumpGap(dir) {  // to the start of the selected marker's next (dir > 0) or previous gap
+    if (selected < 0) return;
+    var runs = gapRuns(selected), to = -1;
+    if (dir > 0) {
+      for (var i = 0; i < runs.length; i++) if (runs[i][0] > frame) { to = runs[i][0]; break; }
+    } else {
+      for (var k = runs.length - 1; k >= 0; k--) if (runs[k][0] < frame) { to = runs[k][0]; break; }
+    }
+    if (to >= 0) setFrame(to);
+  }
+  function gapWords(m) {  // "gap 3 of 12: frames 40-52" inside a gap, else "12 gaps"
+    var runs = gapRuns(m);
+    for (var i = 0; i < runs.length; i++) {
+      if (runs[i][0] <= frame && frame <= runs[i][1])
+        return "gap " + (i + 1) + " of " + runs.length + ": frames " + D.frame_numbers[runs[i][0]] + "\u2013" +
+               D.frame_numbers[runs[i][1]];
+    }
+    return runs.length + (runs.length === 1 ? " gap" : " gaps");
+  }
+
   function describe(m, long) {  // "LFSH · occluded · seen by 1 of 8 cameras (2 needed): cam3"
     var s = S[frame * M + m], txt = D.labels[m] + " · " + names[s];
+    if (long) txt += " · " + gapWords(m);
     if (CC) {
       var n = CC[frame * M + m];
       txt += " · seen by " + n + (D.cameras.length ? " of " + D.cameras.length : "") + " cameras";
@@ -479,11 +515,15 @@ VIEWER_JS = r"""
     if (playing) requestAnimationFrame(tick);
   }
   playBtn.addEventListener("click", togglePlay);
+  document.getElementById("prevgap").addEventListener("click", function () { jumpGap(-1); });
+  document.getElementById("nextgap").addEventListener("click", function () { jumpGap(1); });
   window.addEventListener("keydown", function (e) {
     if (e.target.tagName === "SELECT") return;
     if (e.key === " ") { e.preventDefault(); togglePlay(); }
     else if (e.key === "ArrowRight") setFrame(frame + 1);
     else if (e.key === "ArrowLeft") setFrame(frame - 1);
+    else if (e.key === "]") jumpGap(1);
+    else if (e.key === "[") jumpGap(-1);
   });
   function tick(now) {
     if (!playing) return;
@@ -498,6 +538,10 @@ VIEWER_JS = r"""
   // #frame=N&select=LABEL&labels=1 in the address: a shareable view
   if ("frame" in opts) frame = Math.max(0, Math.min(T - 1, parseInt(opts.frame, 10) || 0));
   if ("select" in opts) selected = D.labels.indexOf(opts.select);
+  if ("gap" in opts && selected >= 0) {  // gap=N: the start of the selected marker's N-th gap
+    var run = gapRuns(selected)[(parseInt(opts.gap, 10) || 1) - 1];
+    if (run) frame = run[0];
+  }
   if ("labels" in opts) showLab.checked = opts.labels === "1";
   if ("yaw" in opts) cam.yaw = parseFloat(opts.yaw) || cam.yaw;
   if ("pitch" in opts) cam.pitch = parseFloat(opts.pitch) || cam.pitch;

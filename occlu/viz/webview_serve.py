@@ -52,6 +52,10 @@ class LiveView:
         self.play = gui.add_checkbox("play", False)
         self.marker = gui.add_dropdown("marker", ["(none)", *scene.labels], initial_value="(none)")
         self.info = gui.add_markdown("click a marker, or pick it in the list")
+        self.prev_gap = gui.add_button("◀ previous gap")
+        self.next_gap = gui.add_button("next gap ▶")
+        self.prev_gap.on_click(lambda _event: self.jump_gap(-1))
+        self.next_gap.on_click(lambda _event: self.jump_gap(1))
         self.labels = gui.add_checkbox("all labels", False)
         self.trail = gui.add_number("trail ± s (0: all)", 2.0, min=0.0, step=0.5)
         has_body, has_rays = scene.body is not None, scene.camera_seen is not None
@@ -118,10 +122,38 @@ class LiveView:
             self.marker.value = self.scene.labels[m]
             self.show(self.frame)
 
+    def gap_runs(self, m: int) -> list[tuple[int, int]]:
+        """(first, last) embedded frames of each run of marker ``m``'s samples not in state 0 (or missing)."""
+        sc = self.scene
+        gap = (sc.state[:, m] != 0) | ~np.isfinite(sc.positions[:, m]).all(1)
+        edges = np.diff(np.r_[0, gap.astype(np.int8), 0])
+        return list(zip(np.nonzero(edges == 1)[0].tolist(), (np.nonzero(edges == -1)[0] - 1).tolist()))
+
+    def jump_gap(self, direction: int) -> None:
+        """To the start of the selected marker's next (``direction`` > 0) or previous gap."""
+        sc = self.scene
+        if self.marker.value not in sc.labels:
+            return
+        starts = [a for a, _ in self.gap_runs(sc.labels.index(self.marker.value))]
+        later = [a for a in starts if a > self.frame]
+        earlier = [a for a in starts if a < self.frame]
+        to = (later[0] if later else None) if direction > 0 else (earlier[-1] if earlier else None)
+        if to is not None:
+            self.slider.value = to
+            self.show(to)
+
     def describe(self, m: int) -> str:
-        """The selected marker in words: state, and (generated data) which cameras see it now."""
+        """The selected marker in words: state, its gaps, and (generated data) which cameras see it now."""
         sc, t = self.scene, self.frame
         txt = f"**{sc.labels[m]}** · {sc.state_names[sc.state[t, m]]}"
+        runs = self.gap_runs(m)
+        inside = [i for i, (a, b) in enumerate(runs) if a <= t <= b]
+        if inside:
+            a, b = runs[inside[0]]
+            txt += (f" · gap {inside[0] + 1} of {len(runs)}: frames {int(sc.frame_numbers[a])}–"
+                    f"{int(sc.frame_numbers[b])}")
+        else:
+            txt += f" · {len(runs)} gap{'s' if len(runs) != 1 else ''}"
         if sc.camera_count is not None:
             txt += f" · seen by {int(sc.camera_count[t, m])} of {len(sc.cameras)} cameras"
             if sc.min_cameras:
