@@ -85,7 +85,7 @@ class ViewScene:
     body: BodyMesh | None = None
     camera_seen: np.ndarray | None = None  # (T, M, C) bool: camera c sees marker m
     camera_in_view: np.ndarray | None = None  # (T, M, C) bool: marker m inside camera c's field of view
-    true_positions: np.ndarray | None = None  # (T, M, 3) where the markers really are (rays end there), if not drawn there
+    true_positions: np.ndarray | None = None  # (T, M, 3) where the markers are (rays end there; shifted: not drawn)
     min_cameras: int = 0  # cameras needed to reconstruct a marker (0: unknown)
     rays_note: str = ""  # how the recomputed per-camera flags agree with the file's camera counts
     notes: list[str] = field(default_factory=list)  # what was cut (stride, frame limit), for the CLI to print

@@ -158,7 +158,10 @@ VIEWER_JS = r"""
   if (CSEEN) toggle("camera rays", showRays, function (v) { showRays = v; });
   toggle(trail > 0 ? "trajectory (\u00b1" + trail + " s)" : "trajectory", true, function (v) { showTraj = v; });
   cam.follow = opts.follow === "1";
-  toggle("follow the subject", cam.follow, function (v) { cam.follow = v; cam.pan = [0, 0, 0]; if (!v) cam.target = D.centre.slice(); });
+  toggle("follow the subject", cam.follow, function (v) {
+    cam.follow = v; cam.pan = [0, 0, 0];
+    if (!v) cam.target = D.centre.slice();
+  });
   D.labels.forEach(function (n, k) {
     var o = document.createElement("option"); o.value = String(k); o.textContent = n; sel.appendChild(o);
   });
@@ -249,7 +252,8 @@ VIEWER_JS = r"""
       if (it[1] < 0) { drawMarker(proj[-1 - it[1]], false); return; }
       // each triangle grown by half a pixel about its centre: no background through the anti-aliased seams
       var f = it[1], a = 3 * BFc[3 * f], b = 3 * BFc[3 * f + 1], c = 3 * BFc[3 * f + 2];
-      var cx = (bodyProj[a] + bodyProj[b] + bodyProj[c]) / 3, cy = (bodyProj[a + 1] + bodyProj[b + 1] + bodyProj[c + 1]) / 3;
+      var cx = (bodyProj[a] + bodyProj[b] + bodyProj[c]) / 3;
+      var cy = (bodyProj[a + 1] + bodyProj[b + 1] + bodyProj[c + 1]) / 3;
       ctx.beginPath();
       grow(bodyProj[a], bodyProj[a + 1], cx, cy, true); grow(bodyProj[b], bodyProj[b + 1], cx, cy, false);
       grow(bodyProj[c], bodyProj[c + 1], cx, cy, false); ctx.closePath();
@@ -275,7 +279,8 @@ VIEWER_JS = r"""
     proj.forEach(function (q) {
       var r = radius(q);
       if (q[3] === selected || q[3] === hover) {
-        ctx.beginPath(); ctx.arc(q[0], q[1], r + 1, 0, 2 * Math.PI); ctx.lineWidth = 2; ctx.strokeStyle = "#ffffff"; ctx.stroke();
+        ctx.beginPath(); ctx.arc(q[0], q[1], r + 1, 0, 2 * Math.PI);
+        ctx.lineWidth = 2; ctx.strokeStyle = "#ffffff"; ctx.stroke();
       }
       if (showLab.checked || q[3] === selected) { ctx.fillStyle = "#c8ccd4"; ctx.fillText(D.labels[q[3]], q[0] + r + 2, q[1] + 3); }
     });
