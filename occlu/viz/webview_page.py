@@ -211,17 +211,26 @@ VIEWER_JS = r"""
     ctx.stroke();
     ctx.strokeStyle = "#4a3030"; ctx.beginPath(); line([0, 0, 0], [0.5, 0, 0]); ctx.stroke();
     ctx.strokeStyle = "#304a30"; ctx.beginPath(); line([0, 0, 0], [0, 0.5, 0]); ctx.stroke();
-    if (showCams) {
-      ctx.strokeStyle = "#5c6a8a"; ctx.beginPath();
-      D.cameras.forEach(function (c) {
-        for (var k = 0; k < 4; k++) { line(c.centre, c.corners[k]); line(c.corners[k], c.corners[(k + 1) % 4]); }
+    if (showCams) {  // the cameras that see the selected marker (rays on) in the rays' yellow
+      var sees = function (ci) {
+        return showRays && CSEEN && selected >= 0 && isFinite(P[3 * (frame * M + selected)]) &&
+               camBit(CSEEN, frame, selected, ci) === 1;
+      };
+      [false, true].forEach(function (lit) {
+        ctx.strokeStyle = lit ? "#ffe066" : "#5c6a8a"; ctx.lineWidth = lit ? 1.5 : 1; ctx.beginPath();
+        D.cameras.forEach(function (c, ci) {
+          if (sees(ci) !== lit) return;
+          for (var k = 0; k < 4; k++) { line(c.centre, c.corners[k]); line(c.corners[k], c.corners[(k + 1) % 4]); }
+        });
+        ctx.stroke();
       });
-      ctx.stroke();
-      ctx.fillStyle = "#7d8bab"; ctx.font = "11px system-ui,sans-serif";
-      D.cameras.forEach(function (c) {
+      ctx.font = "11px system-ui,sans-serif";
+      D.cameras.forEach(function (c, ci) {
         var p = project(c.centre[0], c.centre[1], c.centre[2]);
+        ctx.fillStyle = sees(ci) ? "#ffe066" : "#7d8bab";
         if (p) ctx.fillText(c.name, p[0] + 4, p[1] - 4);
       });
+      ctx.lineWidth = 1;
     }
     // markers of this frame, and the body's front-facing triangles: drawn together far to near
     proj = [];

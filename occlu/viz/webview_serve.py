@@ -239,6 +239,15 @@ class LiveView:
             api.add_line_segments(name, arr if len(arr) else np.zeros((1, 2, 3), np.float32), color,
                                   thickness=width, thickness_units="screen", visible=bool(len(arr)))
         self._ray_counts = (len(seen_seg), len(blocked_seg))
+        lit = []  # the frustums of the cameras that see it, in the rays' colour
+        for c, cam in enumerate(sc.cameras):
+            if seen_seg and sc.camera_seen[t, sel, c] and bool(self.cams.value):
+                corners = np.asarray(cam["corners"])
+                for k in range(4):
+                    lit += [[cam["centre"], corners[k]], [corners[k], corners[(k + 1) % 4]]]
+        arr = np.asarray(lit, np.float32).reshape(-1, 2, 3)
+        api.add_line_segments("/cameras_seeing", arr if len(arr) else np.zeros((1, 2, 3), np.float32), RAY_SEEN,
+                              thickness=3.0, thickness_units="screen", visible=bool(len(arr)))
 
     def step(self, frames: int = 1) -> None:
         """Advance ``frames`` frames (play), wrapping at the end."""
