@@ -119,7 +119,8 @@ def frame_selection(length: int, start: int = 0, max_frames: int | None = None, 
     if stride is None and len(frames) > budget:
         step = -(-len(frames) // budget)
         frames = frames[::step]
-        notes.append(f"every {step}th frame embedded to stay under {max_bytes / 1e6:.0f} MB "
+        nth = {1: "st", 2: "nd", 3: "rd"}.get(step % 10 if step % 100 not in (11, 12, 13) else 0, "th")
+        notes.append(f"every {step}{nth} frame embedded to stay under {max_bytes / 1e6:.0f} MB "
                      "(--stride / --max-frames to choose)")
     return frames, notes
 
@@ -311,6 +312,8 @@ def dataset_scene(path: str | os.PathLike, sequence: str | None = None, *, start
         n_cams = len(rig.cameras) if rig is not None and rays else 0
         per_frame = _bytes_per_frame(m, j, j if mesh else 0, n_cams, SHIFTED_SHARE)
         idx, notes = frame_selection(seq.length, start, max_frames, stride, per_frame, max_bytes)
+        if mesh and notes:  # strided to fit: the mesh's matrices are half of every frame
+            notes[-1] = notes[-1].rstrip(")") + "; --no-mesh fits about twice as many frames)"
         lo, hi = int(idx[0]), int(idx[-1]) + 1
         rows = idx - lo
 
