@@ -89,7 +89,10 @@ class GenerateConfig:
             SimParams.from_dict(self.sim_params, "--sim-params")
 
     def to_json(self) -> str:
-        return json.dumps(asdict(self), sort_keys=True)
+        d = asdict(self)
+        if d["sim_params"] is None:  # the centre-ray model: the same JSON (and part digest) as before issue 14
+            del d["sim_params"]
+        return json.dumps(d, sort_keys=True)
 
     def digest(self) -> str:
         return hashlib.sha1(self.to_json().encode()).hexdigest()[:10]
