@@ -1,5 +1,5 @@
 """Inference speed of the shipped solver through ``solver.infer.solve``, side by side in one run: fp32 with the
-whole batch in one forward pass (how solve ran before 2026-12-17), fp32 in chunks of 64 / 128 (solve's CPU
+whole batch in one forward pass (how solve ran before 2026-12-17), fp32 in chunks of 32 / 64 / 128 (solve's CPU
 default, ``CPU_CHUNK``) / 256 frames per pass, and the transformer blocks in bf16 (``torch.autocast`` around the
 attention/MLP stacks; the SVD/Procrustes alignment and the 6D rotation head stay fp32, where bf16 is not
 implemented on the CPU).
@@ -84,7 +84,7 @@ def main(argv=None) -> int:
     from solver.infer import CPU_CHUNK
 
     variants = [(f"fp32, {a.batch} frames a pass (before)", plain, a.batch)]
-    for c in sorted({64, CPU_CHUNK, 256}):
+    for c in sorted({32, 64, CPU_CHUNK, 256}):
         variants.append((f"fp32, {c} frames a pass" + (" (solve's default)" if c == CPU_CHUNK else ""), plain, c))
     if not a.no_bf16:
         variants.append((f"bf16 blocks (autocast), {CPU_CHUNK} a pass", bf16_forward, CPU_CHUNK))
