@@ -174,7 +174,7 @@ def test_generate_sim_params_cli(tmp_path):
 def test_merge_blobs_is_merge_2d():
     from occlu.cameras.rig import load_rig
     from occlu.cameras.triangulation import merge_2d
-    from occlu.visibility.base import merge_blobs
+    from occlu.visibility.merge import merge_blobs
 
     rig = load_rig("rig8")
     rng = np.random.default_rng(0)

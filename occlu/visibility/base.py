@@ -38,21 +38,6 @@ def in_view(rig: Rig, markers: np.ndarray) -> np.ndarray:
     return np.stack([c.in_view(markers, rig.marker_diameter) for c in rig.cameras], axis=-1)
 
 
-def merge_blobs(rig: Rig, markers: np.ndarray, flags: np.ndarray, merge_px: float) -> np.ndarray:
-    """(T, M, C) uint8 flags with a marker dropped from a camera when another marker that camera sees projects
-    within ``merge_px`` pixels: the rule of :func:`occlu.cameras.triangulation.merge_2d` (same flags, tested), as a
-    numba loop over the seen pairs instead of (T, M, M) arrays per camera (1.4 -> ~0.1 ms a frame, rig8, 56
-    markers)."""
-    from occlu.cameras.triangulation import project_all
-    from occlu.visibility.numba_bvh import merge_flags
-
-    f = np.ascontiguousarray(flags, np.uint8)
-    uv = np.ascontiguousarray(project_all(rig, np.asarray(markers, np.float64)), np.float64)
-    out = np.empty_like(f)
-    merge_flags(uv, f, float(merge_px) ** 2, out)
-    return out
-
-
 class VisibilityBackend(ABC):
     """Ray-traced visibility of markers for one rig and one body mesh topology (see the module docstring)."""
 
@@ -117,9 +102,11 @@ class VisibilityBackend(ABC):
         """
         f = self.flags(markers, vertices, progress, normals)
         if merge_px:
+            from occlu.visibility.merge import merge_blobs
+
             f = merge_blobs(self.rig, np.asarray(markers).reshape(f.shape[0], f.shape[1], 3), f, merge_px)
         counts = f.sum(axis=-1, dtype=np.uint8)
         return (counts, f.astype(bool)) if per_camera else counts
 
 
-__all__ = ["VisibilityBackend", "in_view", "merge_blobs", "DEFAULT_START_OFFSET", "DEFAULT_LEAF_SIZE"]
+__all__ = ["VisibilityBackend", "in_view", "DEFAULT_START_OFFSET", "DEFAULT_LEAF_SIZE"]

@@ -437,25 +437,3 @@ def trace_frames_model(markers, normals, verts, faces, right, start, count, vptr
                 if ok >= need:
                     out[f, m, c] = 1
 
-
-@nb.njit(parallel=True, cache=True, nogil=True)
-def merge_flags(uv, flags, merge2, out):
-    """2D blob merge (the rule of :func:`occlu.cameras.triangulation.merge_2d`, without its (T, M, M) arrays):
-    ``out[t, m, c] = flags[t, m, c]`` unless another marker camera ``c`` sees in frame ``t`` projects closer than
-    ``sqrt(merge2)`` pixels. ``uv`` (T, M, C, 2) float64 pixels, ``flags``/``out`` (T, M, C) uint8."""
-    nt, nm, nc = flags.shape
-    for t in nb.prange(nt):
-        for c in range(nc):
-            for m in range(nm):
-                out[t, m, c] = flags[t, m, c]
-            for m in range(nm):
-                if flags[t, m, c] == 0:
-                    continue
-                for k in range(m + 1, nm):
-                    if flags[t, k, c] == 0:
-                        continue
-                    dx = uv[t, m, c, 0] - uv[t, k, c, 0]
-                    dy = uv[t, m, c, 1] - uv[t, k, c, 1]
-                    if dx * dx + dy * dy < merge2:
-                        out[t, m, c] = 0
-                        out[t, k, c] = 0
