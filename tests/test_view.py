@@ -183,16 +183,20 @@ def test_a_body_outside_the_bank_has_no_mesh_or_rays_and_says_so(dataset, tmp_pa
     assert d["body"] is None and d["camera_seen"] is None and d["camera_bytes"] == 0
 
 
-def test_camera_flags_of_the_physical_model(tmp_path):
-    """With --sim-params (several rays per marker, the angle to the skin normal) the recomputed flags still give
-    the file's camera counts: the placement the angle test needs is replayed from the sequence's seed."""
+@pytest.mark.parametrize("case", ["physical", "full_occluder"])
+def test_camera_flags_of_other_generate_settings(case, tmp_path, monkeypatch):
+    """With --sim-params (several rays per marker, the angle to the skin normal; the placement its angle test needs
+    is replayed from the sequence's seed) or --occluder full (traced against the full mesh, a chunk of frames at a
+    time) the recomputed flags still give the file's camera counts."""
+    import occlu.viz.webview as webview
     from occlu.formats.hdf5 import open_dataset
     from occlu.visibility.physical import SimParams
     from occlu.viz.webview import dataset_scene
 
-    out = tmp_path / "phys.h5"
-    generate(GenerateConfig(**{**SMALL, "window": 20, "sim_params": SimParams.physical().to_dict()}), out,
-             quiet=True)
+    out = tmp_path / f"{case}.h5"
+    extra = {"sim_params": SimParams.physical().to_dict()} if case == "physical" else {"occluder": "full"}
+    monkeypatch.setattr(webview, "FLAG_CHUNK", 7)  # several chunks of the 20 frames
+    generate(GenerateConfig(**{**SMALL, "window": 20, **extra}), out, quiet=True)
     scene = dataset_scene(out, mesh=False)
     with open_dataset(out) as ds:
         counts = ds.sequence(0).camera_count

@@ -35,6 +35,7 @@ from occlu.core.errors import InputError
 #: the default budget of embedded data; a longer sequence is strided to fit (and the CLI says so)
 DEFAULT_MAX_BYTES = 40_000_000
 FRUSTUM_DEPTH = 0.45  # metres: how far the drawn camera frustums reach
+FLAG_CHUNK = 256  # frames posed and traced at a time when the per-camera flags are recomputed
 SHIFTED_SHARE = 0.1  # the share of shifted samples the size budget allows for (the default corruption: ~7 %)
 
 GENERATED_STATES = (("visible", "#3ccf6e"), ("occluded", "#e5484d"), ("shifted", "#f5a524"))
@@ -202,15 +203,22 @@ def recompute_camera_flags(rig, cfg: dict, name: str, mats: np.ndarray, clean: n
     merge_px = cfg.get("merge_px") if cfg.get("merge_px") is not None else getattr(sim, "merge_px", None)
     low = cfg.get("occluder", "full") == "low"
     mesh = load_body(name, lowres=low)
-    verts = lbs(mesh.rest_vertices, mesh.skin_indices, mesh.skin_weights, mats)
-    if low and LOWRES_INFLATE_M:
-        verts += np.float32(LOWRES_INFLATE_M) * vertex_normals(verts, mesh.faces)
     tracer = make_visibility(cfg.get("backend") or "numba", rig, mesh.rest_vertices, mesh.faces,
                              model=None if sim is None else sim.marker)
-    normals = None
+    full = placed = None
     if getattr(tracer, "model", None) is not None:  # its angle test needs the skin normals at the markers
-        normals = _marker_normals(load_body(name), mats, clean, cfg, seed)
-    counts, seen = tracer(clean, verts, per_camera=True, merge_px=merge_px, normals=normals)
+        full = load_body(name)
+        placed = _replayed_layout(cfg, seed, full, mats, clean) if seed is not None else None
+    t_count = clean.shape[0]
+    counts = np.zeros(clean.shape[:2], np.uint8)
+    seen = np.zeros(clean.shape[:2] + (len(rig.cameras),), bool)
+    for lo in range(0, t_count, FLAG_CHUNK):  # a chunk of posed meshes at a time (the full mesh: 41 MB per chunk)
+        hi = min(t_count, lo + FLAG_CHUNK)
+        verts = lbs(mesh.rest_vertices, mesh.skin_indices, mesh.skin_weights, mats[lo:hi])
+        if low and LOWRES_INFLATE_M:
+            verts += np.float32(LOWRES_INFLATE_M) * vertex_normals(verts, mesh.faces)
+        normals = None if full is None else _marker_normals(full, mats[lo:hi], clean[lo:hi], placed)
+        counts[lo:hi], seen[lo:hi] = tracer(clean[lo:hi], verts, per_camera=True, merge_px=merge_px, normals=normals)
     return counts, seen, in_view(rig, clean)
 
 
@@ -250,18 +258,17 @@ def _posed(body, mats: np.ndarray) -> np.ndarray:
     return lbs(body.rest_vertices, body.skin_indices, body.skin_weights, mats)
 
 
-def _marker_normals(body, mats: np.ndarray, clean: np.ndarray, cfg: dict | None = None,
-                    seed: int | None = None) -> np.ndarray:
+def _marker_normals(body, mats: np.ndarray, clean: np.ndarray, placed=None) -> np.ndarray:
     """(T, M, 3) unit skin normals at the markers, as the generator takes them (a marker sits along the normal
-    from its base on the skin). The file does not keep the placement: it is replayed from the sequence's seed
-    (:func:`_replayed_layout`, exact); failing that, the base is the point of the full mesh nearest each marker in
-    its first finite frame, kept as (triangle, barycentric) and posed every frame (a few degrees off)."""
+    from its base on the skin). The file does not keep the placement: ``placed`` is the one replayed from the
+    sequence's seed (:func:`_replayed_layout`, exact); without it, the base is the point of the full mesh nearest
+    each marker in its first finite frame, kept as (triangle, barycentric) and posed every frame (a few degrees
+    off)."""
     import trimesh
 
     from occlu.pipeline.sequence import skin_normals
 
     verts = _posed(body, mats)
-    placed = _replayed_layout(cfg, seed, body, mats, clean) if cfg is not None and seed is not None else None
     if placed is not None:
         return np.nan_to_num(skin_normals(placed, clean, verts, body.faces))
     verts = verts.astype(np.float64)
