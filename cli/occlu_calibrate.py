@@ -16,8 +16,8 @@ from cli.common import ListOption, force_option, quiet_option, refuse_overwrite,
 @click.option("--holdout", cls=ListOption, help="References scored with the fitted parameters but not fitted on.")
 @click.option("--loro", is_flag=True, help="Also leave each --reference out in turn: fit on the others, score on it "
               "(the cross-validation table).")
-@click.option("--rigs", cls=ListOption, help="The rig family searched over: presets or rig YAMLs (e.g. from "
-              "sample-rigs). Default: rig4 rig6 floor8 rig8 (kl-select's best four on CMU motion).")
+@click.option("--rigs", cls=ListOption, help="The rig family searched over: preset names, rig YAMLs, folders of "
+              "them (e.g. from sample-rigs) or globs. Default: rig4 rig6 floor8 rig8 (kl-select's best four on CMU motion).")
 @click.option("--motions", cls=ListOption, help="Motion files, folders or globs (default: the built-in motions).")
 @click.option("--max-motions", type=int, default=6, show_default=True, help="Motions in the sample (drawn with --seed).")
 @click.option("--window", type=int, default=240, show_default=True, help="Frames per motion window.")

@@ -115,3 +115,14 @@ def test_calibrate_cli_writes_what_generate_reads(tmp_path):
     assert r.exit_code == 2 and not (tmp_path / "x.yaml").exists() and len(r.output.strip().splitlines()) == 1
     r = CliRunner().invoke(main, ["calibrate", "--reference", "sfu", "--resume", "--out", str(tmp_path / "y.yaml")])
     assert r.exit_code == 2 and "--state" in r.output
+
+
+def test_rig_family_from_a_sample_rigs_folder(tmp_path):
+    from occlu.analysis.rig_sampling import write_candidate_rigs
+
+    paths = write_candidate_rigs(tmp_path / "rigs", 2, np.random.default_rng(0))
+    cfg = tiny(references=["sfu"], rigs=[str(tmp_path / "rigs")], motions=["builtin:walk"], max_motions=1,
+               budget=3, population=2)
+    r = fit(cfg, Sample(cfg))
+    fam = set(r["params"].layouts)
+    assert fam and fam <= {str(p.resolve()) for p in paths}  # absolute paths: what generate --layout reads

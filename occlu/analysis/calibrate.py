@@ -215,7 +215,7 @@ class Sample:
     """The motion sample posed once, its ray tracing cached per (geometry, rig, sequence)."""
 
     def __init__(self, config: CalibrateConfig, progress: bool = False):
-        from occlu.analysis.kl_select import SelectConfig, plan_sample
+        from occlu.analysis.kl_select import SelectConfig, expand_candidates, layout_spec, plan_sample
         from occlu.body.bank import list_bodies
         from occlu.cameras.rig import load_rig, resolve_layout
         from occlu.core.marker_names import normalise_labels
@@ -224,11 +224,12 @@ class Sample:
         from occlu.pipeline.sequence import draw_subject, place_layout, prepare_target, simulate
 
         self.config = config
+        # rig files, folders of them (sample-rigs), globs or preset names; each rig is named as generate --layout
+        # takes it (the preset name, or the absolute path of a file)
         self.rig_paths = {}
-        for spec in config.rigs:
-            path = resolve_layout(spec)
+        for _name, path in expand_candidates(list(config.rigs)):
             load_rig(path)  # validates
-            self.rig_paths[spec] = str(path)
+            self.rig_paths[layout_spec(path)] = str(path)
         sources = expand_motions(list(config.motions)) if config.motions else \
             [BUILTIN_PREFIX + n for n in __import__("occlu.motion.builtin", fromlist=["x"]).list_builtin()]
         rng = np.random.default_rng(sequence_seed(config.seed, "calibrate"))
@@ -498,7 +499,7 @@ def fit(config: CalibrateConfig, sample: Sample | None = None, state: str | os.P
     t0 = time.perf_counter()
     refs = _load_refs(config.references)
     sample = sample or Sample(config, progress)
-    rigs = list(config.rigs)
+    rigs = list(sample.rig_paths)
     digest = config.digest()
     state_path = Path(state) if state is not None else None
     saved = _state_read(state_path, digest) if resume else []
