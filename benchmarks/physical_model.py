@@ -43,7 +43,7 @@ def main(argv=None):
     from dataclasses import replace
 
     from occlu.analysis.calibrate import CalibrateConfig, Sample, _load_refs, score_many
-    from occlu.visibility.physical import MarkerModel, SimParams, fit_flicker, load_sim_params
+    from occlu.visibility.physical import SimParams, fit_flicker, load_sim_params
 
     refs = _load_refs(args.reference)
     fitted = load_sim_params(args.params) if args.params else None

@@ -217,7 +217,7 @@ class Sample:
     def __init__(self, config: CalibrateConfig, progress: bool = False):
         from occlu.analysis.kl_select import SelectConfig, expand_candidates, layout_spec, plan_sample
         from occlu.body.bank import list_bodies
-        from occlu.cameras.rig import load_rig, resolve_layout
+        from occlu.cameras.rig import load_rig
         from occlu.core.marker_names import normalise_labels
         from occlu.pipeline.plan import BUILTIN_PREFIX, GenerateConfig, expand_motions, sequence_seed
         from occlu.pipeline.resources import Resources
@@ -230,8 +230,12 @@ class Sample:
         for _name, path in expand_candidates(list(config.rigs)):
             load_rig(path)  # validates
             self.rig_paths[layout_spec(path)] = str(path)
-        sources = expand_motions(list(config.motions)) if config.motions else \
-            [BUILTIN_PREFIX + n for n in __import__("occlu.motion.builtin", fromlist=["x"]).list_builtin()]
+        if config.motions:
+            sources = expand_motions(list(config.motions))
+        else:
+            from occlu.motion.builtin import list_builtin
+
+            sources = [BUILTIN_PREFIX + n for n in list_builtin()]
         rng = np.random.default_rng(sequence_seed(config.seed, "calibrate"))
         bank = list_bodies()
         bodies = sorted(rng.choice(len(bank), size=min(config.bodies, len(bank)), replace=False).tolist())
