@@ -58,6 +58,9 @@ def main():
 @click.option("--subject-aug", is_flag=True,
               help="Per-sequence subject augmentation: markers displaced 1-3 cm along the skin, dropped markers, "
                    "body scale and proportions (docs/solver.md).")
+@click.option("--subject-aug-param", "subject_params", multiple=True, metavar="KEY=VALUE",
+              help="Change one subject-augmentation setting (implies --subject-aug; repeatable), e.g. "
+                   "placement_max=0.02, drop_max=0, scale_sigma=0.")
 @click.option("--log-every", type=int, default=0, show_default=True,
               help="Also a metrics row every N steps (OUT.metrics.csv; per epoch always).")
 @force_option
@@ -65,7 +68,7 @@ def main():
 @user_errors
 def train_cmd(data, out, val, val_fraction, epochs, batch_size, lr, weight_decay, seed, workers, device, resume,
               d_model, heads, pos_layers, rot_layers, no_chain, no_decouple, no_augment, no_shuffle, max_steps, init,
-              subject_aug, log_every, force, quiet):
+              subject_aug, subject_params, log_every, force, quiet):
     """Train the solver on DATA (an HDF5 dataset from `cmu-occlu generate`) and write a checkpoint.
 
     Metrics go beside it (OUT.metrics.csv, OUT.metrics.png at the end, OUT.tb/ when tensorboard is installed);
@@ -89,7 +92,8 @@ def train_cmd(data, out, val, val_fraction, epochs, batch_size, lr, weight_decay
     cfg = TrainConfig(data=data, out=out, val=val, val_fraction=val_fraction, epochs=epochs, batch_size=batch_size,
                       lr=lr, weight_decay=weight_decay, seed=seed, workers=workers, device=device, resume=resume,
                       augment=not no_augment, shuffle=not no_shuffle, max_steps=max_steps, model=mcfg, init=init,
-                      subject_augment=SubjectAugment() if subject_aug else None, log_every=log_every)
+                      subject_augment=SubjectAugment.from_settings(subject_params)
+                      if subject_aug or subject_params else None, log_every=log_every)
     res = train(cfg, progress=not quiet)
     if res["rank"] != 0:  # under torchrun rank 0 reports
         return

@@ -27,9 +27,11 @@ frames (data only; no names needed). Which bone axis a joint has is :func:`joint
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
+
+from occlu.core.errors import InputError
 
 #: the per-frame key of a batch with each frame's sequence (the frame index where its sequence starts)
 SEQUENCE_KEY = "sequence"
@@ -110,6 +112,34 @@ class SubjectAugment:
     scale_sigma: float = 0.05
     proportion_sigma: float = 0.04
     min_visible: int = 4
+
+    def __post_init__(self):
+        for f in fields(self):
+            if getattr(self, f.name) < 0:
+                raise InputError(None, "--subject-aug-param", f"{f.name} must not be negative")
+        if self.placement_min > self.placement_max:
+            raise InputError(None, "--subject-aug-param", "placement_min is larger than placement_max")
+        if self.placement_p > 1 or self.drop_p > 1:
+            raise InputError(None, "--subject-aug-param", "placement_p and drop_p are shares (0-1)")
+
+    @classmethod
+    def from_settings(cls, settings) -> "SubjectAugment":
+        """The defaults with ``KEY=VALUE`` settings applied (``mocap-solve train --subject-aug-param``)."""
+        out = cls()
+        kinds = {f.name: type(getattr(out, f.name)) for f in fields(cls)}
+        changes = {}
+        for item in settings:
+            key, sep, value = str(item).partition("=")
+            key = key.strip()
+            if not sep or key not in kinds:
+                raise InputError(None, "--subject-aug-param", f"{item!r}: use KEY=VALUE with KEY one of "
+                                                             f"{', '.join(kinds)}")
+            try:
+                changes[key] = kinds[key](value) if kinds[key] is not int else int(value)
+            except ValueError:
+                raise InputError(None, "--subject-aug-param", f"{item!r}: {key} takes a {kinds[key].__name__}") \
+                    from None
+        return replace(out, **changes)
 
     def subject(self, key, sequence: int, n_markers: int, n_chains: int) -> dict[str, np.ndarray]:
         """The subject of one sequence: ``tangent`` (M, 2) and ``normal`` (M,) displacement coefficients, ``dropped``

@@ -179,3 +179,17 @@ def test_frame_stream_subjects_seeded_and_off_by_default(h5):
     assert not all(np.array_equal(a["markers"].numpy(), b["markers"].numpy()) for a, b in zip(other, one))
     with pytest.raises(ValueError):
         FrameStream(h5, ranges, subject=sub)
+
+
+def test_settings_from_the_command_line():
+    from occlu.core.errors import InputError
+
+    a = SubjectAugment.from_settings(["placement_max=0.02", "drop_max=0", "scale_sigma=0"])
+    assert a.placement_max == 0.02 and a.drop_max == 0 and isinstance(a.drop_max, int) and a.scale_sigma == 0.0
+    assert a.placement_min == SubjectAugment().placement_min
+    for bad in (["nope=1"], ["placement_max"], ["drop_max=1.5"], ["placement_min=0.05"], ["drop_p=2"],
+                ["scale_sigma=-1"]):
+        with pytest.raises(InputError):
+            SubjectAugment.from_settings(bad)
+    sub = a.subject((0, 0), 0, 10, 3)
+    assert not sub["dropped"].any() and sub["scale"] == 1.0

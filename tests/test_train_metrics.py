@@ -185,3 +185,17 @@ def test_ddp_rank_zero_writes_one_row_per_epoch(tmp_path):
     assert float(rows[-1]["loss_total"]) == pytest.approx(ck["training"]["history"][-1]["loss"], rel=1e-4)
     assert float(rows[-1]["val_jpe_cm"]) == pytest.approx(ck["training"]["validation"]["jpe_cm"], rel=1e-4)
     assert os.path.exists(metrics_paths(out)["png"])
+
+
+def test_subject_aug_param_cli(tmp_path, data):
+    r = CliRunner()
+    out = tmp_path / "s.pt"
+    res = r.invoke(solve_cli.main, ["train", str(data), "--out", str(out), "--subject-aug-param", "bogus=1",
+                                    "--quiet"])
+    assert res.exit_code == 2 and "bogus" in res.output and not out.exists()
+    res = r.invoke(solve_cli.main, ["train", str(data), "--out", str(out), "--subject-aug-param", "drop_max=0",
+                                    "--max-steps", "1", "--epochs", "1", "--d-model", "16", "--pos-layers", "1",
+                                    "--rot-layers", "1", "--workers", "0", "--quiet"])
+    assert res.exit_code == 0, res.output
+    sa = read_checkpoint(out)["training"]["train_config"]["subject_augment"]
+    assert sa["drop_max"] == 0 and sa["placement_max"] == 0.03
