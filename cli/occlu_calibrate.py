@@ -45,7 +45,8 @@ from cli.common import ListOption, force_option, quiet_option, refuse_overwrite,
 def calibrate(references, holdout, loro, rigs, motions, max_motions, window, windows_per_motion, bodies, fps, budget,
               population, objective, seed, marker_layout, backend, state, resume, out, json_out, force, quiet):
     """Fit the physical model (marker sphere rays, normal angle, 2D merge, rig family, flicker) to real captures by
-    minimising kl-select's KL (per-marker + gap durations), and write the parameters as YAML."""
+    minimising kl-select's KL (per-marker + gap durations, + the occluded ratio with --objective all), and write
+    the parameters as YAML for `generate --sim-params`."""
     from occlu.analysis.calibrate import CalibrateConfig, loro_table, run_calibration, targets
     from occlu.core.errors import InputError
     from occlu.visibility.physical import SimParams, save_sim_params
