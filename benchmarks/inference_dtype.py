@@ -1,7 +1,7 @@
 """Inference speed of the shipped solver through ``solver.infer.solve``, side by side in one run: fp32 with the
-whole batch in one forward pass (how solve ran before 2026-12-17), fp32 in chunks of 32 / 64 / 128 (solve's CPU
-default, ``CPU_CHUNK``) / 256 frames per pass, and the transformer blocks in bf16 (``torch.autocast`` around the
-attention/MLP stacks; the SVD/Procrustes alignment and the 6D rotation head stay fp32, where bf16 is not
+whole batch in one forward pass (how solve ran before 2026-12-17), fp32 in chunks of 32 / 64 / 128 / 256 frames per
+pass (solve's CPU default: ``CPU_CHUNK`` = 128 per torch thread), and the transformer blocks in bf16
+(``torch.autocast`` around the attention/MLP stacks; the SVD/Procrustes alignment and the 6D rotation head stay fp32, where bf16 is not
 implemented on the CPU).
 
     .venv/bin/python benchmarks/inference_dtype.py [--frames 4096] [--batch 2048] [--repeat 3] [--threads N]
@@ -81,13 +81,14 @@ def main(argv=None) -> int:
             y = plain(self, x, mask)
         return y.float()
 
-    from solver.infer import CPU_CHUNK
+    from solver.infer import cpu_chunk
 
+    default = cpu_chunk()
     variants = [(f"fp32, {a.batch} frames a pass (before)", plain, a.batch)]
-    for c in sorted({32, 64, CPU_CHUNK, 256}):
-        variants.append((f"fp32, {c} frames a pass" + (" (solve's default)" if c == CPU_CHUNK else ""), plain, c))
+    for c in sorted({32, 64, 128, 256, default}):
+        variants.append((f"fp32, {c} frames a pass" + (" (solve's default)" if c == default else ""), plain, c))
     if not a.no_bf16:
-        variants.append((f"bf16 blocks (autocast), {CPU_CHUNK} a pass", bf16_forward, CPU_CHUNK))
+        variants.append((f"bf16 blocks (autocast), {default} a pass", bf16_forward, default))
     best = {name: (np.inf, np.inf) for name, *_ in variants}
     outs = {}
     for _ in range(a.repeat):  # interleaved rounds

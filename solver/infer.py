@@ -7,11 +7,17 @@ from tqdm import tqdm
 
 from .model import OpenMoCapSolver
 
-#: frames per forward pass on a CPU. The network is small (d_model 64, 87 tokens a frame), so its speed there is
-#: memory traffic: at 128 frames a block's activations (128 x 87 x 192 floats for the attention input) stay in the
-#: caches, at 2,048 they do not (benchmarks/inference_dtype.py, docs/model_card.md "Speed"). Frames are independent,
-#: so the chunk changes the results only by float rounding.
+#: frames per forward pass on a CPU, per torch thread. The network is small (d_model 64, 87 tokens a frame), so its
+#: speed there is memory traffic: at 128 frames a thread a block's activations (128 x 87 x 192 floats for the
+#: attention input) stay in the caches, at 2,048 they do not (benchmarks/inference_dtype.py, docs/model_card.md
+#: "Speed of solve": best at 128 with 1 thread, at 256 with 2). Frames are independent, so the chunk changes the
+#: results only by float rounding.
 CPU_CHUNK = 128
+
+
+def cpu_chunk() -> int:
+    """Frames per forward pass on a CPU: :data:`CPU_CHUNK` per torch thread."""
+    return CPU_CHUNK * max(1, torch.get_num_threads())
 
 
 def pick_device(device: str | None = None) -> torch.device:
@@ -29,7 +35,7 @@ def solve(model: OpenMoCapSolver, observed: np.ndarray, visible: np.ndarray | No
 
     Returns ``joints`` (T, J, 3), ``joint_rotations`` (T, J, 3, 3) global, ``markers`` (T, M, 3) completed and
     corrected, all float32 numpy. The model is moved to ``device`` (default: the model's own device).
-    ``chunk``: frames per forward pass (default: ``batch_size`` on a GPU, at most :data:`CPU_CHUNK` on a CPU).
+    ``chunk``: frames per forward pass (default: ``batch_size`` on a GPU, at most :func:`cpu_chunk` on a CPU).
     """
     observed = np.asarray(observed, dtype=np.float32)
     if observed.ndim != 3 or observed.shape[1:] != (model.n_markers, 3):
@@ -42,7 +48,7 @@ def solve(model: OpenMoCapSolver, observed: np.ndarray, visible: np.ndarray | No
     model.eval()
     t = len(observed)
     if chunk is None:
-        chunk = batch_size if dev.type != "cpu" else min(batch_size, CPU_CHUNK)
+        chunk = batch_size if dev.type != "cpu" else min(batch_size, cpu_chunk())
     step = max(1, int(chunk))
     joints = np.empty((t, model.n_joints, 3), np.float32)
     rots = np.empty((t, model.n_joints, 3, 3), np.float32)

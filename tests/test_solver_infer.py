@@ -1,6 +1,6 @@
-"""solver.infer.solve: frames go through the network in chunks (CPU_CHUNK on a CPU); the chunk changes nothing but
-float rounding, every frame lands in its own row, and the shipped model's output on a real-sized input matches the
-one-pass result."""
+"""solver.infer.solve: frames go through the network in chunks (CPU_CHUNK per thread on a CPU); the chunk changes
+nothing but float rounding, every frame lands in its own row, and the shipped model's output matches the one-pass
+result."""
 from __future__ import annotations
 
 import numpy as np
@@ -48,8 +48,15 @@ def test_chunks_change_only_float_rounding(monkeypatch):
     real = type(model).forward
     monkeypatch.setattr(type(model), "forward", lambda self, o, v: calls.append(len(o)) or real(self, o, v))
     monkeypatch.setattr(infer, "CPU_CHUNK", 64)
-    solve(model, obs, vis)
+    solve(model, obs, vis)  # one thread (the fixture): 64 frames a pass
     assert calls == [64, 64, 64, 64, 44]
+    calls.clear()
+    torch.set_num_threads(2)
+    try:
+        solve(model, obs, vis)  # per thread
+    finally:
+        torch.set_num_threads(1)
+    assert calls == [128, 128, 44]
     calls.clear()
     solve(model, obs, vis, batch_size=32)  # a smaller batch is never enlarged
     assert max(calls) == 32
