@@ -185,3 +185,18 @@ def test_merge_blobs_is_merge_2d():
         got = merge_blobs(rig, m, f, px)
         assert 0 < got.sum() < f.sum()
         np.testing.assert_array_equal(got, merge_2d(rig, m, f, px))
+
+
+def test_generate_physical_model_numba_equals_embree(tmp_path):
+    from occlu.formats.hdf5 import open_dataset
+    from occlu.pipeline.generate import GenerateConfig, generate
+
+    counts = {}
+    for backend in ("numba", "embree"):
+        cfg = GenerateConfig(layouts=["rig6"], motions=["builtin:walk"], window=24, stride=100_000, fps=30.0, occlusion="raytrace",
+                             backend=backend, sim_params=SimParams.physical().with_marker(rays=5).to_dict())
+        generate(cfg, tmp_path / f"{backend}.h5", quiet=True)
+        with open_dataset(tmp_path / f"{backend}.h5") as ds:
+            counts[backend] = ds.read_field("camera_count", slice(0, ds.num_frames))
+    assert counts["numba"].sum() > 0
+    np.testing.assert_array_equal(counts["numba"], counts["embree"])
