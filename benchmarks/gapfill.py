@@ -32,10 +32,11 @@ The capture-level solver (:func:`solver.capture.take.solve_take`) is registered 
   n/a where no skeleton could be made.
 
 The network is loaded once, before any timing (frames/s excludes loading). The section "auto vs the best classical
-method" compares auto per file with the classical method (linear, spline, rigid, pattern, chain) of lowest mean error
-among those whose coverage is at least 95 % of auto's (spline never qualifies on these takes: it stops at its max gap),
-also on the hidden samples both filled. ``--time-auto F`` times the whole auto solve of F as read (no crop, no
-hold-out), model loading excluded, ``--repeat`` times in one process.
+method" compares auto per file with the classical method capture software has (linear, spline, rigid, pattern) of
+lowest mean error among those whose coverage is at least 95 % of auto's (spline never qualifies on these takes: it
+stops at its max gap), also on the hidden samples both filled; "auto vs the best fill" does the same with every fill
+here, the local-frame regression fill and the chain included. ``--time-auto F`` times the whole auto solve of F as
+read (no crop, no hold-out), model loading excluded, ``--repeat`` times in one process.
 """
 from __future__ import annotations
 
@@ -73,11 +74,14 @@ METHODS: dict[str, Method] = {
     "spline": lambda cap, pos, vis: fills.fill_spline(pos, vis, fps=cap.fps),
     "rigid": lambda cap, pos, vis: fills.fill_rigid(pos, vis),
     "pattern": lambda cap, pos, vis: fills.fill_pattern(pos, vis),
+    "regression": lambda cap, pos, vis: fills.fill_regression(pos, vis),
     "chain": lambda cap, pos, vis: fills.fill(pos, vis, fps=cap.fps).positions,
 }
 CHAIN_NOTE = "chain = " + " > ".join(fills.DEFAULT_CHAIN) + " (each fills what the ones before left)"
-#: the classical methods above: the baseline auto is compared with
-CLASSICAL = tuple(METHODS)
+#: the classical fills capture software has (the issue's baseline): auto's first comparison
+CLASSICAL = ("linear", "spline", "rigid", "pattern")
+#: every fill above, this project's local-frame regression and the chain included: auto's second comparison
+FILLS = tuple(METHODS)
 #: a classical method must fill at least this share of what auto filled to count as "best classical"
 BEST_MIN_COVERAGE = 0.95
 #: auto meets the target on a file when its mean error is at most this times the best classical method's
@@ -212,10 +216,10 @@ def _errors(out: np.ndarray, truth: np.ndarray, hidden: np.ndarray) -> np.ndarra
     return e
 
 
-def best_classical(row: dict, coverage: float = 1.0) -> str | None:
-    """The classical method of lowest mean error among those whose coverage is >= BEST_MIN_COVERAGE * ``coverage``
-    (auto's)."""
-    ok = [n for n in CLASSICAL if n in row and "na" not in row[n] and np.isfinite(row[n]["score"].mean_mm)
+def best_classical(row: dict, coverage: float = 1.0, among: tuple[str, ...] = CLASSICAL) -> str | None:
+    """The method of ``among`` of lowest mean error among those whose coverage is >= BEST_MIN_COVERAGE *
+    ``coverage`` (auto's)."""
+    ok = [n for n in among if n in row and "na" not in row[n] and np.isfinite(row[n]["score"].mean_mm)
           and row[n]["score"].coverage >= BEST_MIN_COVERAGE * coverage]
     return min(ok, key=lambda n: row[n]["score"].mean_mm) if ok else None
 
@@ -379,7 +383,9 @@ def main(argv=None) -> int:
                 print(f"| {f} | {n} | {100 * s.coverage:.1f} | {_f(s.mean_mm)} | {_f(s.median_mm)} "
                       f"| {_f(s.p95_mm)} | {_f(r['visible_mm'], 2)} | {r['fps']:.0f} |")
     if "auto" in names:
-        _print_auto_vs_best(results, names)
+        _print_auto_vs_best(results, names, CLASSICAL, "the best classical method")
+        if any(n in names for n in FILLS if n not in CLASSICAL):
+            _print_auto_vs_best(results, names, FILLS, "the best fill (the regression fill and the chain included)")
     return 0
 
 
@@ -390,20 +396,20 @@ def _matched(cap, names) -> str:
     return "no" if m is None else f"{m.n_matched} of {len(m.model_names)}"
 
 
-def _print_auto_vs_best(results: dict, names: list[str]) -> None:
-    """Per file and protocol: auto against the best classical method; the pooled ratio and the 10 % check."""
+def _print_auto_vs_best(results: dict, names: list[str], among: tuple[str, ...], what: str) -> None:
+    """Per file and protocol: auto against the best of ``among``; the pooled ratio and the 10 % check."""
     have_kin = "kinematic" in names
     ratios: dict[str, list[float]] = {}
     misses: list[str] = []
-    print("\n## auto vs the best classical method\n")
-    print(f"best classical = the classical method ({', '.join(CLASSICAL)}) of lowest mean error among those whose "
+    print(f"\n## auto vs {what}\n")
+    print(f"best = the method ({', '.join(m for m in among if m in names)}) of lowest mean error among those whose "
           f"coverage is >= {100 * BEST_MIN_COVERAGE:.0f} % of auto's; ratio = auto mean / best mean (each on "
           f"the samples it filled); common = the same ratio on the hidden samples both filled; ok = ratio <= "
           f"{WITHIN:.2f}. filled by: the method auto's per-gap choice used on the hidden samples (% of them). auto s: "
           f"wall time of the whole solve (network / kinematic fit / classical fills inside it). prior: what started "
           f"the skeleton (network: the packaged network; layouts: the labels the marker layouts name, no network; "
           f"none: no skeleton, classical fills only).\n")
-    print("| protocol | file | prior | auto coverage % | auto mean / median / p95 mm | best classical "
+    print("| protocol | file | prior | auto coverage % | auto mean / median / p95 mm | best "
           "| its coverage % | its mean / median / p95 mm | ratio | common | ok |"
           + (" kinematic mean / median / p95 mm (coverage %) |" if have_kin else "") + " auto filled by | auto s |")
     print("|---|---|---|---:|---:|---|---:|---:|---:|---:|---|" + ("---:|" if have_kin else "") + "---|---:|")
@@ -411,7 +417,7 @@ def _print_auto_vs_best(results: dict, names: list[str]) -> None:
         for f, row in rows.items():
             r = row["auto"]
             s = r["score"]
-            b = best_classical(row, s.coverage)
+            b = best_classical(row, s.coverage, among)
             net = "network" if r.get("network") else ("layouts" if r.get("skeleton") == "kinematic" else "none")
             if b is None:
                 bcells = "- | - | - | - | - | -"
@@ -445,7 +451,7 @@ def _print_auto_vs_best(results: dict, names: list[str]) -> None:
         v = np.array(xs)
         print(f"| {p} | {v.size} | {v.mean():.3f} | {np.median(v):.3f} | {v.max():.3f} | {int((v <= 1).sum())} "
               f"| {int((v <= WITHIN).sum())} |")
-    print(f"\nauto best or within {100 * (WITHIN - 1):.0f} % of the best classical method on every file and protocol "
+    print(f"\nauto best or within {100 * (WITHIN - 1):.0f} % of {what} on every file and protocol "
           f"run: {'yes' if not misses else 'no (' + '; '.join(misses) + ')'}")
 
 

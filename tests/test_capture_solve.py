@@ -148,14 +148,24 @@ def test_stack_weights_find_the_least_squares_mix():
     hidden[100:130] = True
     ea = rng.normal(0, 0.01, truth.shape)
     eb = rng.normal(0, 0.02, truth.shape)
-    w = stack_weights(truth + ea, truth + eb, truth, hidden, 100.0)
+    w = stack_weights([truth + ea, truth + eb], truth, hidden, 100.0)
     c = int(length_class(30, 100.0))
-    assert abs(w[c] - 0.8) < 0.08                     # independent errors: w = s_b^2 / (s_a^2 + s_b^2) = 0.8
+    assert abs(w[c, 0] - 0.8) < 0.08                  # independent errors: w = s_b^2 / (s_a^2 + s_b^2) = 0.8
+    assert np.allclose(w.sum(axis=1), 1.0)
     vis = ~hidden
-    mixed = blend(truth + ea, truth + eb, vis, w, 100.0)
+    mixed = blend([truth + ea, truth + eb], vis, w, 100.0)
     e_mix = np.linalg.norm(mixed[hidden] - truth[hidden], axis=-1).mean()
     e_a = np.linalg.norm(ea[hidden], axis=-1).mean()
     assert e_mix < e_a
+    # a third fill that only adds noise gets no weight; a fill with no value leaves the others' mix rescaled
+    ec = ea + rng.normal(0, 0.05, truth.shape)
+    w3 = stack_weights([truth + ea, truth + eb, truth + ec], truth, hidden, 100.0)
+    assert w3[c, 2] < 0.05 and abs(w3[c, 0] - 0.8) < 0.1 and (w3 >= 0).all()
+    b_only = truth + eb
+    a_gappy = truth + ea
+    a_gappy[100:110] = np.nan
+    m2 = blend([a_gappy, b_only], vis, w, 100.0)
+    assert np.allclose(m2[100:110], b_only[100:110]) and np.allclose(m2[110:130], mixed[110:130])
 
 
 def test_batch_mode_solves_skips_and_reports(tmp_path, model_path):  # noqa: F811

@@ -9,8 +9,8 @@ How it decides (:func:`auto_fill`):
 2. Each real gap takes the method with the lowest score for its marker and length class; where that marker has too
    few scored samples in the class, the class's score over all markers decides, then the method's overall score.
    Two guards against a noisy score: the rigid fill (:data:`DEFAULT_METHOD`) keeps the gap unless another method
-   scores below :data:`MARGIN` times its score, and pattern, network and linear (:data:`FALLBACK_ONLY`) only fill
-   what the others leave. A method that cannot fill the whole gap hands the frames it leaves to the next best.
+   scores below :data:`MARGIN` times its score (the local-frame regression fill: below its score, :data:`MARGINS`),
+   and pattern, network and linear (:data:`FALLBACK_ONLY`) only fill what the others leave. A method that cannot fill the whole gap hands the frames it leaves to the next best.
 3. Measured samples are never touched; the returned ``method`` array records, per sample, ``measured``, the method
    that filled it, or ``""`` where nothing could.
 
@@ -22,6 +22,7 @@ samples, which this module does not need to know.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 
@@ -39,6 +40,11 @@ MIN_HOLES = 5
 #: the fill another method must beat by a margin to be chosen instead: CV scores on a few holes are noisy, and
 #: on the real captures' hold-out the rigid fill is the most reliable classical method (docs/gapfill_results.md)
 DEFAULT_METHOD, MARGIN = "rigid", 0.7
+#: ... except these, which need only score below this times the rigid fill's: the local-frame regression fill is the
+#: rigid fill with more to it (the same kind of donors' frame, their shape as features), its CV score as steady; on
+#: the real captures' hold-out auto / best classical over 33 file-protocol pairs was 0.754 with 1.0, 0.768 with 0.9
+#: and 0.80 with the 0.7 of the others
+MARGINS = {"regression": 1.0}
 #: methods that only fill what the competing ones leave (never chosen on their CV score: on the real captures'
 #: hold-out they are never the best, and their CV score on short holes flatters them)
 FALLBACK_ONLY = ("pattern", "network", "linear")
@@ -143,6 +149,8 @@ class Scores:
         :data:`MARGIN` times its score."""
         s = self.method_scores(marker, cls).copy()
         if DEFAULT_METHOD in self.methods:
+            # another method wins where its score is below its margin times the default's
+            s *= np.array([1.0 if m == DEFAULT_METHOD else MARGIN / MARGINS.get(m, MARGIN) for m in self.methods])
             s[self.methods.index(DEFAULT_METHOD)] *= MARGIN
         fallback = [k for k, m in enumerate(self.methods) if m in FALLBACK_ONLY]
         s[fallback] += 1e6  # after every competing method, in the order of their own scores
@@ -264,42 +272,57 @@ def anchor_to_edges(predicted: np.ndarray, positions: np.ndarray, visible: np.nd
     return out
 
 
-def stack_weights(a_cv: np.ndarray, b_cv: np.ndarray, truth: np.ndarray, hidden: np.ndarray, fps: float,
+def _mix(g: np.ndarray) -> np.ndarray:
+    """Weights w >= 0 with sum 1 minimising w^T g w for an error Gram matrix ``g`` (K, K): w proportional to
+    g^-1 1 on the active set, the most negative weight dropped until none is (least squares with the sum fixed)."""
+    active = list(range(g.shape[0]))
+    while True:
+        sub = g[np.ix_(active, active)] + 1e-12 * np.trace(g) * np.eye(len(active))
+        x = np.linalg.solve(sub, np.ones(len(active)))
+        w = np.zeros(g.shape[0])
+        if not np.all(np.isfinite(x)) or x.sum() <= 0:
+            w[active] = 1.0 / len(active)
+            return w
+        w[active] = x / x.sum()
+        if (w[active] >= 0).all():
+            return w
+        active.pop(int(np.argmin(w[active])))
+
+
+def stack_weights(candidates_cv: Sequence[np.ndarray], truth: np.ndarray, hidden: np.ndarray, fps: float,
                   min_samples: int = MIN_SAMPLES) -> np.ndarray:
-    """Per length class, the weight ``w`` of ``a`` in ``w * a + (1 - w) * b`` that minimises the squared error on
-    the CV holes (least squares with the two methods' error covariance: ``w = (s_bb - s_ab) / (s_aa + s_bb -
-    2 s_ab)``, clipped to [0, 1]); 0.5 where a class has fewer than ``min_samples`` holes both methods filled."""
+    """(C, K) per length class, the weights of the K fills in ``sum_k w_k fill_k`` (non-negative, summing to 1)
+    that minimise the squared error on the CV holes all K filled: least squares with the fills' error Gram matrix
+    (two independent fills with error variances a and b get b / (a + b) and a / (a + b)). Equal weights in a class
+    with fewer than ``min_samples`` such samples."""
     rows, cols = np.nonzero(hidden)
-    ea = np.asarray(a_cv)[rows, cols] - truth[rows, cols]
-    eb = np.asarray(b_cv)[rows, cols] - truth[rows, cols]
-    ok = np.isfinite(ea).all(-1) & np.isfinite(eb).all(-1)
+    errs = np.stack([np.asarray(c)[rows, cols] - truth[rows, cols] for c in candidates_cv])   # (K, S, 3)
+    ok = np.isfinite(errs).all(axis=(0, 2))
     cls = _hole_classes(hidden, fps)[rows, cols]
-    w = np.full(len(LENGTH_CLASSES) + 1, 0.5)
+    k = len(candidates_cv)
+    w = np.full((len(LENGTH_CLASSES) + 1, k), 1.0 / k)
     for c in range(len(w)):
         sel = ok & (cls == c)
-        if sel.sum() < min_samples:
-            continue
-        saa = (ea[sel] ** 2).sum()
-        sbb = (eb[sel] ** 2).sum()
-        sab = (ea[sel] * eb[sel]).sum()
-        den = saa + sbb - 2.0 * sab
-        w[c] = float(np.clip((sbb - sab) / den, 0.0, 1.0)) if den > 0 else 0.5
+        if sel.sum() >= min_samples:
+            e = errs[:, sel].reshape(k, -1)
+            w[c] = _mix(e @ e.T)
     return w
 
 
-def blend(a: np.ndarray, b: np.ndarray, visible: np.ndarray, weights: np.ndarray, fps: float) -> np.ndarray:
-    """``w * a + (1 - w) * b`` per gap with ``w`` = ``weights`` of the gap's length class; where only one of the
-    two has a value, that one; NaN where neither does."""
-    a = np.asarray(a, dtype=np.float64)
-    b = np.asarray(b, dtype=np.float64)
-    out = np.full(a.shape, np.nan)
+def blend(candidates: Sequence[np.ndarray], visible: np.ndarray, weights: np.ndarray, fps: float) -> np.ndarray:
+    """``sum_k w_k fill_k`` per gap with the weights of the gap's length class (:func:`stack_weights`); where some
+    fills have no value, the others with their weights rescaled to sum 1 (equal weights if theirs are all 0); NaN
+    where none has."""
+    arrays = np.stack([np.asarray(c, dtype=np.float64) for c in candidates])               # (K, T, N, 3)
+    out = np.full(arrays.shape[1:], np.nan)
     for g in find_gaps(np.asarray(visible, dtype=bool)):
-        sl = (slice(g.start, g.stop), g.marker)
-        w = weights[int(length_class(g.stop - g.start, fps))]
-        va, vb = a[sl], b[sl]
-        both = w * va + (1.0 - w) * vb
-        out[sl] = np.where(np.isfinite(va).all(-1)[:, None], np.where(np.isfinite(vb).all(-1)[:, None], both, va),
-                           vb)
+        vals = arrays[:, g.start:g.stop, g.marker]                                          # (K, L, 3)
+        have = np.isfinite(vals).all(axis=-1)                                               # (K, L)
+        w = weights[int(length_class(g.stop - g.start, fps))][:, None] * have
+        tot = w.sum(axis=0)
+        w = np.where(tot > 0, w / np.where(tot > 0, tot, 1.0), have / np.maximum(have.sum(axis=0), 1))
+        mixed = (np.where(have[..., None], vals, 0.0) * w[..., None]).sum(axis=0)
+        out[g.start:g.stop, g.marker] = np.where(have.any(axis=0)[:, None], mixed, np.nan)
     return out
 
 

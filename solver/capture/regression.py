@@ -5,7 +5,7 @@ knee bends, a chest marker as the arms rise, and the donors that stay closest to
 see the gap. This fill keeps the rigid fill's frame but lets what the rigid fill treats as noise predict the target.
 
 Per marker, the context is up to ``context`` markers whose distance to it varies least over the take
-(:func:`~solver.capture.fills.rank_rigid_donors` with looser thresholds). For each set of context markers visible
+(:func:`~solver.capture.donors.rank_rigid_donors` with looser thresholds). For each set of context markers visible
 in a gap frame:
 
 1. the training frames are those where the target and that set are all measured;
@@ -36,7 +36,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from solver.capture.fills import _best_rotations, _check, _distance_stats, _out, _runs, rank_rigid_donors
+from solver.capture.donors import (best_rotations, check_take, distance_stats, missing_runs, output_like,
+                                   rank_rigid_donors)
 
 __all__ = ["fill_regression", "LocalModel"]
 
@@ -56,7 +57,7 @@ def _align(x: np.ndarray, ref: np.ndarray, w: np.ndarray) -> np.ndarray:
     """Rotations (N, 3, 3) that best carry the centred point sets ``x`` (N, K, 3) onto the centred ``ref`` (K, 3),
     weighted least squares with weights ``w`` (K,), no reflection."""
     h = np.einsum("nki,kj->ijn", x * w[:, None], ref).reshape(9, -1)           # sum_k w_k a_k b_k^T, row-major
-    return _best_rotations(h).reshape(3, 3, -1).transpose(2, 0, 1)
+    return best_rotations(h).reshape(3, 3, -1).transpose(2, 0, 1)
 
 
 class LocalModel:
@@ -131,15 +132,15 @@ def fill_regression(pos: np.ndarray, visible: np.ndarray, context: int = 6, cand
                     donors: list[np.ndarray] | None = None) -> np.ndarray:
     """Local-frame regression fill (see the module docstring).
 
-    ``candidates``: context markers per target, ranked by :func:`~solver.capture.fills.rank_rigid_donors` with
+    ``candidates``: context markers per target, ranked by :func:`~solver.capture.donors.rank_rigid_donors` with
     ``max_std``, ``max_rel_std`` and ``min_covisible`` (or ``donors``, a ranked index array per marker); a frame's
     model uses the best-ranked ``context`` of them that are visible. ``ridge``: the
     regularisation, relative to the features' mean variance. ``min_train``: the fewest training frames a set needs
     (and at least 6 per context marker). ``max_gap``: only fill gaps up to this many frames.
     """
-    pos, visible = _check(pos, visible)
-    out = _out(pos, visible)
-    mk, st, sp = _runs(visible)
+    pos, visible = check_take(pos, visible)
+    out = output_like(pos, visible)
+    mk, st, sp = missing_runs(visible)
     if max_gap is not None:
         keep = (sp - st) <= max_gap
         mk, st, sp = mk[keep], st[keep], sp[keep]
@@ -147,7 +148,7 @@ def fill_regression(pos: np.ndarray, visible: np.ndarray, context: int = 6, cand
         return out
     t = pos.shape[0]
     measured = np.where(visible[..., None], pos, np.nan)
-    stats = _distance_stats(pos, visible)
+    stats = distance_stats(pos, visible)
     if donors is None:
         donors = rank_rigid_donors(pos, visible, max_std, max_rel_std, min_covisible, candidates, stats)
     for j in np.unique(mk):
@@ -170,9 +171,11 @@ def fill_regression(pos: np.ndarray, visible: np.ndarray, context: int = 6, cand
                     train = np.flatnonzero(visible[:, j] & visible[:, cols].all(axis=1))
                     if train.size >= max(min_train, 6 * cols.size):
                         key = sum(1 << i for i in members[:size])
-                        m = models[key] if key in models and key != b else LocalModel(
-                            pos, int(j), cols, train, ridge, 1.0 / (np.nan_to_num(stats[0][j, cols], posinf=1.0)
-                                                                    + FRAME_NOISE) ** 2)
+                        m = models.get(key) if key != b else None
+                        if m is None:
+                            m = LocalModel(pos, int(j), cols, train, ridge,
+                                           1.0 / (np.nan_to_num(stats[0][j, cols], posinf=1.0) + FRAME_NOISE) ** 2)
+                            models.setdefault(key, m)
                 models[b] = m
             return models[b]
 

@@ -42,6 +42,8 @@ FILL_METHODS = ("auto", "kinematic", "network", *METHODS)
 MIN_FIT_MARKERS = 6
 #: run the classical fills in a second thread beside the network and the fit
 THREADED_CLASSICAL = True
+#: the fills --fill auto stacks into its "blend" candidate (those the take has)
+BLENDED = ("kinematic", "regression", "rigid")
 
 
 @dataclass
@@ -248,12 +250,13 @@ def solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None, 
     if fill_method == "auto":
         hid = np.zeros((t, n), dtype=bool)
         hid[:, :n_file] = hidden
-        if "kinematic" in cand_cv and "rigid" in cand_cv:
-            # the two best-founded fills stacked: least-squares weights per gap-length class from the CV holes
-            w = stack_weights(cand_cv["kinematic"], cand_cv["rigid"], full_pos, hid, capture.fps)
-            cand_cv["blend"] = blend(cand_cv["kinematic"], cand_cv["rigid"], _widen_mask(vis_cv, n), w, capture.fps)
-            cand_real["blend"] = blend(cand_real["kinematic"], cand_real["rigid"], measured, w, capture.fps)
-            sol_info_blend = [float(x) for x in w]
+        mixed = [m for m in BLENDED if m in cand_cv]
+        if len(mixed) >= 2:
+            # the best-founded fills stacked: least-squares weights per gap-length class from the CV holes
+            w = stack_weights([cand_cv[m] for m in mixed], full_pos, hid, capture.fps)
+            cand_cv["blend"] = blend([cand_cv[m] for m in mixed], _widen_mask(vis_cv, n), w, capture.fps)
+            cand_real["blend"] = blend([cand_real[m] for m in mixed], measured, w, capture.fps)
+            sol_info_blend = {m: [float(x) for x in w[:, k]] for k, m in enumerate(mixed)}
         order = [m for m in ("blend", "kinematic", "regression", "rigid", "spline", "pattern", "network",
                              "linear") if m in cand_real]
         cand_real = {m: cand_real[m] for m in order}
@@ -301,7 +304,7 @@ def solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None, 
     sol.scores = scores
     timings["total_s"] = time.perf_counter() - t0
     if sol_info_blend is not None:
-        sol.info["blend_weights_kinematic"] = sol_info_blend
+        sol.info["blend_weights"] = sol_info_blend
     if info_masked is not None:
         sol.info["kinematic_gaps_unsupported"] = info_masked
     if sol_deferred is not None:

@@ -1,0 +1,140 @@
+"""What the donor-based gap fills share: checked marker arrays, the runs of missing samples, pairwise distance
+statistics, rigid-donor ranking and batched Kabsch rotations.
+
+The rigid fill (:mod:`solver.capture.fills`) and the local-frame regression fill (:mod:`solver.capture.regression`)
+both carry a missing marker with donor markers whose distance to it stays nearly constant over the take; this module
+holds what both need, so neither imports the other's internals.
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+__all__ = ["check_take", "missing_runs", "output_like", "distance_stats", "rank_rigid_donors", "best_rotations"]
+
+_NEWTON_STEPS = 12
+
+
+def check_take(pos: np.ndarray, visible: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    pos = np.asarray(pos, dtype=np.float64)
+    visible = np.asarray(visible, dtype=bool)
+    if pos.ndim != 3 or pos.shape[2] != 3:
+        raise ValueError(f"pos must be (T, M, 3), got {pos.shape}")
+    if visible.shape != pos.shape[:2]:
+        raise ValueError(f"visible must be {pos.shape[:2]}, got {visible.shape}")
+    return pos, visible
+
+
+def missing_runs(visible: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(marker, start, stop) arrays of every run of missing samples, ordered by marker then start."""
+    t, m = visible.shape
+    miss = np.zeros((t + 2, m), dtype=np.int8)
+    miss[1:-1] = ~visible
+    d = np.diff(miss, axis=0)                      # +1 where a gap starts, -1 where it stops
+    sm, sc = np.nonzero(d.T == 1)                  # transposed: sorted by marker, then frame
+    em, ec = np.nonzero(d.T == -1)
+    return sm, sc, ec
+
+
+def output_like(pos: np.ndarray, visible: np.ndarray) -> np.ndarray:
+    """A copy of ``pos`` with NaN at every missing sample (visible samples untouched)."""
+    out = pos.copy()
+    out[~visible] = np.nan
+    return out
+
+
+def distance_stats(pos: np.ndarray, visible: np.ndarray, chunk: int = 256) -> tuple[np.ndarray, np.ndarray,
+                                                                                      np.ndarray]:
+    """(M, M) pairwise distance std and mean over the frames where both markers are visible, and the number of
+    those frames (std inf and mean NaN where never co-visible; the diagonal's std is inf)."""
+    t, m, _ = pos.shape
+    p = np.where(visible[..., None], pos, 0.0)
+    v = visible.astype(np.float64)
+    s1 = np.zeros((m, m))
+    s2 = np.zeros((m, m))
+    for a in range(0, t, chunk):
+        pc, vc = p[a:a + chunk], v[a:a + chunk]
+        sq = (pc ** 2).sum(axis=-1)                                            # (C, M)
+        d2 = sq[:, :, None] + sq[:, None, :] - 2.0 * np.einsum("tik,tjk->tij", pc, pc)
+        d = np.sqrt(np.maximum(d2, 0.0)) * (vc[:, :, None] * vc[:, None, :])
+        s1 += d.sum(axis=0)
+        s2 += (d ** 2).sum(axis=0)
+    count = np.einsum("tj,td->jd", v, v).round().astype(np.int64)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = s1 / count
+        std = np.sqrt(np.maximum(s2 / count - mean ** 2, 0.0))
+    std[count == 0] = np.inf
+    mean[count == 0] = np.nan
+    np.fill_diagonal(std, np.inf)
+    return std, mean, count
+
+
+def rank_rigid_donors(pos: np.ndarray, visible: np.ndarray, max_std: float = 0.03, max_rel_std: float = 0.15,
+                      min_covisible: int = 20, max_candidates: int = 8,
+                      stats: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> list[np.ndarray]:
+    """Per marker, up to ``max_candidates`` rigid donor candidates, best first.
+
+    A candidate's distance to the target must stay nearly constant over the frames where both are visible (at
+    least ``min_covisible`` of them): std at most ``max_std`` metres and at most ``max_rel_std`` of the mean
+    distance (a target visible in fewer than ``min_covisible`` frames: co-visible in all of them, at least 3).
+    Candidates are ranked by that std. ``stats``: :func:`distance_stats` output, if already computed.
+    """
+    pos, visible = check_take(pos, visible)
+    std, mean, count = stats if stats is not None else distance_stats(pos, visible)
+    ranked = []
+    for j in range(pos.shape[1]):
+        need = min(min_covisible, max(3, int(count[j, j])))           # a marker seen in fewer frames: all of them
+        with np.errstate(invalid="ignore"):
+            ok = (count[j] >= need) & (std[j] <= max_std) & (std[j] <= max_rel_std * mean[j])
+        c = np.flatnonzero(ok)
+        ranked.append(c[np.argsort(std[j, c], kind="stable")][:max_candidates])
+    return ranked
+
+
+def _cofactors(x: Sequence[np.ndarray]) -> tuple[list[np.ndarray], np.ndarray]:
+    """Cofactor matrix (9 component arrays, row-major) and determinant of 3x3 matrices given as 9 arrays."""
+    x00, x01, x02, x10, x11, x12, x20, x21, x22 = x
+    c = [x11 * x22 - x12 * x21, x12 * x20 - x10 * x22, x10 * x21 - x11 * x20,
+         x02 * x21 - x01 * x22, x00 * x22 - x02 * x20, x01 * x20 - x00 * x21,
+         x01 * x12 - x02 * x11, x02 * x10 - x00 * x12, x00 * x11 - x01 * x10]
+    return c, x00 * c[0] + x01 * c[1] + x02 * c[2]
+
+
+def best_rotations(h: np.ndarray) -> np.ndarray:
+    """Rotations R maximising trace(R h) for cross-covariances h = sum_k a_k b_k^T given as (9, N) row-major
+    components (Kabsch); returns R as (9, N) row-major components.
+
+    R is the orthogonal polar factor of h^T, found by scaled Newton iteration X <- (g X + X^-T / g) / 2 on the
+    component arrays (vectorised; much faster than a batched SVD of 3x3 matrices). Where h is near singular, has a
+    non-positive determinant (a reflection would fit better) or Newton has not converged, the SVD solution with the
+    reflection removed is used instead.
+    """
+    x = h[[0, 3, 6, 1, 4, 7, 2, 5, 8]]                                # h^T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x = x / np.sqrt((x ** 2).sum(axis=0))
+        _, det = _cofactors(x)
+        ok = np.isfinite(det) & (det > 1e-9)
+        xs = x[:, ok]
+        for step in range(_NEWTON_STEPS if xs.size else 0):
+            c, d = _cofactors(xs)
+            inv_t = np.stack(c) / d                                  # X^-T
+            g = np.sqrt(np.sqrt((inv_t ** 2).sum(axis=0) / (xs ** 2).sum(axis=0)))
+            nxt = 0.5 * (g * xs + inv_t / g)
+            done = step >= 4 and np.abs(nxt - xs).max() < 1e-13    # quadratic convergence: one more step is moot
+            xs = nxt
+            if done:
+                break
+    rot = np.full(h.shape, np.nan)
+    rot[:, ok] = xs
+    r = rot.reshape(3, 3, -1)
+    with np.errstate(invalid="ignore"):
+        gram = np.einsum("kin,kjn->ijn", r, r) - np.eye(3)[:, :, None]   # R^T R - I
+        redo = ~(np.abs(gram).max(axis=(0, 1)) < 1e-10)
+    if redo.any():
+        hm = h[:, redo].T.reshape(-1, 3, 3)
+        u, _, vt = np.linalg.svd(hm)
+        flip = np.linalg.det(np.einsum("nji,nkj->nik", vt, u)) < 0      # det(V U^T) < 0: a reflection
+        vt[flip, 2] *= -1.0
+        rot[:, redo] = np.einsum("nji,nkj->nik", vt, u).reshape(-1, 9).T   # V U^T (last axis flipped if needed)
+    return rot
