@@ -28,9 +28,9 @@ frames, stay NaN (a marker measured in too few frames to learn from is the rigid
 giving such sets the target's mean local position instead was far worse than the rigid fill's donor choice, 9 ->
 34 mm on Gait.c3d's long gaps).
 
-On the real captures' hold-out (``benchmarks/gapfill.py``, runs of 10-60 frames) this halves the rigid fill's error on
-the SFU jog (4.5 -> 2.2 mm) and cuts it by a quarter on the CMU 41-marker take 85_02 (9.8 -> 7.3 mm); see
-docs/gapfill_results.md for every take. Deterministic; measured samples are returned bit for bit.
+On the real captures' hold-out (``benchmarks/gapfill.py``, runs of 10-60 frames) this more than halves the rigid
+fill's error on the SFU jog (4.5 -> 2.0 mm) and cuts it by a quarter on the CMU 41-marker take 85_02 (9.8 -> 7.1 mm);
+docs/gapfill_results.md has every take. Deterministic; measured samples are returned bit for bit.
 """
 from __future__ import annotations
 
