@@ -81,7 +81,7 @@ def kl_select(reference, leave_one_out, candidates, more_candidates, motions, ma
     result = run_selection(cfg, progress=not quiet)
     write_json_atomic(result, out)
     if plot:
-        from occlu.analysis.kl_select import plot_selection
+        from occlu.viz.kl_plot import plot_selection
         plot_selection(result, plot)
     if plot_compare:
         from occlu.viz.stats_plot import plot_selection_comparison

@@ -11,8 +11,9 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from occlu.analysis.kl_select import plot_selection, selection_table  # noqa: E402
+from occlu.analysis.kl_select import selection_table  # noqa: E402
 from occlu.analysis.reference import load_catalogue  # noqa: E402
+from occlu.viz.kl_plot import plot_selection  # noqa: E402
 
 
 def _top5(names, probs, k=5):

@@ -137,7 +137,7 @@ def test_comparison_plots_and_stats_cli(tmp_path, sim):
 
 
 def test_a_region_level_reference_alone_plots(tmp_path):
-    from occlu.analysis.kl_select import plot_selection
+    from occlu.viz.kl_plot import plot_selection
     from occlu.viz.stats_plot import plot_selection_comparison
 
     res = run_selection(SelectConfig(**{**SMALL, "reference": "rolling", "candidates": ["rig4", "rig8"], "top": 1}))
