@@ -12,7 +12,8 @@ hold-out error (mean / median / 95th percentile, mm).
 
 compares models in one run: the network's residual on the visible samples of every file (default: every shared
 real capture whose labels are production-set names, :data:`PRODUCTION_FILES`) and, with ``--synthetic``, held-out
-synthetic JPE / JOE / constrained JOE (``mocap-solve eval``'s frame mode). No hold-out in this mode.
+synthetic JPE / JOE / constrained JOE (``mocap-solve eval``'s frame mode); ``--worst N`` lists each file's N markers
+with the largest mean residual. No hold-out in this mode.
 """
 from __future__ import annotations
 
@@ -44,15 +45,21 @@ PRODUCTION_FILES = DEFAULT_FILES + [DATA / "c3d" / "nimblephysics" / "cmu_02_05.
 
 
 def visible_residual(path: Path, model, ck) -> dict:
-    """The network alone over every frame: |measured - predicted| on the visible matched samples (mm)."""
+    """The network alone over every frame: |measured - predicted| on the visible matched samples (mm), and the
+    mean per marker (``per_marker``: {name: mm})."""
     cap = load_capture(path)
     match = match_markers(cap, ck["marker_names"])
-    s = summarise(solve_capture(model, ck, cap, match))
+    sol = solve_capture(model, ck, cap, match)
+    s = summarise(sol)
+    res = np.linalg.norm(sol.markers - sol.observed, axis=-1) * 1000.0
+    per = {n: float(res[sol.visible[:, i], i].mean())
+           for i, n in enumerate(sol.marker_names) if sol.visible[:, i].any()}
     return {"file": path.name, "frames": cap.n_frames, "matched": match.n_matched, "mean": s["residual_mm_mean"],
-            "median": s["residual_mm_median"], "p95": s["residual_mm_p95"]}
+            "median": s["residual_mm_median"], "p95": s["residual_mm_p95"], "per_marker": per}
 
 
-def compare(models: list[tuple[str, str]], files: list[Path], synthetic: str | None, device: str) -> None:
+def compare(models: list[tuple[str, str]], files: list[Path], synthetic: str | None, device: str,
+            worst: int = 0) -> None:
     from solver.evaluate import evaluate
 
     loaded = [(label, path, *load_checkpoint(path, device)) for label, path in models]
@@ -71,6 +78,7 @@ def compare(models: list[tuple[str, str]], files: list[Path], synthetic: str | N
     print("| file | frames | matched | " + " | ".join(label for label, *_ in loaded) + " |")
     print("|---|---:|---:|" + "---:|" * len(loaded))
     means = {label: [] for label, *_ in loaded}
+    worst_rows = []
     for f in files:
         cells, head = [], None
         for label, _, model, ck in loaded:
@@ -78,8 +86,14 @@ def compare(models: list[tuple[str, str]], files: list[Path], synthetic: str | N
             head = head or r
             means[label].append(r["mean"])
             cells.append(f"{r['mean']:.1f} / {r['median']:.1f} / {r['p95']:.1f}")
+            top = sorted(r["per_marker"].items(), key=lambda kv: -kv[1])[:worst]
+            worst_rows.append(f"| {f.name} | {label} | " + ", ".join(f"{n} {v:.0f}" for n, v in top) + " |")
         print(f"| {f.name} | {head['frames']} | {head['matched']} | " + " | ".join(cells) + " |", flush=True)
     print("| mean over files | | | " + " | ".join(f"{np.mean(v):.1f}" for v in means.values()) + " |")
+    if worst:
+        print(f"\nthe {worst} markers with the largest mean visible residual (mm):\n")
+        print("| file | model | markers |\n|---|---|---|")
+        print("\n".join(worst_rows))
 
 
 def run_file(path: Path, model, ck, fraction: float, seed: int) -> dict:
@@ -118,10 +132,11 @@ def main(argv=None):
     ap.add_argument("--compare", nargs="+", metavar="LABEL=MODEL", default=None,
                     help="compare models: visible residual on every production-set capture (and --synthetic)")
     ap.add_argument("--synthetic", default=None, help="with --compare: a held-out HDF5 for JPE / JOE")
+    ap.add_argument("--worst", type=int, default=0, help="with --compare: list each file's N worst markers")
     a = ap.parse_args(argv)
     if a.compare:
         pairs = [tuple(x.split("=", 1)) if "=" in x else (Path(x).stem, x) for x in a.compare]
-        compare(pairs, a.files or PRODUCTION_FILES, a.synthetic, a.device)
+        compare(pairs, a.files or PRODUCTION_FILES, a.synthetic, a.device, a.worst)
         return
     model, ck = load_checkpoint(a.model or default_model_path(), a.device)
     files = a.files or DEFAULT_FILES
