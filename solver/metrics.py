@@ -122,10 +122,7 @@ def plot_metrics(csv_path, png_path=None) -> str:
 
     Four panels against the optimiser step: the loss terms (log scale; step rows thin, epoch rows with markers),
     validation JPE and JOE / constrained JOE, the learning rate, training frames/s."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # no pyplot: no backend or global figure state is touched
 
     from occlu.core.atomic import atomic_path
 
@@ -133,7 +130,8 @@ def plot_metrics(csv_path, png_path=None) -> str:
     if png_path is None:
         png_path = os.fspath(csv_path)
         png_path = (png_path[:-4] if png_path.endswith(".csv") else png_path) + ".png"
-    fig, ax = plt.subplots(2, 2, figsize=(11, 7), constrained_layout=True)
+    fig = Figure(figsize=(11, 7), layout="constrained")
+    ax = fig.subplots(2, 2)
 
     def series(kind, key):
         pts = [(r["step"], r[key]) for r in rows if r["kind"] == kind and key in r and "step" in r]
@@ -185,5 +183,4 @@ def plot_metrics(csv_path, png_path=None) -> str:
     fig.suptitle(os.path.basename(os.fspath(csv_path)))
     with atomic_path(png_path, ".tmp.png") as tmp:
         fig.savefig(tmp, dpi=100, format="png")
-    plt.close(fig)
     return png_path
