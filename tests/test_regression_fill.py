@@ -108,3 +108,26 @@ def test_real_sfu_regression_beats_rigid(shared_data):
     rig = H.score_holdout(F.fill_rigid(p, v), cap.positions, hidden)
     reg = H.score_holdout(fill_regression(p, v), cap.positions, hidden)
     assert reg.coverage > 0.95 and reg.mean_mm < 0.75 * rig.mean_mm, (reg, rig)
+
+
+def test_regression_ignores_context_markers_that_jump(monkeypatch):
+    """Single-frame jumps of up to 20 cm on the context markers (as a ghost or a mislabel makes, and the Holden
+    shifts of the synthetic data) are left out of the regression's frame, features and training."""
+    from solver.capture import regression as R
+
+    pos = sliding_limb(seed=1)
+    vis = np.ones(pos.shape[:2], dtype=bool)
+    rng = np.random.default_rng(4)
+    jumped = pos.copy()
+    hit = rng.random(pos.shape[:2]) < 0.05
+    hit[:, 7] = False                                                         # the target itself stays clean
+    jumped[hit] += rng.uniform(-0.2, 0.2, size=(int(hit.sum()), 3))
+    spans = [(7, a, a + 120) for a in range(30, 480, 150)]
+    p, v = holes(jumped, vis, spans)
+    gap = ~v
+    e = np.linalg.norm(fill_regression(p, v)[gap] - pos[gap], axis=-1)
+    assert np.isfinite(e).mean() > 0.95                 # frames with fewer than 3 steady context markers: unfilled
+    err = np.nanmean(e)
+    monkeypatch.setattr(R, "JUMP", np.inf)
+    naive = np.nanmean(np.linalg.norm(fill_regression(p, v)[gap] - pos[gap], axis=-1))
+    assert err < 5e-3 and naive > 5 * err, (err, naive)

@@ -19,6 +19,10 @@ in a gap frame:
 5. in the gap, the local frame and features come from the measured set, the regression gives the target's local
    position, the frame puts it back in the room.
 
+A marker that jumps in a frame (further than 2.5 cm from the mean of its neighbouring frames: a ghost, a swap, a
+mislabelled frame, the random shifts of the synthetic data) counts as missing there, for the context and the target
+alike, so one bad sample can neither tilt a frame nor teach the regression.
+
 Each gap's prediction is then moved to join the measured samples at its edges: the prediction's error in the last
 measured frame before the gap and the first after it is removed, blended linearly across the gap (what is left is
 slow and the edges measure it). Gaps at a take's edges take the one correction they have. Where a frame's set of
@@ -43,6 +47,7 @@ __all__ = ["fill_regression", "LocalModel"]
 
 MAX_TRAIN = 512    # training frames per model, evenly spread over the take (1,024 gave the same fills, slower)
 MAX_SHAPE = 128    # frames for the mean shape
+JUMP = 0.025      # m: a marker this far off the mean of its neighbouring frames has jumped (see _steady)
 FRAME_NOISE = 0.002   # m: a context marker's weight in the local frame is 1 / (its distance std to the target + this)^2
 
 
@@ -104,6 +109,27 @@ class LocalModel:
         return out
 
 
+def _steady(measured: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """(T, K) True where marker ``cols[k]`` is measured and did not jump in that frame: its distance from the mean
+    of its measured neighbours in time (the frames before and after; one of them at a run's end, counted double) is
+    at most :data:`JUMP`. A ghost, a swap or a mislabelled frame jumps by centimetres; skin markers at capture rates
+    move a few millimetres between frames, far less off the mean of their neighbours."""
+    p = measured[:, cols]                                                          # (T, K, 3), NaN where missing
+    ok = np.isfinite(p).all(axis=-1)
+    if len(p) < 3:
+        return ok
+    prev = np.concatenate([np.full_like(p[:1], np.nan), p[:-1]])
+    nxt = np.concatenate([p[1:], np.full_like(p[:1], np.nan)])
+    have_p, have_n = np.isfinite(prev).all(-1), np.isfinite(nxt).all(-1)
+    both = np.where((have_p & have_n)[..., None], 0.5 * (np.nan_to_num(prev) + np.nan_to_num(nxt)), np.nan)
+    ref = np.where(have_p[..., None] & ~have_n[..., None], prev, np.where(have_n[..., None] & ~have_p[..., None],
+                                                                          nxt, both))
+    limit = np.where(have_p & have_n, JUMP, 2.0 * JUMP)                            # one side: a step, not a bend
+    with np.errstate(invalid="ignore"):
+        jumped = np.linalg.norm(p - ref, axis=-1) > limit
+    return ok & ~jumped
+
+
 def _first_bits(bits: np.ndarray, k: int) -> np.ndarray:
     """``bits`` with only the ``k`` lowest set bits of each kept (the ``k`` best-ranked visible context markers)."""
     out = np.zeros_like(bits)
@@ -155,7 +181,10 @@ def fill_regression(pos: np.ndarray, visible: np.ndarray, context: int = 6, cand
         cj = np.asarray(donors[j], dtype=np.int64)[:min(candidates, 62)]
         if cj.size < min_context:
             continue
-        bits = _first_bits((visible[:, cj].astype(np.int64) << np.arange(cj.size)).sum(axis=1), context)
+        keep = _steady(measured, np.concatenate([[j], cj]))              # (T, 1 + K): measured, not jumped
+        ctx = keep[:, 1:]
+        target_ok = visible[:, j] & keep[:, 0]
+        bits = _first_bits((ctx.astype(np.int64) << np.arange(cj.size)).sum(axis=1), context)
         models: dict[int, LocalModel | None] = {}
 
         def model(b: int) -> LocalModel | None:
@@ -168,7 +197,7 @@ def fill_regression(pos: np.ndarray, visible: np.ndarray, context: int = 6, cand
                     if size > len(members) or size < min_context or m is not None:
                         continue
                     cols = cj[members[:size]]
-                    train = np.flatnonzero(visible[:, j] & visible[:, cols].all(axis=1))
+                    train = np.flatnonzero(target_ok & ctx[:, members[:size]].all(axis=1))
                     if train.size >= max(min_train, 6 * cols.size):
                         key = sum(1 << i for i in members[:size])
                         m = models.get(key) if key != b else None
@@ -183,12 +212,14 @@ def fill_regression(pos: np.ndarray, visible: np.ndarray, context: int = 6, cand
         lens = ge - gs
         rows = np.repeat(gs - np.concatenate([[0], np.cumsum(lens)[:-1]]), lens) + np.arange(lens.sum())
         gap_of = np.repeat(np.arange(gs.size), lens)
-        pred = _predict_grouped(model, measured, rows, bits[rows])
+        clean = measured.copy()
+        clean[:, cj] = np.where(ctx[..., None], measured[:, cj], np.nan)
+        pred = _predict_grouped(model, clean, rows, bits[rows])
         # join the measured samples at the edges, with the model of the gap frame next to each edge
         has_b, has_a = gs > 0, ge < t
         first, last = np.cumsum(np.concatenate([[0], lens[:-1]])), np.cumsum(lens) - 1
-        edge_b = _predict_grouped(model, measured, np.maximum(gs - 1, 0), bits[gs])
-        edge_a = _predict_grouped(model, measured, np.minimum(ge, t - 1), bits[ge - 1])
+        edge_b = _predict_grouped(model, clean, np.maximum(gs - 1, 0), bits[gs])
+        edge_a = _predict_grouped(model, clean, np.minimum(ge, t - 1), bits[ge - 1])
         corr_b = np.where((has_b & np.isfinite(pred[first]).all(-1))[:, None], pos[np.maximum(gs - 1, 0), j] - edge_b,
                           np.nan)
         corr_a = np.where((has_a & np.isfinite(pred[last]).all(-1))[:, None], pos[np.minimum(ge, t - 1), j] - edge_a,
