@@ -322,7 +322,11 @@ class C3DWorker:
     def close(self):
         if self.proc is not None and self.proc.poll() is None:
             self.proc.stdin.close()
-            self.proc.wait(timeout=10)
+            try:
+                self.proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:  # a slow interpreter exit on a busy machine: not what is tested
+                self.proc.kill()
+                self.proc.wait()
 
 
 @pytest.fixture(scope="module")
