@@ -10,7 +10,8 @@ How it decides (:func:`auto_fill`):
    few scored samples in the class, the class's score over all markers decides, then the method's overall score.
    Two guards against a noisy score: the rigid fill (:data:`DEFAULT_METHOD`) keeps the gap unless another method
    scores below :data:`MARGIN` times its score (the local-frame regression fill: below its score, :data:`MARGINS`),
-   and pattern, network and linear (:data:`FALLBACK_ONLY`) only fill what the others leave. A method that cannot fill the whole gap hands the frames it leaves to the next best.
+   and pattern, network and linear (:data:`FALLBACK_ONLY`) only fill what the others leave. A method that cannot
+   fill the whole gap hands the frames it leaves to the next best.
 3. Measured samples are never touched; the returned ``method`` array records, per sample, ``measured``, the method
    that filled it, or ``""`` where nothing could.
 
@@ -41,9 +42,9 @@ MIN_HOLES = 5
 #: on the real captures' hold-out the rigid fill is the most reliable classical method (docs/gapfill_results.md)
 DEFAULT_METHOD, MARGIN = "rigid", 0.7
 #: ... except these, which need only score below this times the rigid fill's: the local-frame regression fill is the
-#: rigid fill with more to it (the same kind of donors' frame, their shape as features), its CV score as steady; on
-#: the real captures' hold-out auto / best classical over 33 file-protocol pairs was 0.754 with 1.0, 0.768 with 0.9
-#: and 0.80 with the 0.7 of the others
+#: rigid fill with more to it (the same kind of donors' frame, their shape as features), its CV score as steady. On
+#: the real captures' hold-out (benchmarks/gapfill.py, auto / rigid on the 33 file-protocol pairs where rigid filled
+#: enough): 0.754 with 1.0, 0.768 with 0.9; with the others' 0.7, auto / best classical was 0.796 over all 36
 MARGINS = {"regression": 1.0}
 #: methods that only fill what the competing ones leave (never chosen on their CV score: on the real captures'
 #: hold-out they are never the best, and their CV score on short holes flatters them)

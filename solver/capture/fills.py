@@ -40,8 +40,8 @@ from solver.capture.donors import output_like as _out
 from solver.capture.donors import rank_rigid_donors
 
 __all__ = ["Gap", "find_gaps", "gap_lengths", "max_gap_frames", "fill_linear", "fill_spline", "fill_rigid",
-           "fill_pattern", "fill_regression", "rank_rigid_donors", "rank_pattern_donors", "fill", "FillResult", "METHODS",
-           "MEASURED", "DEFAULT_CHAIN", "DEFAULT_SPLINE_SECONDS"]
+           "fill_pattern", "fill_regression", "rank_rigid_donors", "rank_pattern_donors", "fill", "FillResult",
+           "METHODS", "MEASURED", "DEFAULT_CHAIN", "DEFAULT_SPLINE_SECONDS"]
 
 MEASURED = "measured"                                # method code of a measured (visible) sample
 DEFAULT_SPLINE_SECONDS = 0.25                        # the spline's default longest gap

@@ -112,8 +112,9 @@ class LocalModel:
 def _steady(measured: np.ndarray, cols: np.ndarray) -> np.ndarray:
     """(T, K) True where marker ``cols[k]`` is measured and did not jump in that frame: its distance from the mean
     of its measured neighbours in time (the frames before and after) is at most :data:`JUMP`; at the end of a
-    measured run, its distance from the one neighbour it has is at most twice that. A ghost, a swap or a mislabelled frame jumps by centimetres; skin markers at capture rates
-    move a few millimetres between frames, far less off the mean of their neighbours."""
+    measured run, its distance from the one neighbour it has is at most twice that. A ghost, a swap or a mislabelled
+    frame jumps by centimetres; skin markers at capture rates move a few millimetres between frames, far less off
+    the mean of their neighbours."""
     p = measured[:, cols]                                                          # (T, K, 3), NaN where missing
     ok = np.isfinite(p).all(axis=-1)
     if len(p) < 3:
