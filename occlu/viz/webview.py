@@ -43,7 +43,7 @@ MEASURED_COLOR = "#3ccf6e"
 UNFILLED = "unfilled"
 #: colours of the solver's fill methods (solver/capture/fills.py, take.py); unknown methods get the spare ones
 METHOD_COLORS = {"rigid": "#4e9af1", "spline": "#b57cf2", "pattern": "#f28bd0", "linear": "#f5a524",
-                 "kinematic": "#2ec4c4", "network": "#ff7a45", "blend": "#d6c84a"}
+                 "kinematic": "#2ec4c4", "network": "#ff7a45", "blend": "#d6c84a", "regression": "#8a7cff"}
 SPARE_COLORS = ("#c9d14b", "#8fd18f", "#d18f8f", "#8f8fd1", "#d1b38f")
 
 
