@@ -9,12 +9,7 @@ from cli import solve_cli
 from solver.checkpoint import read_checkpoint
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def test_train_eval_resume_end_to_end(tmp_path):

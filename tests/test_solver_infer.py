@@ -13,12 +13,7 @@ from solver.capture.solve import DEFAULT_MODEL
 from solver.infer import solve
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _inputs(model, t, seed=0):

@@ -12,13 +12,8 @@ from solver.rotations import procrustes
 NAMES = sorted(solver_synth.MARKERS)
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """Tiny tensors: one thread is faster, and far faster on a shared, busy 2-core machine."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
 M, J = len(NAMES), len(solver_synth.JOINTS)
 
 

@@ -24,6 +24,25 @@ def _embreex():
     return rtcore_scene, TriangleMesh
 
 
+def _frame_scenes(rig, faces: np.ndarray, n_vertices: int):
+    """A function: one frame's posed body vertices (V, 3) -> an embree scene of the body and the rig's obstacles."""
+    rtcore_scene, TriangleMesh = _embreex()
+    ov, of = rig.obstacle_mesh()
+    faces = np.ascontiguousarray(faces, np.int32)
+    all_faces = np.concatenate([faces, of.astype(np.int32) + n_vertices]) if len(of) else faces
+    obstacles = ov.astype(np.float32) if len(of) else None
+
+    def scene(vertices: np.ndarray):
+        verts = vertices.astype(np.float32)
+        if obstacles is not None:
+            verts = np.concatenate([verts, obstacles])
+        sc = rtcore_scene.EmbreeScene()
+        TriangleMesh(sc, verts, all_faces)
+        return sc
+
+    return scene
+
+
 class EmbreeVisibility(VisibilityBackend):
     """The embree backend: body and obstacle triangles in one embree scene, rebuilt every frame
     (``leaf_size`` is accepted for the common signature and unused)."""
@@ -46,12 +65,7 @@ class EmbreeVisibility(VisibilityBackend):
 def trace_frames(rig, markers: np.ndarray, vertices: np.ndarray, faces: np.ndarray, start_offset: float,
                  in_view: np.ndarray, progress=None) -> np.ndarray:
     """-> (T, M, C) uint8 flags. ``in_view`` (T, M, C) bool from the geometric test."""
-    rtcore_scene, TriangleMesh = _embreex()
-
-    ov, of = rig.obstacle_mesh()
-    faces = np.ascontiguousarray(faces, np.int32)
-    nv = vertices.shape[1]
-    all_faces = np.concatenate([faces, of.astype(np.int32) + nv]) if len(of) else faces
+    frame_scene = _frame_scenes(rig, faces, vertices.shape[1])
     cam_pos = np.stack([c.position for c in rig.cameras])
     T, M, C = in_view.shape
     out = np.zeros((T, M, C), np.uint8)
@@ -61,11 +75,7 @@ def trace_frames(rig, markers: np.ndarray, vertices: np.ndarray, faces: np.ndarr
             if progress is not None:
                 progress.update(1)
             continue
-        verts = vertices[f].astype(np.float32)
-        if len(of):
-            verts = np.concatenate([verts, ov.astype(np.float32)])
-        scene = rtcore_scene.EmbreeScene()
-        TriangleMesh(scene, verts, all_faces)
+        scene = frame_scene(vertices[f])
         m = markers[f, fi].astype(np.float64)
         d = cam_pos[ci] - m
         dist = np.linalg.norm(d, axis=1)
@@ -116,12 +126,7 @@ def sample_rays(markers: np.ndarray, normals: np.ndarray, cam_pos: np.ndarray, m
 def trace_frames_model(rig, markers, normals, vertices, faces, model, in_view, progress=None) -> np.ndarray:
     """The physical model with embree: every ray of every candidate pair (no early stop; the decision is the same
     as the numba kernel's). -> (T, M, C) uint8."""
-    rtcore_scene, TriangleMesh = _embreex()
-
-    ov, of = rig.obstacle_mesh()
-    faces = np.ascontiguousarray(faces, np.int32)
-    nv = vertices.shape[1]
-    all_faces = np.concatenate([faces, of.astype(np.int32) + nv]) if len(of) else faces
+    frame_scene = _frame_scenes(rig, faces, vertices.shape[1])
     cam_pos = np.stack([c.position for c in rig.cameras])
     radius = model.sphere_radius(rig)
     T, M, C = in_view.shape
@@ -129,15 +134,11 @@ def trace_frames_model(rig, markers, normals, vertices, faces, model, in_view, p
     for f in range(T):
         fi, ci = np.nonzero(in_view[f])
         if fi.size:
-            verts = vertices[f].astype(np.float32)
-            if len(of):
-                verts = np.concatenate([verts, ov.astype(np.float32)])
             # the numba kernel reads float32 markers and normals: the same values here
             m = markers[f, fi].astype(np.float32).astype(np.float64)
             n = normals[f, fi].astype(np.float32).astype(np.float64)
             o, e, L, floor, facing = sample_rays(m, n, cam_pos[ci], model, radius)
-            scene = rtcore_scene.EmbreeScene()
-            TriangleMesh(scene, verts, all_faces)
+            scene = frame_scene(vertices[f])
             K = o.shape[1]
             hit = scene.run(o.reshape(-1, 3).astype(np.float32), e.reshape(-1, 3).astype(np.float32),
                             dists=L.reshape(-1).astype(np.float32), query="OCCLUDED")

@@ -26,14 +26,18 @@ def check_take(pos: np.ndarray, visible: np.ndarray) -> tuple[np.ndarray, np.nda
     return pos, visible
 
 
-def missing_runs(visible: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(marker, start, stop) arrays of every run of missing samples, ordered by marker then start."""
+def missing_runs(visible: np.ndarray, max_gap: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(marker, start, stop) arrays of every run of missing samples (only those up to ``max_gap`` frames, when
+    given), ordered by marker then start."""
     t, m = visible.shape
     miss = np.zeros((t + 2, m), dtype=np.int8)
     miss[1:-1] = ~visible
     d = np.diff(miss, axis=0)                      # +1 where a gap starts, -1 where it stops
     sm, sc = np.nonzero(d.T == 1)                  # transposed: sorted by marker, then frame
     em, ec = np.nonzero(d.T == -1)
+    if max_gap is not None:
+        keep = (ec - sc) <= max_gap
+        return sm[keep], sc[keep], ec[keep]
     return sm, sc, ec
 
 

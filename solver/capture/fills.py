@@ -279,10 +279,7 @@ def fill_rigid(pos: np.ndarray, visible: np.ndarray, candidates: int = 8, min_do
     """
     pos, visible = _check(pos, visible)
     out = _out(pos, visible)
-    mk, st, sp = _runs(visible)
-    if max_gap is not None:
-        keep = (sp - st) <= max_gap
-        mk, st, sp = mk[keep], st[keep], sp[keep]
+    mk, st, sp = _runs(visible, max_gap)
     if mk.size == 0:
         return out
     stats = _distance_stats(pos, visible)

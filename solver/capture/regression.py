@@ -167,10 +167,7 @@ def fill_regression(pos: np.ndarray, visible: np.ndarray, context: int = 6, cand
     """
     pos, visible = check_take(pos, visible)
     out = output_like(pos, visible)
-    mk, st, sp = missing_runs(visible)
-    if max_gap is not None:
-        keep = (sp - st) <= max_gap
-        mk, st, sp = mk[keep], st[keep], sp[keep]
+    mk, st, sp = missing_runs(visible, max_gap)
     if mk.size == 0:
         return out
     t = pos.shape[0]
