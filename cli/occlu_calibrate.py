@@ -19,6 +19,12 @@ from cli.common import ListOption, force_option, quiet_option, refuse_overwrite,
 @click.option("--rigs", cls=ListOption, help="The rig family searched over: preset names, rig YAMLs, folders of "
               "them (e.g. from sample-rigs) or globs. Default: rig4 rig6 floor8 rig8 (kl-select's best four on CMU motion).")
 @click.option("--motions", cls=ListOption, help="Motion files, folders or globs (default: the built-in motions).")
+@click.option("--reference-motions", "reference_motions", multiple=True, metavar="REF=PATH[,PATH...]",
+              help="A reference's own motions (files, folders or globs, comma-separated): it is scored on those "
+                   "(e.g. sfu=jogs/), the other references on --motions. Repeatable.")
+@click.option("--arm-abduction", "arm_abduction", type=float, default=0.0, show_default=True,
+              help="Turn both upper arms this many degrees away from the trunk in every posed frame (a pose "
+                   "experiment; docs/visibility.md, the inner elbows).")
 @click.option("--max-motions", type=int, default=6, show_default=True, help="Motions in the sample (drawn with --seed).")
 @click.option("--window", type=int, default=240, show_default=True, help="Frames per motion window.")
 @click.option("--windows-per-motion", type=int, default=1, show_default=True)
@@ -26,9 +32,10 @@ from cli.common import ListOption, force_option, quiet_option, refuse_overwrite,
 @click.option("--fps", type=float, default=120.0, show_default=True, help="Simulation frame rate.")
 @click.option("--budget", type=int, default=60, show_default=True, help="Evaluations of the search (per fit).")
 @click.option("--population", type=int, default=8, show_default=True, help="Candidates per generation.")
-@click.option("--objective", type=click.Choice(["all", "total"]), default="all", show_default=True,
+@click.option("--objective", type=click.Choice(["all", "total", "rate"]), default="all", show_default=True,
               help="What is minimised per reference: kl-select's KL marker + KL gap ('total': blind to how many "
-                   "markers are lost) plus, with 'all', the per-frame occluded-ratio KL (sees the rate).")
+                   "markers are lost) plus, with 'all', the per-frame occluded-ratio KL (sees the rate), plus, "
+                   "with 'rate', |log(simulated missing share / the reference's)|.")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--markers", "marker_layout", default="production56", show_default=True)
 @click.option("--backend", type=click.Choice(["numba", "embree"]), default="numba", show_default=True)
@@ -42,7 +49,7 @@ from cli.common import ListOption, force_option, quiet_option, refuse_overwrite,
 @force_option
 @quiet_option
 @user_errors
-def calibrate(references, holdout, loro, rigs, motions, max_motions, window, windows_per_motion, bodies, fps, budget,
+def calibrate(references, holdout, loro, rigs, motions, reference_motions, arm_abduction, max_motions, window, windows_per_motion, bodies, fps, budget,
               population, objective, seed, marker_layout, backend, state, resume, out, json_out, force, quiet):
     """Fit the physical model (marker sphere rays, normal angle, 2D merge, rig family, flicker) to real captures by
     minimising kl-select's KL (per-marker + gap durations, + the occluded ratio with --objective all), and write
@@ -59,10 +66,16 @@ def calibrate(references, holdout, loro, rigs, motions, max_motions, window, win
     if resume and state is None:
         raise InputError(None, "--resume", "needs --state")
     kw = {"rigs": list(rigs)} if rigs else {}
+    per_ref: dict[str, list[str]] = {}
+    for item in reference_motions:
+        name, sep, paths = item.partition("=")
+        if not sep or not name.strip() or not paths.strip():
+            raise InputError(None, "--reference-motions", f"expected REF=PATH[,PATH...], got {item!r}")
+        per_ref.setdefault(name.strip(), []).extend(p for p in paths.split(",") if p)
     cfg = CalibrateConfig(references=list(references), holdout=list(holdout), motions=list(motions),
                           max_motions=max_motions, window=window, windows_per_motion=windows_per_motion, bodies=bodies,
                           fps=fps, seed=seed, budget=budget, population=population, objective=objective,
-                          marker_layout=marker_layout,
+                          marker_layout=marker_layout, reference_motions=per_ref, arm_abduction_deg=arm_abduction,
                           backend=backend, **kw)
     report = run_calibration(cfg, state=state, resume=resume, progress=not quiet, loro=loro)
     params = SimParams.from_dict(report["params"])

@@ -126,3 +126,52 @@ def test_rig_family_from_a_sample_rigs_folder(tmp_path):
     r = fit(cfg, Sample(cfg))
     fam = set(r["params"].layouts)
     assert fam and fam <= {str(p.resolve()) for p in paths}  # absolute paths: what generate --layout reads
+
+
+def test_rate_objective_adds_the_log_rate_ratio(sample):
+    import math
+
+    from occlu.analysis.calibrate import _load_refs, abs_log_rate, objective
+
+    refs = _load_refs(["sfu", "squat"])
+    rows = score_many(refs, sample.visible(SimParams(layouts=("rig8",))))
+    for name, row in rows.items():
+        want = abs(math.log(max(row["missing_frac"], 1e-3) / refs[name]["totals"]["missing_frac"]))
+        assert row["abs_log_rate"] == pytest.approx(want)
+        assert objective(row, "rate") == pytest.approx(objective(row, "all") + want)
+    assert abs_log_rate(0.0, {"totals": {"missing_frac": 0.0}}) == 0.0  # both floored: no infinity
+    with pytest.raises(InputError, match="--objective"):
+        tiny(objective="nosuch").validate()
+
+
+def test_reference_motions_score_a_reference_on_its_own_sequences():
+    cfg = tiny(motions=["builtin:walk"], max_motions=1, reference_motions={"squat": ["builtin:squat"]})
+    s = Sample(cfg)
+    assert s.groups == ["squat"]
+    assert [p.group for p in s.posed] == [None, "squat"]
+    p = SimParams(layouts=("rig8",))
+    common, own = s.visible(p), s.visible(p, group="squat")
+    assert [c.name for c in common] == [s.posed[0].sid] and [c.name for c in own] == [s.posed[1].sid]
+    assert s.visible(p, group="sfu")[0].name == s.posed[0].sid  # no motions of its own: the common sample
+    from occlu.analysis.calibrate import _load_refs
+
+    refs = _load_refs(["squat"])
+    a = score_many(refs, lambda rate, name: s.visible(p, rate, name), grouped=True)["squat"]
+    b = score_many(refs, lambda rate: s.visible(p, rate))["squat"]
+    assert a["kl_marker"] != b["kl_marker"]
+    with pytest.raises(InputError, match="--reference-motions"):
+        tiny(reference_motions={"rolling": ["builtin:walk"]}).validate()  # not a reference of this run
+
+
+def test_arm_abduction_turns_the_arms_away_from_the_trunk():
+    from occlu.analysis.placement import sample_summaries
+
+    arms = {}
+    for deg in (0.0, 15.0):
+        s = Sample(tiny(motions=["builtin:walk"], max_motions=1, arm_abduction_deg=deg))
+        arms[deg] = sample_summaries(s.posed, s.names)["arms"]
+    for side in "RL":
+        d = arms[15.0][side]["arm_out_of_trunk_plane_deg"] - arms[0.0][side]["arm_out_of_trunk_plane_deg"]
+        assert 10.0 < d < 16.0, (side, d)
+    with pytest.raises(InputError, match="--arm-abduction"):
+        tiny(arm_abduction_deg=90.0).validate()

@@ -55,7 +55,14 @@ SPACE: dict[str, tuple] = {
 #: what is minimised (per reference, then the mean): kl-select's rank-by terms. ``total`` is blind to how many
 #: markers are lost (both of its terms are shapes); ``all`` adds the per-frame occluded-ratio histogram, which sees
 #: the rate (docs/visibility.md: fitted on ``total`` alone the model loses 30 % of the markers)
-OBJECTIVES = {"total": ("kl_marker", "kl_gap"), "all": ("kl_marker", "kl_gap", "kl_ratio")}
+#: ``rate`` adds ``abs_log_rate``, |log(simulated missing share / the reference's)|: the per-marker and gap terms
+#: are shapes and the ratio term sees the rate only weakly (fitted on ``all`` the model lost 5-10 % of the
+#: marker-frames against 0.7-3 % in the captures); a rate off by a factor of 2 costs log 2 = 0.69, of the size of
+#: the KL terms, and the penalty is symmetric in over- and under-loss
+OBJECTIVES = {"total": ("kl_marker", "kl_gap"), "all": ("kl_marker", "kl_gap", "kl_ratio"),
+              "rate": ("kl_marker", "kl_gap", "kl_ratio", "abs_log_rate")}
+#: the floor of the missing shares in ``abs_log_rate`` (a capture that loses nothing does not give an infinite ratio)
+RATE_FLOOR = 1e-3
 #: where the search starts (with the centre-ray model beside it): a first-principles guess made before any fit,
 #: not the measured defaults of :meth:`SimParams.physical` -- those were fitted on every shipped reference, so a
 #: leave-one-out fold starting from them would have seen the reference it is scored on
@@ -81,6 +88,12 @@ class CalibrateConfig:
     eps: float = 1e-3
     marker_layout: str = "production56"
     backend: str = "numba"
+    #: reference -> its own motions (files, folders, globs): that reference is scored on the sequences of these
+    #: motions only (``max_motions`` drawn from them), the others on ``motions`` -- a jog compared with jogs
+    reference_motions: dict = field(default_factory=dict)
+    #: both upper arms turned this far away from the trunk in every posed frame (a pose experiment, issue 14:
+    #: the retargeted CMU arms hang 7-8 deg closer to the trunk's side than the real subject's on the same take)
+    arm_abduction_deg: float = 0.0
 
     def validate(self) -> None:
         if not self.references:
@@ -95,6 +108,13 @@ class CalibrateConfig:
             raise InputError(None, "--window", "--window >= 2, --bodies >= 1, --windows-per-motion >= 1")
         if self.fps is not None and not self.fps > 0:
             raise InputError(None, "--fps", "must be positive")
+        if not (math.isfinite(self.arm_abduction_deg) and -45.0 <= self.arm_abduction_deg <= 45.0):
+            raise InputError(None, "--arm-abduction", f"must be within -45..45 degrees, got {self.arm_abduction_deg}")
+        for ref, specs in self.reference_motions.items():
+            if ref not in self.references and ref not in self.holdout:
+                raise InputError(None, "--reference-motions", f"{ref!r} is neither a --reference nor a --holdout")
+            if not specs:
+                raise InputError(None, "--reference-motions", f"{ref}: no motions given")
         if self.objective not in OBJECTIVES:
             raise InputError(None, "--objective", f"must be one of {', '.join(OBJECTIVES)}, got {self.objective!r}")
 
@@ -103,6 +123,10 @@ class CalibrateConfig:
         d = asdict(self)
         d.pop("budget")
         d.pop("holdout")
+        if not d.get("reference_motions"):
+            d.pop("reference_motions", None)
+        if not d.get("arm_abduction_deg"):
+            d.pop("arm_abduction_deg", None)  # state files written before the option stay resumable
         d["start"] = SEARCH_START
         d["space"] = {k: list(v[1:]) if v[1] is not None else None for k, v in SPACE.items()}
         return hashlib.sha1(json.dumps(d, sort_keys=True).encode()).hexdigest()[:12]
@@ -209,6 +233,7 @@ class Posed:
     rest: np.ndarray  # (V, 3) its rest vertices
     faces: np.ndarray
     fps: float
+    group: str | None = None  # the reference whose own motions these are (None: the common sample)
 
 
 class Sample:
@@ -230,18 +255,30 @@ class Sample:
         for _name, path in expand_candidates(list(config.rigs)):
             load_rig(path)  # validates
             self.rig_paths[layout_spec(path)] = str(path)
-        if config.motions:
-            sources = expand_motions(list(config.motions))
-        else:
-            from occlu.motion.builtin import list_builtin
+        groups: list[tuple[str | None, list[str]]] = []
+        if config.motions or not all(r in config.reference_motions for r in config.references + config.holdout):
+            if config.motions:
+                sources = expand_motions(list(config.motions))
+            else:
+                from occlu.motion.builtin import list_builtin
 
-            sources = [BUILTIN_PREFIX + n for n in list_builtin()]
+                sources = [BUILTIN_PREFIX + n for n in list_builtin()]
+            groups.append((None, sources))
+        for ref in sorted(config.reference_motions):
+            groups.append((ref, expand_motions(list(config.reference_motions[ref]))))
         rng = np.random.default_rng(sequence_seed(config.seed, "calibrate"))
         bank = list_bodies()
         bodies = sorted(rng.choice(len(bank), size=min(config.bodies, len(bank)), replace=False).tolist())
         sel = SelectConfig(fps=config.fps, window=config.window, windows_per_motion=config.windows_per_motion,
                            max_motions=config.max_motions, seed=config.seed)
-        plan = plan_sample(sel, sources, rng)
+        plan, group_of = [], {}
+        for gname, srcs in groups:
+            r = rng if gname is None else np.random.default_rng(sequence_seed(config.seed, "calibrate:" + gname))
+            for sid, m, a, b in plan_sample(sel, srcs, r):
+                sid = sid if gname is None else f"{gname}/{sid}"
+                plan.append((sid, m, a, b))
+                group_of[sid] = gname
+        self.groups = sorted({g for g in group_of.values() if g is not None})
         gen = GenerateConfig(layouts=list(self.rig_paths), occlusion="raytrace", marker_layout=config.marker_layout,
                              bodies=[str(b) for b in bodies], fps=config.fps, seed=config.seed,
                              backend=config.backend)
@@ -259,11 +296,16 @@ class Sample:
             placed = place_layout(self.res, body, r)
             occ = self.res.occluder(body)
             rec = _Recorder()
-            simulate(self.res, body, target, target.global_transforms(), placed, rec, occluder=occ)
+            G = target.global_transforms()
+            if config.arm_abduction_deg:
+                from occlu.analysis.placement import abduct_arms
+
+                G = abduct_arms(G, _canonical_names(body), body.skeleton.parents, config.arm_abduction_deg)
+            simulate(self.res, body, target, G, placed, rec, occluder=occ)
             mesh = occ or body
             self.posed.append(Posed(sid, np.concatenate(rec.markers), np.concatenate(rec.normals),
                                     np.concatenate(rec.verts), np.asarray(mesh.rest_vertices), np.asarray(mesh.faces),
-                                    float(target.fps)))
+                                    float(target.fps), group_of[sid]))
         self.frames = int(sum(p.markers.shape[0] for p in self.posed))
         self._tracers: dict = {}
         self._counts: dict = {}
@@ -299,7 +341,12 @@ class Sample:
             self.traced_frames += p.markers.shape[0]
         return self._counts[key]
 
-    def visible(self, params: SimParams, fps: float | None = None) -> list:
+    def _members(self, group: str | None) -> list[int]:
+        """The sequences a reference is scored on: its own motions' when it has them, else the common sample's."""
+        g = group if group in self.groups else None
+        return [i for i, p in enumerate(self.posed) if p.group == g]
+
+    def visible(self, params: SimParams, fps: float | None = None, group: str | None = None) -> list:
         """The sample's captures (:class:`occlu.core.capture.Capture`, visibility masks) under ``params``, at
         ``fps`` (default: the simulation's): the ray-traced camera counts are resampled in time (nearest earlier
         simulated frame) and the flicker drawn at that rate, so a reference at another frame rate is compared
@@ -309,7 +356,8 @@ class Sample:
 
         fam = self.family(params)
         out = []
-        for i, p in enumerate(self.posed):
+        for i in self._members(group):
+            p = self.posed[i]
             rig = self.rig_of(i, fam)
             c = self.counts(i, rig, params.marker, params.merge_px)
             rate = p.fps if fps is None else float(fps)
@@ -325,14 +373,15 @@ class Sample:
             out.append(_capture(self.names, seen, rate, p.sid))
         return out
 
-    def holden(self, sigma: float = 0.1, fps: float | None = None) -> list:
+    def holden(self, sigma: float = 0.1, fps: float | None = None, group: str | None = None) -> list:
         """The sample under Holden-style random occlusion (occlusion sigma ``sigma``, no shifts, no cameras), at
         ``fps`` (default: the simulation's; the process is per frame, so it is drawn at that rate)."""
         from occlu.corruption import random_occlusion_and_shift
         from occlu.pipeline.plan import sequence_seed
 
         out = []
-        for p in self.posed:
+        for i in self._members(group):
+            p = self.posed[i]
             rate = p.fps if fps is None else float(fps)
             n = len(_resample_index(p.markers.shape[0], p.fps, rate))
             r = np.random.default_rng(sequence_seed(self.config.seed, f"holden:{p.sid}@{rate:g}"))
@@ -340,6 +389,18 @@ class Sample:
                                              occlusion_sigma=sigma, shift_sigma=0.0)
             out.append(_capture(self.names, res.visible, rate, p.sid))
         return out
+
+
+def _canonical_names(body) -> list[str]:
+    """The body's joint names with the canonical CMU ones where the skeleton maps onto them."""
+    from occlu.motion.retarget_maps import resolve_map
+
+    names = list(body.skeleton.names)
+    if all(n in names for n in ("Hips", "LeftArm", "RightArm", "Neck")):
+        return names
+    _, mapping, _ = resolve_map(names, path=getattr(body, "source", None) or body.name)
+    back = {src: c for c, src in mapping.items()}
+    return [back.get(n, n) for n in names]
 
 
 def _resample_index(frames: int, fps: float, rate: float) -> np.ndarray:
@@ -377,25 +438,28 @@ def _signature(reference: dict) -> tuple:
     return (level, what, tuple(reference["gap_duration"]["bin_edges"]), tuple(reference["occluded_ratio"]["bin_edges"]))
 
 
-def score_many(references: dict[str, dict], captures, eps: float = 1e-3) -> dict[str, dict]:
+def score_many(references: dict[str, dict], captures, eps: float = 1e-3, grouped: bool = False) -> dict[str, dict]:
     """:func:`score_against` for several references, the statistics computed once per distinct
     :func:`_signature` and frame rate (marker-level references of one marker set share them). ``captures``: a
     list, or a function of a frame rate giving the captures at that rate (each reference is then compared at
-    its own, :func:`reference_rate`)."""
+    its own, :func:`reference_rate`); with ``grouped``, a function of (rate, reference name): the reference's own
+    motions (:attr:`CalibrateConfig.reference_motions`). Each row also gets ``abs_log_rate`` (see
+    :data:`OBJECTIVES`)."""
     from occlu.analysis.kl_select import compare_stats, stats_like
 
     cache: dict[tuple, dict | None] = {}
     by_rate: dict[float, list] = {}
     out = {}
     for name, ref in references.items():
+        group = name if grouped else None
         if callable(captures):
             rate = reference_rate(ref)
-            if rate not in by_rate:
-                by_rate[rate] = captures(rate)
-            caps = by_rate[rate]
+            if (rate, group) not in by_rate:
+                by_rate[(rate, group)] = captures(rate, name) if grouped else captures(rate)
+            caps = by_rate[(rate, group)]
         else:
             rate, caps = None, captures
-        sig = _signature(ref) + (rate,)
+        sig = _signature(ref) + (rate, group)
         if sig not in cache:
             try:
                 cache[sig] = stats_like(ref, caps)
@@ -407,13 +471,20 @@ def score_many(references: dict[str, dict], captures, eps: float = 1e-3) -> dict
         except InputError:
             row = None
         out[name] = _summary(row) if row is not None else score_against(ref, caps, eps)
+        out[name]["abs_log_rate"] = abs_log_rate(out[name]["missing_frac"], ref)
     return out
+
+
+def abs_log_rate(missing_frac: float, reference: dict) -> float:
+    """|log(simulated missing share / the reference's)|, both floored at :data:`RATE_FLOOR`."""
+    ref = float(reference.get("totals", {}).get("missing_frac", 0.0))
+    return float(abs(math.log(max(float(missing_frac), RATE_FLOOR) / max(ref, RATE_FLOOR))))
 
 
 def objective(row: dict, which: str = "all") -> float:
     """The fitted score of one reference's row: the :data:`OBJECTIVES` terms summed (a missing per-marker term
     counts 0: that reference has only its gaps and ratios)."""
-    return float(sum(row[k] or 0.0 for k in OBJECTIVES[which]))
+    return float(sum(row.get(k) or 0.0 for k in OBJECTIVES[which]))
 
 
 def _summary(row: dict) -> dict:
@@ -521,7 +592,7 @@ def fit(config: CalibrateConfig, sample: Sample | None = None, state: str | os.P
                 raise InputError(state_path, "evaluations", f"evaluation {k} differs from this run's; not resumable")
         else:
             params = decode(x, rigs)
-            per = score_many(refs, lambda rate: sample.visible(params, rate), config.eps)
+            per = score_many(refs, lambda rate, name: sample.visible(params, rate, name), config.eps, grouped=True)
             e = {"x": json.loads(json.dumps(x)), "score": float(np.mean([objective(r, config.objective)
                                                                             for r in per.values()])),
                  "per_reference": {n: {k2: v for k2, v in r.items() if k2 != "top5"} for n, r in per.items()}}
@@ -562,9 +633,9 @@ def assess(sample: Sample, references: dict[str, dict], params: SimParams, eps: 
     family, (c) ``params``; with each one's top-5 lost markers and the reference's."""
     rows = {}
     centre = SimParams(layouts=params.layouts)
-    sa = score_many(references, lambda rate: sample.holden(0.1, rate), eps)
-    sb = score_many(references, lambda rate: sample.visible(centre, rate), eps)
-    sc = score_many(references, lambda rate: sample.visible(params, rate), eps)
+    sa = score_many(references, lambda rate, name: sample.holden(0.1, rate, name), eps, grouped=True)
+    sb = score_many(references, lambda rate, name: sample.visible(centre, rate, name), eps, grouped=True)
+    sc = score_many(references, lambda rate, name: sample.visible(params, rate, name), eps, grouped=True)
     for name, ref in references.items():
         rows[name] = {"holden": sa[name], "centre_ray": sb[name], "calibrated": sc[name],
                       "reference_top5": reference_top5(ref, sample.names),
@@ -582,6 +653,7 @@ def run_calibration(config: CalibrateConfig, state=None, resume: bool = False, p
     sample = Sample(config, progress)
     out = {"config": asdict(config), "sample": {"sequences": [dict(zip(("sequence", "source", "start", "stop"), s))
                                                                for s in sample.plan],
+                                                 "groups": sample.groups,
                                                  "frames": sample.frames, "bodies": sample.bodies}}
     result = fit(config, sample, state=state, resume=resume, progress=progress)
     params = result["params"]
