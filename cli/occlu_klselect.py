@@ -39,6 +39,10 @@ from cli.common import ListOption, force_option, quiet_option, refuse_nonempty_d
 @click.option("--eps", type=float, default=1e-3, show_default=True, help="Smoothing added to every bin.")
 @click.option("--markers", "marker_layout", default="production56", show_default=True)
 @click.option("--backend", type=click.Choice(["numba", "embree"]), default="numba", show_default=True)
+@click.option("--sim-params", "sim_params", default=None, metavar="FILE.yaml|physical|centre-ray",
+              help="Simulate the candidates with the physical model, as `generate --sim-params` does: a parameter "
+                   "YAML (e.g. from `cmu-occlu calibrate`; its layouts are ignored, the candidates are selected), "
+                   "'physical' (the measured defaults) or 'centre-ray' (the default).")
 @click.option("--out", "out", type=click.Path(dir_okay=False, path_type=Path), default=Path("selection.json"),
               show_default=True, help="Selection JSON.")
 @click.option("--plot", "plot", type=click.Path(dir_okay=False, path_type=Path), default=None,
@@ -54,7 +58,7 @@ from cli.common import ListOption, force_option, quiet_option, refuse_nonempty_d
 @user_errors
 def kl_select(reference, leave_one_out, candidates, more_candidates, motions, max_motions, fps, window,
               windows_per_motion, bodies, seed, random_part, baseline_sigma, rank_by, top, worst, eps, marker_layout,
-              backend, out, plot, plot_compare, plot_body, force, quiet):
+              backend, sim_params, out, plot, plot_compare, plot_body, force, quiet):
     """Simulate each candidate camera rig on a motion sample (ray-traced occlusion) and rank the rigs by
     KL(reference || candidate) of the per-marker occlusion distribution and the gap-duration histogram."""
     from occlu.analysis.kl_select import SelectConfig, run_selection, selection_table, write_json_atomic
@@ -68,6 +72,11 @@ def kl_select(reference, leave_one_out, candidates, more_candidates, motions, ma
     refuse_overwrite(force, plot_body, option="--plot-body")
     from occlu.analysis.reference import load_references, split_specs
 
+    sim = None
+    if sim_params is not None:
+        from occlu.visibility.physical import load_sim_params
+
+        sim = load_sim_params(sim_params).to_dict()  # a bad file stops here: one line, exit 2, nothing written
     specs = split_specs(list(reference) or ["sfu"])
     load_references(specs)  # every reference checked before any simulation
     if leave_one_out and len(specs) < 2:
@@ -77,7 +86,7 @@ def kl_select(reference, leave_one_out, candidates, more_candidates, motions, ma
                        motions=list(motions), fps=fps, window=window, windows_per_motion=windows_per_motion,
                        max_motions=max_motions, bodies=bodies, seed=seed, random_part=random_part,
                        baseline_sigma=baseline_sigma, eps=eps, rank_by=rank_by, top=top, worst=worst,
-                       marker_layout=marker_layout, backend=backend)
+                       marker_layout=marker_layout, backend=backend, sim_params=sim)
     result = run_selection(cfg, progress=not quiet)
     write_json_atomic(result, out)
     if plot:

@@ -179,3 +179,31 @@ def test_sample_rigs_then_select_from_the_folder(tmp_path):
     assert res["selected"][0]["layout"].endswith(".yaml")
     bad = CliRunner().invoke(main, ["sample-rigs", str(tmp_path / "b"), "--cameras", "9", "3"])
     assert bad.exit_code == 2
+
+
+def test_sim_params_simulate_the_candidates_under_the_physical_model(tmp_path):
+    from occlu.visibility.physical import SimParams
+
+    one = {**SMALL, "candidates": ["rig8"], "top": 1, "worst": 0}
+    centre = run_selection(SelectConfig(**one))
+    flick = SimParams.physical().with_flicker(rate=2.0, median_s=0.05, sigma=0.3)
+    phys = run_selection(SelectConfig(**one, sim_params=flick.to_dict()))
+    c, p = centre["candidates"][0], phys["candidates"][0]
+    assert p["missing_frac"] > c["missing_frac"]  # the angle limit and the flicker lose more
+    assert p["kl_gap"] != c["kl_gap"]
+    assert phys["config"]["sim_params"]["flicker"]["rate"] == 2.0 and centre["config"]["sim_params"] is None
+    # the CLI reads a parameter file (its layouts ignored: the candidates are what is selected)
+    from occlu.visibility.physical import save_sim_params
+
+    yaml_path = save_sim_params(SimParams.physical().with_flicker(rate=2.0), tmp_path / "p.yaml")
+    out = tmp_path / "sel.json"
+    args = ["kl-select", "--reference", "sfu", "--candidates", "rig4", "--motions", "builtin:walk", "--fps", "20",
+            "--window", "40", "--bodies", "1", "--top", "1", "--quiet", "--out", str(out)]
+    r = CliRunner().invoke(main, args + ["--sim-params", str(yaml_path)])
+    assert r.exit_code == 0, r.output
+    data = json.loads(out.read_text())
+    assert data["config"]["sim_params"]["flicker"]["rate"] == 2.0 and data["selected"][0]["layout"] == "rig4"
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("version: 1\nmarker: {rays: 0}\n")
+    r = CliRunner().invoke(main, args + ["--sim-params", str(bad), "--force"])
+    assert r.exit_code == 2 and "marker.rays" in r.output and len(r.output.strip().splitlines()) == 1

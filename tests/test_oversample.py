@@ -117,3 +117,35 @@ def test_cli_reports_histogram_and_refuses_to_overwrite(small_h5, tmp_path):
     assert again.exit_code == 2 and "exists" in again.output
     bad = CliRunner().invoke(main, ["oversample", str(tmp_path / "missing.h5"), str(tmp_path / "x.h5")])
     assert bad.exit_code == 2 and not (tmp_path / "x.h5").exists()
+
+
+def test_copies_keep_the_physical_models_flicker(tmp_path):
+    from occlu.visibility.physical import SimParams
+
+    sim = SimParams.physical().with_flicker(rate=1.0, median_s=0.05, sigma=0.3, marginal_boost=1.0)
+    files = {}
+    for name, sp in (("flicker", sim.to_dict()), ("centre", None)):
+        files[name] = tmp_path / f"{name}.h5"
+        generate(GenerateConfig(layouts=["rig4", "rig16"], motions=["builtin:walk", "builtin:kneel"], fps=20,
+                                window=30, seed=3, layout_mode="all", occlusion="raytrace", sim_params=sp),
+                 files[name], quiet=True)
+    cfg = OversampleConfig(by="sequence-occluded-ratio", mode="copies", bins=parse_bins("0,0.05,0.1,0.15,0.2,0.3,1"),
+                           max_weight=4, seed=1, target="uniform")
+    lost = {}
+    for name, src in files.items():
+        rep = oversample(src, tmp_path / f"{name}-os.h5", cfg)
+        with open_dataset(tmp_path / f"{name}-os.h5") as d:
+            copies = [n for n in d.sequence_names if "~os" in n]
+            assert copies and rep["copies"] == len(copies)  # rig4's sequences lose more than rig16's
+            orig_drop, copy_drop = [], []
+            for n in copies:
+                c, o = d[n], d[n.split("~os")[0]]
+                cams = c.camera_count >= 2
+                assert not (c.visible & ~cams).any()  # what the cameras lose stays lost
+                copy_drop.append((cams & ~c.visible).sum())  # lost although the cameras see it: flicker
+                orig_drop.append((cams & ~o.visible).sum())
+            lost[name] = (sum(orig_drop), sum(copy_drop))
+    assert lost["centre"] == (0, 0)  # no flicker in the file, none in its copies
+    o, c = lost["flicker"]
+    assert o > 0 and c > 0  # the copies keep the flicker ...
+    assert 0.5 < c / o < 2.0  # ... at the original's rate (another draw, not the same one)

@@ -269,6 +269,9 @@ class SelectConfig:
     backend: str = "numba"
     min_cameras: int | None = None
     leave_one_out: bool = False  # also cross-validate the selection over the references (needs >= 2)
+    #: the physical model the candidates are simulated with (:meth:`occlu.visibility.physical.SimParams.to_dict`,
+    #: ``--sim-params``); None = the centre ray. Its ``layouts`` are not used: the candidates are what is selected
+    sim_params: dict | None = None
 
     def validate(self) -> None:
         if self.rank_by not in RANK_BY:
@@ -287,6 +290,10 @@ class SelectConfig:
             raise InputError(None, "--random-part", "Holden sigmas must lie in [0, 0.5] (baseline > 0)")
         if not self.eps > 0:
             raise InputError(None, "--eps", "must be positive")
+        if self.sim_params is not None:
+            from occlu.visibility.physical import SimParams
+
+            SimParams.from_dict(self.sim_params, "--sim-params")
 
 
 def expand_candidates(specs: list[str]) -> list[tuple[str, Path]]:
@@ -405,11 +412,17 @@ def simulate(config: SelectConfig, progress: bool = False, references: list | No
 
     common = dict(marker_layout=config.marker_layout, bodies=[str(b) for b in bodies], fps=config.fps,
                   seed=config.seed, backend=config.backend, min_cameras=config.min_cameras)
+    sim = None
+    if config.sim_params is not None:
+        from occlu.visibility.physical import SimParams
+
+        sim = SimParams.from_dict(config.sim_params, "--sim-params").to_dict()
+        sim.pop("layouts", None)  # the candidates are what is being selected
     if config.random_part > 0:
-        ray_cfg = GenerateConfig(layouts=[n for n, _ in cands], occlusion="both", **common,
+        ray_cfg = GenerateConfig(layouts=[n for n, _ in cands], occlusion="both", **common, sim_params=sim,
                                  corruption={"occlusion_sigma": config.random_part, "shift_sigma": 0.0})
     else:
-        ray_cfg = GenerateConfig(layouts=[n for n, _ in cands], occlusion="raytrace", **common)
+        ray_cfg = GenerateConfig(layouts=[n for n, _ in cands], occlusion="raytrace", **common, sim_params=sim)
     rand_cfg = GenerateConfig(layouts=[cands[0][0]], occlusion="random", **common,
                               corruption={"occlusion_sigma": config.baseline_sigma, "shift_sigma": 0.0})
     ray_res = Resources(ray_cfg, {n: str(p) for n, p in cands})

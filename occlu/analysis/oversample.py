@@ -14,8 +14,9 @@ Two ways to apply it (both write ``out`` atomically: temporary name, then rename
   ``oversample`` attribute (JSON: settings and before/after histograms). Readers that do not know them are unaffected.
 * ``mode='copies'``: every sequence is written once as it is, and ``round(factor) - 1`` extra times
   (``factor`` = its weight / the smallest weight, at most ``max_weight``) as *re-corrupted copies*
-  ``<name>~os<k>``: the ray-traced visibility (``camera_count >= min_cameras``) is kept and the random corruption
-  of the file's generate config is drawn afresh from a seed derived from the copy's name. Copies keep the
+  ``<name>~os<k>``: the ray-traced visibility (``camera_count >= min_cameras``) is kept and the physical model's
+  flicker (when the file was generated with ``--sim-params``) and the random corruption of the file's generate
+  config are drawn afresh from a seed derived from the copy's name. Copies keep the
   original's ``source``, so sequence-level train/validation splits keep them together.
 
 Memory: the input is read a chunk of frames (the occluded ratios) or a sequence (the copies) at a time and the
@@ -282,12 +283,35 @@ def _set_report(out: Path, report: dict) -> None:
         f.attrs[ATTR_OVERSAMPLE] = json.dumps(report, sort_keys=True)
 
 
+def _flicker_of(gen_config: dict):
+    """The flicker process of the file's physical model (``config.sim_params.flicker``), or None when the file
+    was made without one (the centre-ray model) or its parameters cannot be read."""
+    sp = gen_config.get("sim_params")
+    if not sp:
+        return None
+    from occlu.visibility.physical import SimParams
+
+    try:
+        fl = SimParams.from_dict(sp, "config.sim_params").flicker
+    except InputError:
+        return None
+    return fl if fl.enabled else None
+
+
 def _recorrupt(rec, rng: np.random.Generator, gen_config: dict, min_cameras: int):
-    from occlu.corruption import CorruptionConfig, corrupt
+    """A copy's (observed, visible, shifted): the ray-traced visibility kept, the physical model's flicker (when the
+    file has one) and the random corruption drawn afresh from ``rng`` -- in the order ``generate`` draws them
+    (occlu.pipeline.sequence.observe), so a copy is another draw of the same processes."""
+    from occlu.corruption import CorruptionConfig, corrupt, flicker_mask
 
     occlusion = gen_config.get("occlusion", "both")
     cams = np.asarray(rec.camera_count)
     seen = cams >= min_cameras if occlusion != "random" else np.ones(cams.shape, bool)
+    fl = _flicker_of(gen_config) if occlusion != "random" else None
+    if fl is not None:
+        seen = seen & ~flicker_mask(seen, rng, fps=rec.fps, rate=fl.rate, median_s=fl.median_s, sigma=fl.sigma,
+                                    max_s=fl.max_s, counts=cams, min_cameras=min_cameras,
+                                    marginal_boost=fl.marginal_boost)
     if occlusion == "raytrace":
         return np.where(seen[..., None], rec.markers, np.nan).astype(np.float32), seen, np.zeros_like(seen)
     cc = CorruptionConfig.from_dict(gen_config.get("corruption") or {}, "config.corruption")
