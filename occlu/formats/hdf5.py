@@ -26,9 +26,9 @@ see the same file): datasets ``sample_weights`` (F,) f4 and ``frame_index`` (N,)
 (JSON report).
 
 Per-frame datasets are resizable along frames, chunked (1024, ...), compressed with byte shuffle + gzip level 1
-(:data:`COMPRESSION`); no timestamps are stored and creation order is tracked, so the same inputs give a
-byte-identical file. (Not lzf: h5py's bundled LZF filter leaves its hash table uninitialised, so the same chunk can
-compress to different bytes from run to run.)
+(:data:`COMPRESSION`) and written in whole, aligned chunks (each compressed once); no timestamps are stored and
+creation order is tracked, so the same inputs give a byte-identical file. (Not lzf: h5py's bundled LZF filter
+leaves its hash table uninitialised, so the same chunk can compress to different bytes from run to run.)
 
 Writing: :class:`DatasetWriter` writes ``<out>.tmp`` beside the target and renames it on a clean close; on an
 exception the temporary file is removed (resumable generation writes per-sequence parts first:
@@ -196,6 +196,12 @@ class DatasetWriter:
         self._m = len(header.marker_names)
         self._j = len(header.joint_names)
         self._frames = 0
+        self._chunk = int(chunk_frames)
+        #: frames appended but not yet written (fewer than a chunk): per-frame datasets are written only in whole,
+        #: chunk-aligned chunks (each chunk compressed once), the last partial chunk on close
+        self._pending: dict[str, list[np.ndarray]] = {name: [] for name in FRAME_FIELDS}
+        self._pending_frames = 0
+        self._written = 0
         self._names: set[str] = set()
         self._closed = False
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -236,6 +242,44 @@ class DatasetWriter:
     def num_frames(self) -> int:
         return self._frames
 
+    def _write_frames(self, arrays: dict[str, np.ndarray], t: int) -> None:
+        """Write ``t`` new frames of every per-frame dataset, whole chunks only: the frames that complete the
+        pending partial chunk, then every whole chunk of the rest straight from ``arrays``; what is left (fewer
+        than a chunk) is copied and kept for the next call or :meth:`close`. Writing a chunk once, aligned,
+        compresses it once: appending a sequence that ends mid-chunk used to compress that chunk, read it back,
+        and compress it again with the next sequence's frames."""
+        c, lo = self._chunk, 0
+        if self._pending_frames:
+            lo = min(t, c - self._pending_frames)
+            for name, a in arrays.items():
+                self._pending[name].append(a[:lo])
+            self._pending_frames += lo
+            if self._pending_frames < c:
+                return
+            self._flush_pending()
+        hi = lo + (t - lo) // c * c
+        if hi > lo:
+            self._put({name: a[lo:hi] for name, a in arrays.items()}, hi - lo)
+        if hi < t:
+            for name, a in arrays.items():
+                self._pending[name] = [np.array(a[hi:])]
+            self._pending_frames = t - hi
+
+    def _flush_pending(self) -> None:
+        if self._pending_frames:
+            n = self._pending_frames
+            self._put({name: np.concatenate(parts) for name, parts in self._pending.items()}, n)
+            self._pending = {name: [] for name in FRAME_FIELDS}
+            self._pending_frames = 0
+
+    def _put(self, arrays: dict[str, np.ndarray], n: int) -> None:
+        a = self._written
+        for name, data in arrays.items():
+            ds = self._f[name]
+            ds.resize(a + n, axis=0)
+            ds[a:a + n] = data
+        self._written = a + n
+
     def append(self, rec: SequenceRecord) -> None:
         if self._closed:
             raise ValueError("writer is closed")
@@ -244,11 +288,9 @@ class DatasetWriter:
             raise ValueError(f"duplicate sequence name {rec.name!r}")
         self._names.add(rec.name)
         f, t, start = self._f, rec.num_frames, self._frames
-        for name, (dtype, _kind) in FRAME_FIELDS.items():
-            ds = f[name]
-            ds.resize(start + t, axis=0)
-            if t:
-                ds[start:start + t] = np.asarray(getattr(rec, name)).astype(dtype, copy=False)
+        if t:
+            self._write_frames({name: np.asarray(getattr(rec, name)).astype(dtype, copy=False)
+                                for name, (dtype, _kind) in FRAME_FIELDS.items()}, t)
         row = {"start": start, "length": t, "name": rec.name, "source": rec.source, "layout": rec.layout,
                "body": rec.body_json(), "fps": float(rec.fps), "seed": int(rec.seed)}
         g = f[SEQUENCES]
@@ -262,6 +304,7 @@ class DatasetWriter:
     def close(self) -> Path:
         """Finish the file and rename it to its final name. Returns the final path."""
         if not self._closed:
+            self._flush_pending()
             self._closed = True
             self._f.close()
             os.replace(self.tmp_path, self.path)

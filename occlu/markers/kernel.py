@@ -51,3 +51,48 @@ def place_markers_fast(triangles: np.ndarray, barycentric: np.ndarray, offsets: 
     _place_kernel(v, corner_local, used, sub, sub_local, np.ascontiguousarray(barycentric, np.float32),
                   np.ascontiguousarray(offsets, np.float32), np.float32(EPS), out)
     return out
+
+
+# ------------------------------------------------------------------------------------ screens for the rest mesh
+# Both give a (points or rays, triangles) mask of the triangles an exact test (numpy, in occlu.markers.layout) has
+# to look at: conservative screens whose rounding never decides an answer (hence fastmath, which lets the loops
+# vectorise), called with finite inputs only.
+@numba.njit(fastmath=True, cache=True)
+def sphere_screen(points, centroids, radius, slack):  # pragma: no cover
+    """Per point, every triangle whose bounding sphere (``centroids``, ``radius``) comes within ``slack`` of the
+    nearest far side of any sphere: no other triangle can hold the closest point."""
+    n, f = points.shape[0], centroids.shape[0]
+    dist = np.empty(f)
+    mask = np.empty((n, f), np.bool_)
+    for i in range(n):
+        px, py, pz = points[i, 0], points[i, 1], points[i, 2]
+        reach = np.inf
+        for j in range(f):
+            dx = centroids[j, 0] - px
+            dy = centroids[j, 1] - py
+            dz = centroids[j, 2] - pz
+            d = np.sqrt(dx * dx + dy * dy + dz * dz)
+            dist[j] = d
+            reach = min(reach, d + radius[j])
+        for j in range(f):
+            mask[i, j] = dist[j] - radius[j] <= reach + slack
+    return mask
+
+
+@numba.njit(fastmath=True, cache=True)
+def ray_sphere_screen(origins, dirs, centroids, radius):  # pragma: no cover
+    """Per ray (unit ``dirs``), every triangle whose bounding sphere of ``radius`` the ray (from just behind its
+    origin) passes through."""
+    n, f = origins.shape[0], centroids.shape[0]
+    mask = np.empty((n, f), np.bool_)
+    for i in range(n):
+        ox, oy, oz = origins[i, 0], origins[i, 1], origins[i, 2]
+        ux, uy, uz = dirs[i, 0], dirs[i, 1], dirs[i, 2]
+        for j in range(f):
+            rx = centroids[j, 0] - ox
+            ry = centroids[j, 1] - oy
+            rz = centroids[j, 2] - oz
+            along = rx * ux + ry * uy + rz * uz
+            perp2 = rx * rx + ry * ry + rz * rz - along * along
+            mask[i, j] = (along > -radius[j]) & (perp2 < radius[j] * radius[j])
+    return mask

@@ -464,23 +464,60 @@ def _ray_first_hits(origins: np.ndarray, dirs: np.ndarray, tri: np.ndarray, chun
     return face, dist
 
 
-def _cast(origins: np.ndarray, dirs: np.ndarray, tri: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """First hits, testing each ray only against triangles whose bounding sphere the ray passes through."""
-    cen = tri.mean(axis=1)
-    rad = np.max(np.linalg.norm(tri - cen[:, None], axis=2), axis=1) + 1e-6
+def _cast(origins: np.ndarray, dirs: np.ndarray, tri: np.ndarray,
+          surface: "Surface | None" = None) -> tuple[np.ndarray, np.ndarray]:
+    """First hits, testing each ray only against triangles whose bounding sphere the ray passes through.
+
+    The spheres are screened by a compiled loop (:func:`occlu.markers.kernel.ray_sphere_screen`, the radii
+    widened by :data:`_CAST_SLACK`: a superset of the spheres each ray crosses); the Möller–Trumbore test of
+    :func:`_ray_first_hits` then runs on every (ray, candidate) pair at once, with each ray's candidates in
+    ascending triangle order. A triangle the ray hits lies inside its sphere, so every candidate set holds all
+    hit triangles in the same order, and the nearest hit (the first one on a tie) is the same whatever the
+    superset. ``surface``: the :class:`Surface` of ``tri`` (its centroids and radii), when there is one."""
+    from occlu.markers.kernel import ray_sphere_screen  # lazy: numba only when binding
+
+    if surface is None:
+        surface = Surface.from_triangles(tri)
     face = np.full(len(origins), -1, dtype=np.int64)
     dist = np.full(len(origins), np.inf)
-    for i, (o, d) in enumerate(zip(origins, dirs)):
-        rel = cen - o
-        along = rel @ d
-        perp2 = np.einsum("ij,ij->i", rel, rel) - along ** 2
-        cand = np.nonzero((along > -rad) & (perp2 < rad ** 2))[0]
-        if len(cand) == 0:
-            continue
-        f, t = _ray_first_hits(o[None], d[None], tri[cand])
-        if f[0] >= 0:
-            face[i], dist[i] = cand[f[0]], t[0]
+    if len(origins) == 0 or len(tri) == 0:
+        return face, dist
+    origins = np.ascontiguousarray(origins, np.float64)
+    dirs = np.ascontiguousarray(dirs, np.float64)
+    rows, cols = np.nonzero(ray_sphere_screen(origins, dirs, surface.centroids, surface.radius + (1e-6 + _CAST_SLACK)))
+    if len(rows) == 0:
+        return face, dist
+    t = tri[cols]
+    v0 = t[:, 0]
+    e1 = t[:, 1] - v0
+    e2 = t[:, 2] - v0
+    o, d = origins[rows], dirs[rows]
+    p = np.cross(d, e2)
+    det = np.einsum("fc,fc->f", p, e1)
+    ok = np.abs(det) > 1e-12
+    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+    tv = o - v0
+    u = np.einsum("fc,fc->f", tv, p) * inv
+    q = np.cross(tv, e1)
+    v = np.einsum("fc,fc->f", d, q) * inv
+    tt = np.einsum("fc,fc->f", q, e2) * inv
+    hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (tt > 1e-9)
+    tt = np.where(hit, tt, np.inf)
+    starts = np.searchsorted(rows, np.arange(len(origins)))
+    has = np.bincount(rows, minlength=len(origins)) > 0
+    best = np.minimum.reduceat(tt, starts[has])  # per ray with candidates: the nearest hit (inf: none)
+    at = np.flatnonzero(tt == _expand(best, has)[rows])
+    first = at[np.unique(rows[at], return_index=True)[1]]
+    found = np.isfinite(tt[first])
+    face[rows[first[found]]] = cols[first[found]]
+    dist[rows[first[found]]] = tt[first[found]]
     return face, dist
+
+
+def _expand(values: np.ndarray, where: np.ndarray) -> np.ndarray:
+    out = np.full(len(where), np.inf)
+    out[where] = values
+    return out
 
 
 def _closest_on_triangles(p: np.ndarray, tri: np.ndarray) -> np.ndarray:
@@ -525,22 +562,75 @@ def _barycentric(p: np.ndarray, tri: np.ndarray) -> np.ndarray:
 
 
 class Surface:
-    """Closest-point queries on one rest mesh (candidate triangles by centroid k-d tree)."""
+    """Closest-point queries on one rest mesh.
+
+    :meth:`closest` screens every triangle by the bounding sphere about its centroid (a triangle whose sphere is
+    farther than the nearest sphere's far side cannot be the closest: :func:`occlu.markers.kernel.sphere_screen`)
+    and takes the exact closest point over what is left, all points at once. That is the global closest
+    triangle, the one the original search over a k-d tree of the centroids (:meth:`closest_by_tree`) finds too,
+    so the answers are the same bit for bit; only where two triangles are at exactly the same distance (a point
+    closest to a shared vertex: a few markers of every jitter) the tree search decides, as its candidate order
+    breaks the tie (the tree is built on the first tie and kept with the surface)."""
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray):
-        self.tri = np.asarray(vertices, dtype=np.float64)[np.asarray(faces)]
+        self._setup(np.asarray(vertices, dtype=np.float64)[np.asarray(faces)])
+
+    @classmethod
+    def from_triangles(cls, tri: np.ndarray) -> "Surface":
+        """The surface of triangles (F, 3, 3)."""
+        out = cls.__new__(cls)
+        out._setup(np.asarray(tri, dtype=np.float64))
+        return out
+
+    def _setup(self, tri: np.ndarray) -> None:
+        self.tri = tri
         cen = self.tri.mean(axis=1)
         self.radius = np.max(np.linalg.norm(self.tri - cen[:, None], axis=2), axis=1)
-        self.tree = cKDTree(cen)
+        self.centroids = cen
+        self._tree = None
         self.k = min(len(cen), 64)
+
+    @property
+    def tree(self) -> cKDTree:
+        """The k-d tree of the triangle centroids (built on first use: only ties need it)."""
+        if self._tree is None:
+            self._tree = cKDTree(self.centroids)
+        return self._tree
 
     def closest(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(triangle index (N,), closest point (N,3)) for points (N,3)."""
         points = np.asarray(points, dtype=np.float64)
+        if points.ndim != 2 or points.shape[1] != 3:
+            raise ValueError(f"points must be (N, 3), got {points.shape}")
+        if not np.all(np.isfinite(points)):
+            raise ValueError("points must be finite")
+        out_t = np.empty(len(points), dtype=np.int64)
+        out_p = np.empty((len(points), 3))
+        tie = np.zeros(len(points), dtype=bool)
+        from occlu.markers.kernel import sphere_screen  # lazy: numba only when placing
+
+        for s in range(0, len(points), _CLOSEST_BATCH):
+            p = points[s:s + _CLOSEST_BATCH]
+            m = len(p)
+            rows, cols = np.nonzero(sphere_screen(np.ascontiguousarray(p), self.centroids, self.radius, _CLOSEST_SLACK))
+            q = _closest_on_triangles(p[rows], self.tri[cols])
+            dist = np.linalg.norm(q - p[rows], axis=1)
+            starts = np.searchsorted(rows, np.arange(m))  # every row has a candidate: its nearest sphere
+            at_min = np.flatnonzero(dist == np.minimum.reduceat(dist, starts)[rows])
+            first = at_min[np.unique(rows[at_min], return_index=True)[1]]
+            out_t[s:s + m], out_p[s:s + m] = cols[first], q[first]
+            tie[s:s + m] = np.bincount(rows[at_min], minlength=m) > 1
+        if tie.any():
+            out_t[tie], out_p[tie] = self.closest_by_tree(points[tie])
+        return out_t, out_p
+
+    def closest_by_tree(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`closest` by the k nearest centroids of the k-d tree, widened to every triangle whose bounding
+        sphere could hold a closer point; a tie goes to the first candidate in the tree's order."""
+        points = np.asarray(points, dtype=np.float64)
         d0, cand = self.tree.query(points, k=self.k)
         cand = np.asarray(cand).reshape(len(points), -1)
         d0 = np.asarray(d0).reshape(len(points), -1)
-        # widen to every triangle whose bounding sphere could hold a closer point than the candidates' best
         out_t = np.empty(len(points), dtype=np.int64)
         out_p = np.empty((len(points), 3))
         for i, p in enumerate(points):
@@ -558,6 +648,25 @@ class Surface:
             out_t[i] = c[k]
             out_p[i] = q[k]
         return out_t, out_p
+
+
+_CAST_SLACK = 1e-6  # m added to the bounding spheres' radii in _cast's screen (its rounding)
+_CLOSEST_BATCH = 64  # points screened at once by Surface.closest (a (64, F) mask)
+_CLOSEST_SLACK = 1e-6  # m of rounding allowed in Surface.closest's screen
+_SURFACE_CACHE: dict[tuple, Surface] = {}
+SURFACE_CACHE_SIZE = 8  # rest-mesh surfaces kept (~3 MB each): the bodies a worker met last
+
+
+def body_surface(body: Body) -> Surface:
+    """The :class:`Surface` of ``body``'s rest mesh, kept for the last :data:`SURFACE_CACHE_SIZE` bodies."""
+    key = _body_key(body)
+    surf = _SURFACE_CACHE.pop(key, None)
+    if surf is None:
+        surf = Surface(body.rest_vertices, body.faces)
+        while len(_SURFACE_CACHE) >= SURFACE_CACHE_SIZE:
+            _SURFACE_CACHE.pop(next(iter(_SURFACE_CACHE)))
+    _SURFACE_CACHE[key] = surf  # most recently used last
+    return surf
 
 
 # --------------------------------------------------------------------------------------------------- binding
@@ -591,14 +700,12 @@ def bind_layout(layout: MarkerLayout, body: Body, cache: bool = True) -> PlacedM
         dirs.append(d / np.linalg.norm(d))
     origins = np.array(origins)
     dirs = np.array(dirs)
-    verts = np.asarray(body.rest_vertices, dtype=np.float64)
-    faces = np.asarray(body.faces, dtype=np.int64)
-    tri = verts[faces]
-    face, dist = _cast(origins, dirs, tri)
+    surf = body_surface(body)
+    tri = surf.tri
+    face, dist = _cast(origins, dirs, tri, surf)
     points = origins + dirs * np.where(np.isfinite(dist), dist, 0.0)[:, None]
     miss = face < 0
     if miss.any():  # no crossing (open mesh, origin outside): the surface point closest to the ray's near part
-        surf = Surface(verts, faces)
         probe = origins[miss] + dirs[miss] * 0.05
         face[miss], points[miss] = surf.closest(probe)
     bary = _barycentric(points, tri[face])
@@ -639,7 +746,7 @@ def jitter_layout(placed: PlacedMarkers, body: Body, rng: np.random.Generator, s
     cap = max_sigmas * s[:, None]
     step = np.where(length > cap, step * cap / np.maximum(length, 1e-20), step)
     moved = base + step[:, :1] * u + step[:, 1:] * w
-    face, points = Surface(verts, faces).closest(moved)
+    face, points = body_surface(body).closest(moved)
     bary = _barycentric(points, verts[faces[face]])
     return replace(_copy(placed), triangles=face, barycentric=bary)
 
