@@ -274,3 +274,50 @@ def abduct_arms(global_transforms: np.ndarray, names, parents, degrees: float) -
             G[:, j, :3, :3] = R @ G[:, j, :3, :3]
             G[:, j, :3, 3] = np.einsum("tij,tj->ti", R, G[:, j, :3, 3] - p0) + p0
     return G
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m occlu.analysis.placement --real FILE ... --sim NAME=MOTIONS ...``: the comparison table of
+    docs/visibility.md ("The inner elbows"). MOTIONS: comma-separated files, folders or globs, posed on the
+    calibrate sample's bodies (``--max-motions`` windows of ``--window`` frames, ``--seed``)."""
+    import argparse
+    import sys
+
+    from occlu.core.errors import InputError
+
+    ap = argparse.ArgumentParser(prog="python -m occlu.analysis.placement", description=main.__doc__)
+    ap.add_argument("--real", nargs="*", default=[], help="real captures (C3D, SFU text, ...)")
+    ap.add_argument("--sim", nargs="*", default=[], help="NAME=MOTIONS simulated samples")
+    ap.add_argument("--markers", default="production56")
+    ap.add_argument("--max-motions", type=int, default=8)
+    ap.add_argument("--window", type=int, default=240)
+    ap.add_argument("--bodies", type=int, default=2)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--arm-abduction", type=float, default=0.0)
+    a = ap.parse_args(argv)
+    from pathlib import Path
+
+    from occlu.analysis.calibrate import CalibrateConfig, Sample
+
+    out: dict[str, dict] = {}
+    try:
+        for path in a.real:
+            out[Path(path).stem] = capture_summary(path)
+        for item in a.sim:
+            name, sep, motions = item.partition("=")
+            if not sep or not motions:
+                raise InputError(None, "--sim", f"expected NAME=MOTIONS, got {item!r}")
+            cfg = CalibrateConfig(references=["sfu"], motions=[m for m in motions.split(",") if m],
+                                  max_motions=a.max_motions, window=a.window, bodies=a.bodies, seed=a.seed,
+                                  rigs=["rig8"], marker_layout=a.markers, arm_abduction_deg=a.arm_abduction)
+            s = Sample(cfg)
+            out["sim " + name] = sample_summaries(s.posed, s.names)
+    except InputError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(compare_table(out))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
