@@ -36,6 +36,8 @@ from cli.common import ListOption, force_option, quiet_option, refuse_overwrite,
               help="What is minimised per reference: kl-select's KL marker + KL gap ('total': blind to how many "
                    "markers are lost) plus, with 'all', the per-frame occluded-ratio KL (sees the rate), plus, "
                    "with 'rate', |log(simulated missing share / the reference's)|.")
+@click.option("--rate-weight", type=float, default=1.0, show_default=True,
+              help="With --objective rate: the weight of |log(simulated / real missing share)|.")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--markers", "marker_layout", default="production56", show_default=True)
 @click.option("--backend", type=click.Choice(["numba", "embree"]), default="numba", show_default=True)
@@ -49,8 +51,9 @@ from cli.common import ListOption, force_option, quiet_option, refuse_overwrite,
 @force_option
 @quiet_option
 @user_errors
-def calibrate(references, holdout, loro, rigs, motions, reference_motions, arm_abduction, max_motions, window, windows_per_motion, bodies, fps, budget,
-              population, objective, seed, marker_layout, backend, state, resume, out, json_out, force, quiet):
+def calibrate(references, holdout, loro, rigs, motions, reference_motions, arm_abduction, max_motions, window,
+              windows_per_motion, bodies, fps, budget, population, objective, rate_weight, seed, marker_layout, backend,
+              state, resume, out, json_out, force, quiet):
     """Fit the physical model (marker sphere rays, normal angle, 2D merge, rig family, flicker) to real captures by
     minimising kl-select's KL (per-marker + gap durations, + the occluded ratio with --objective all), and write
     the parameters as YAML for `generate --sim-params`."""
@@ -75,6 +78,7 @@ def calibrate(references, holdout, loro, rigs, motions, reference_motions, arm_a
     cfg = CalibrateConfig(references=list(references), holdout=list(holdout), motions=list(motions),
                           max_motions=max_motions, window=window, windows_per_motion=windows_per_motion, bodies=bodies,
                           fps=fps, seed=seed, budget=budget, population=population, objective=objective,
+                          rate_weight=rate_weight,
                           marker_layout=marker_layout, reference_motions=per_ref, arm_abduction_deg=arm_abduction,
                           backend=backend, **kw)
     report = run_calibration(cfg, state=state, resume=resume, progress=not quiet, loro=loro)

@@ -175,3 +175,13 @@ def test_arm_abduction_turns_the_arms_away_from_the_trunk():
         assert 10.0 < d < 16.0, (side, d)
     with pytest.raises(InputError, match="--arm-abduction"):
         tiny(arm_abduction_deg=90.0).validate()
+
+
+def test_rate_weight_scales_the_rate_term():
+    from occlu.analysis.calibrate import objective
+
+    row = {"kl_marker": 0.5, "kl_gap": 0.25, "kl_ratio": 0.125, "abs_log_rate": 1.0}
+    assert objective(row, "rate", 3.0) == pytest.approx(0.875 + 3.0)
+    assert objective(row, "all", 3.0) == pytest.approx(0.875)  # the weight only matters with the rate term
+    with pytest.raises(InputError, match="--rate-weight"):
+        tiny(rate_weight=-1.0).validate()

@@ -85,6 +85,7 @@ class CalibrateConfig:
     budget: int = 60  # evaluations
     population: int = 8
     objective: str = "all"  # kl-select's --rank-by terms: "total" (marker + gap) or "all" (+ the occluded ratio)
+    rate_weight: float = 1.0  # with objective "rate": the weight of |log(simulated / real missing share)|
     eps: float = 1e-3
     marker_layout: str = "production56"
     backend: str = "numba"
@@ -108,6 +109,8 @@ class CalibrateConfig:
             raise InputError(None, "--window", "--window >= 2, --bodies >= 1, --windows-per-motion >= 1")
         if self.fps is not None and not self.fps > 0:
             raise InputError(None, "--fps", "must be positive")
+        if not (math.isfinite(self.rate_weight) and self.rate_weight >= 0):
+            raise InputError(None, "--rate-weight", f"must be >= 0, got {self.rate_weight}")
         if not (math.isfinite(self.arm_abduction_deg) and -45.0 <= self.arm_abduction_deg <= 45.0):
             raise InputError(None, "--arm-abduction", f"must be within -45..45 degrees, got {self.arm_abduction_deg}")
         for ref, specs in self.reference_motions.items():
@@ -123,6 +126,8 @@ class CalibrateConfig:
         d = asdict(self)
         d.pop("budget")
         d.pop("holdout")
+        if d.get("rate_weight") == 1.0:
+            d.pop("rate_weight", None)
         if not d.get("reference_motions"):
             d.pop("reference_motions", None)
         if not d.get("arm_abduction_deg"):
@@ -481,10 +486,11 @@ def abs_log_rate(missing_frac: float, reference: dict) -> float:
     return float(abs(math.log(max(float(missing_frac), RATE_FLOOR) / max(ref, RATE_FLOOR))))
 
 
-def objective(row: dict, which: str = "all") -> float:
+def objective(row: dict, which: str = "all", rate_weight: float = 1.0) -> float:
     """The fitted score of one reference's row: the :data:`OBJECTIVES` terms summed (a missing per-marker term
-    counts 0: that reference has only its gaps and ratios)."""
-    return float(sum(row.get(k) or 0.0 for k in OBJECTIVES[which]))
+    counts 0: that reference has only its gaps and ratios), ``abs_log_rate`` times ``rate_weight``."""
+    return float(sum((row.get(k) or 0.0) * (rate_weight if k == "abs_log_rate" else 1.0)
+                     for k in OBJECTIVES[which]))
 
 
 def _summary(row: dict) -> dict:
@@ -593,8 +599,8 @@ def fit(config: CalibrateConfig, sample: Sample | None = None, state: str | os.P
         else:
             params = decode(x, rigs)
             per = score_many(refs, lambda rate, name: sample.visible(params, rate, name), config.eps, grouped=True)
-            e = {"x": json.loads(json.dumps(x)), "score": float(np.mean([objective(r, config.objective)
-                                                                            for r in per.values()])),
+            score = float(np.mean([objective(r, config.objective, config.rate_weight) for r in per.values()]))
+            e = {"x": json.loads(json.dumps(x)), "score": score,
                  "per_reference": {n: {k2: v for k2, v in r.items() if k2 != "top5"} for n, r in per.items()}}
             _state_write(state_path, digest, evals + [e])
         evals.append(e)
