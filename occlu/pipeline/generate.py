@@ -313,6 +313,23 @@ def generate(config: GenerateConfig, out: str | os.PathLike, *, resume: bool = F
         else:
             stats.extend(result_or_exc)
 
+    # the header first: on one machine the final file is written while the jobs run (a job's parts are merged,
+    # in plan order, as soon as it and every job before it have finished), so no core idles through a serial
+    # merge at the end; on a cluster the parts are merged once all are in
+    from occlu.body.bank import load_body
+    if config.smpl_model:  # the joint set of the user's model (SMPL 24 / SMPL-H 52 ...)
+        skel = Resources(config, {}).body(np.random.default_rng(0)).skeleton
+    else:
+        skel = load_body(0).skeleton
+    header = DatasetHeader(marker_names=layout.names, joint_names=skel.names, joint_parents=skel.parents,
+                           rig_yaml=rig_yaml, generator_version=__version__, config=config.to_json(),
+                           extra_attrs={"seed": int(config.seed), "marker_layout": layout.name})
+    merger = None
+
+    def merge_job(job):
+        if merger is not None:
+            merger.add(sid for sid, *_ in job.sequences)
+
     if client is not None:
         from occlu.pipeline.cluster import run_jobs
         from occlu.pipeline.parts import write_part_bytes
@@ -336,51 +353,63 @@ def generate(config: GenerateConfig, out: str | os.PathLike, *, resume: bool = F
                     if error is not None:
                         handle(job, error)
                 bar.update(sum(b - a for _, a, b, _ in job.sequences))
-    elif workers == 1:
-        res = Resources(config, rig_paths)
-        res.motions = kept
-        for job in jobs:
-            try:
-                handle(job, run_job(res, job, parts, bar, timings=timings))
-            except InputError as err:
-                handle(job, err)
     else:
-        with pool:
-            # longest jobs first (better balance); the file's order is the plan's, whatever order they finish in
-            order = sorted(jobs, key=lambda j: -sum(b - a for _, a, b, _ in j.sequences))
-            pending = [(job, pool.apply_async(_worker_run, (job, str(parts), timings is not None)))
-                       for job in order]
-            for job, fut in pending:
-                try:
-                    result = fut.get()
-                    if timings is not None:
-                        result, job_times = result
-                        for k, v in job_times.items():
-                            timings[k] = timings.get(k, 0.0) + v
-                    handle(job, result)
-                except InputError as err:
-                    handle(job, err)
-                bar.update(sum(b - a for _, a, b, _ in job.sequences))
+        from occlu.pipeline.parts import PartMerger
+
+        try:
+            merger = PartMerger(parts, out, header)
+            if workers == 1:
+                res = Resources(config, rig_paths)
+                res.motions = kept
+                for job in jobs:
+                    try:
+                        handle(job, run_job(res, job, parts, bar, timings=timings))
+                    except InputError as err:
+                        handle(job, err)
+                    merge_job(job)
+            else:
+                with pool:
+                    # submitted in plan order, so jobs finish about in the order the file is written in
+                    pending = [(job, pool.apply_async(_worker_run, (job, str(parts), timings is not None)))
+                               for job in jobs]
+                    for job, fut in pending:
+                        try:
+                            result = fut.get()
+                            if timings is not None:
+                                result, job_times = result
+                                for k, v in job_times.items():
+                                    timings[k] = timings.get(k, 0.0) + v
+                            handle(job, result)
+                        except InputError as err:
+                            handle(job, err)
+                        bar.update(sum(b - a for _, a, b, _ in job.sequences))
+                        merge_job(job)
+        except BaseException:
+            if merger is not None:
+                merger.abort()
+            raise
     bar.close()
     elapsed = time.perf_counter() - t0
 
-    done = [s for s in seq_ids if part_exists(parts, s)]
-    if not done:
-        raise InputError(None, "--motions", "no sequence could be generated: " + "; ".join(e for _, e in errors[:3]))
-    from occlu.body.bank import load_body
-    if config.smpl_model:  # the joint set of the user's model (SMPL 24 / SMPL-H 52 ...)
-        skel = Resources(config, {}).body(np.random.default_rng(0)).skeleton
+    tick = Stopwatch(timings)
+    if merger is not None:
+        if not merger.merged:
+            merger.abort()
+            raise InputError(None, "--motions",
+                             "no sequence could be generated: " + "; ".join(e for _, e in errors[:3]))
+        merger.close(remove_parts=True)
+        if timings is not None:
+            timings["merge"] = timings.get("merge", 0.0) + merger.seconds
     else:
-        skel = load_body(0).skeleton
+        done = [s for s in seq_ids if part_exists(parts, s)]
+        if not done:
+            raise InputError(None, "--motions",
+                             "no sequence could be generated: " + "; ".join(e for _, e in errors[:3]))
+        merge_parts(parts, out, header, done, remove_parts=True, progress=False)
+        tick("merge")
     summary = {"frames_generated": int(sum(s.frames for s in stats)),
                "seconds": round(elapsed, 3), "resumed_sequences": done_before,
                "errors": [{"source": s, "error": e} for s, e in errors]}
-    header = DatasetHeader(marker_names=layout.names, joint_names=skel.names, joint_parents=skel.parents,
-                           rig_yaml=rig_yaml, generator_version=__version__, config=config.to_json(),
-                           extra_attrs={"seed": int(config.seed), "marker_layout": layout.name})
-    tick.t = time.perf_counter()
-    merge_parts(parts, out, header, done, remove_parts=True, progress=False)
-    tick("merge")
     summary.update(dataset_summary(out))
     summary["frames_per_second"] = round(summary["frames_generated"] / elapsed, 1) if elapsed > 0 else None
     return summary

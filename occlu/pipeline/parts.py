@@ -4,7 +4,9 @@ A part is ``<parts_dir>/<safe sequence id>-<hash>.npz`` (:func:`part_path`), wri
 :func:`write_part` (temp file + rename, so a part is either complete or absent); a part made on another machine
 arrives as the bytes of that file and is saved by :func:`write_part_bytes`; :func:`part_exists` tells a
 resumed run what is already done, and :func:`merge_parts` writes the final HDF5 file
-(:mod:`occlu.formats.hdf5`) from the parts in a deterministic order.
+(:mod:`occlu.formats.hdf5`) from the parts in a deterministic order; :class:`PartMerger` writes the same file
+while the parts are still being made (``generate`` feeds it each job's sequences, in plan order, as the job
+finishes).
 """
 from __future__ import annotations
 
@@ -19,7 +21,7 @@ import numpy as np
 
 from occlu.core.atomic import atomic_path
 from occlu.core.errors import InputError
-from occlu.formats.hdf5 import FRAME_FIELDS, DatasetHeader, SequenceRecord, write_dataset
+from occlu.formats.hdf5 import FRAME_FIELDS, DatasetHeader, DatasetWriter, SequenceRecord, write_dataset
 
 _SAFE_ID = re.compile(r"[^A-Za-z0-9._-]+")
 
@@ -112,3 +114,53 @@ def merge_parts(parts_dir: str | os.PathLike, out_path: str | os.PathLike, heade
         except OSError:
             pass
     return out
+
+
+class PartMerger:
+    """The final dataset written from the parts as they come: :meth:`add` appends the parts of the given
+    sequences that exist (in the order given: a failed sequence has none and is skipped), :meth:`close` puts the
+    file in place and removes the merged parts (and the folder, once empty). Fed every sequence id in plan order,
+    it writes the bytes :func:`merge_parts` writes from the same parts. Until :meth:`close` the file is
+    ``<out>.tmp``; :meth:`abort` (or leaving a ``with`` block on an exception) removes it, keeping the parts."""
+
+    def __init__(self, parts_dir: str | os.PathLike, out_path: str | os.PathLike, header: DatasetHeader):
+        self.parts_dir = Path(parts_dir)
+        self.merged: list[str] = []
+        self.seconds = 0.0  # spent reading parts and writing (the merge's share of the run)
+        self._writer = DatasetWriter(out_path, header)
+
+    def add(self, sequence_ids: Iterable[str]) -> None:
+        import time
+
+        t0 = time.perf_counter()
+        for sid in sequence_ids:
+            path = part_path(self.parts_dir, sid)
+            if path.is_file():
+                self._writer.append(read_part(path))
+                self.merged.append(sid)
+        self.seconds += time.perf_counter() - t0
+
+    def close(self, remove_parts: bool = True) -> Path:
+        import time
+
+        t0 = time.perf_counter()
+        out = self._writer.close()
+        if remove_parts:
+            for sid in self.merged:
+                part_path(self.parts_dir, sid).unlink(missing_ok=True)
+            try:
+                self.parts_dir.rmdir()
+            except OSError:
+                pass
+        self.seconds += time.perf_counter() - t0
+        return out
+
+    def abort(self) -> None:
+        self._writer.abort()
+
+    def __enter__(self) -> "PartMerger":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is not None:
+            self.abort()
