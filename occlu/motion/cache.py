@@ -90,6 +90,26 @@ def load_cached(path: str | os.PathLike, fps: float | None, parse):
     return motion
 
 
+def cached_frame_count(path: str | os.PathLike, fps: float | None) -> int | None:
+    """The frame count of ``path``'s cached motion at ``fps``, read from the entry's array header alone (no
+    motion is loaded); None when it is not in the cache (or caching is off, or the entry is unreadable)."""
+    import zipfile
+
+    folder = cache_dir()
+    if folder is None or not cacheable(path):
+        return None
+    try:
+        entry = folder / f"{entry_key(Path(path).read_bytes(), fps)}.npz"
+        with zipfile.ZipFile(entry) as z, z.open("rotations.npy") as fh:
+            version = np.lib.format.read_magic(fh)
+            read_header = np.lib.format.read_array_header_1_0 if version == (1, 0) else \
+                np.lib.format.read_array_header_2_0
+            shape = read_header(fh)[0]
+    except (OSError, ValueError, KeyError, zipfile.BadZipFile):
+        return None
+    return int(shape[0]) if len(shape) == 4 else None
+
+
 def _name_and_source(path, motion) -> tuple[str, str]:
     from occlu.formats.text import file_stem
 

@@ -82,10 +82,24 @@ def _start_pool(config: GenerateConfig, rig_paths: dict[str, str], workers: int)
 
 def _count_frames(args: tuple[str, float | None]):
     src, fps = args
+    n = _cached_count(src, fps)
+    if n is not None:
+        return src, n, None
     try:
         return src, load_source(src, fps).num_frames, None
     except InputError as err:
         return src, None, err
+
+
+def _cached_count(src: str, fps: float | None) -> int | None:
+    """The frame count of a motion file in the motion cache, read without loading the motion (None: not
+    cached, or too short to be counted without the error :func:`load_source` gives)."""
+    from occlu.motion.cache import cached_frame_count
+
+    if src.startswith(BUILTIN_PREFIX):
+        return None
+    n = cached_frame_count(src, fps)
+    return n if n is not None and n >= 2 else None
 
 
 def _worker_run(job: Job, parts_dir: str, timed: bool = False):
@@ -265,8 +279,18 @@ def generate(config: GenerateConfig, out: str | os.PathLike, *, resume: bool = F
                     except InputError as err:
                         yield src, None, err
             reads = read_all()
-        else:  # the workers read the files in parallel and send back frame counts only
-            reads = pool.imap(_count_frames, [(src, config.fps) for src in sources])
+        else:  # the workers read the files in parallel and send back frame counts only; meanwhile this process
+            # reads the counts of the motions already in the cache (an array header each) while they start
+            def count_all():
+                todo = []
+                for src in sources:
+                    n = _cached_count(src, config.fps)
+                    if n is None:
+                        todo.append(src)
+                    else:
+                        yield src, n, None
+                yield from pool.imap(_count_frames, [(src, config.fps) for src in todo])
+            reads = count_all()
         for src, motion, err in tqdm(reads, total=len(sources), desc="reading motions", unit="file",
                                      disable=quiet or len(sources) < 4):
             if err is not None:
