@@ -1,8 +1,8 @@
 """End-to-end generation benchmark: read → retarget → skin → markers → visibility → corruption → HDF5.
 
     python benchmarks/generate.py [--motions PATH ...] [--layout rig8] [--workers 1,2] [--dask local:2 ...]
-                                  [--rows before,after,warm] [--max-files N] [--fps F] [--profile N]
-                                  [--keep DIR] [--json OUT]
+                                  [--rows before,after,warm] [--baseline REF] [--max-files N] [--fps F]
+                                  [--profile N] [--keep DIR] [--json OUT]
 
 Default motions: the CMU BVH in ../shared/data/bvh (cmu/ and cmu-iclone/). Rows, each for every worker count:
 ``before`` (``--occluder full``, no motion cache: the generator before issue 13), ``after`` (``--occluder low``,
@@ -19,7 +19,13 @@ first ``before`` row (the full-resolution body) frame by frame: the share of ide
 ``camera_count >= min_cameras`` flags (what the ray tracing decides), overall and for the worst sequence. ``--profile N`` runs one extra
 one-worker row under cProfile and prints the N most expensive functions (cumulative); for a sampling profile use
 py-spy on a row: ``py-spy record --subprocesses -o prof.svg -- python benchmarks/generate.py --workers 1``.
-The machine's load average is printed too: other processes on the same cores slow everything down.
+The machine's load average is printed too (at the start and the end of every row): other processes on the same
+cores slow everything down.
+
+``--baseline REF`` (a git commit or branch) runs every row twice, side by side: first on the package as it was at
+REF (``git archive REF occlu benchmarks camera_layouts`` unpacked into the temporary folder, imported from there), then on the
+working tree's; the ``code`` column says which, and ``same arrays`` whether the row's file holds exactly the
+arrays (every per-frame dataset and the sequences table) of the baseline row before it.
 """
 from __future__ import annotations
 
@@ -102,6 +108,47 @@ def flag_agreement(path: str, ref: str) -> dict:
             "counts_identical_pct": 100 * same_count / total}
 
 
+def same_arrays(path: str, ref: str) -> bool:
+    """Whether two dataset files hold exactly the same arrays: every per-frame dataset (compared a sequence at
+    a time, bytes and NaNs included) and every column of the sequences table."""
+    import h5py
+    import numpy as np
+
+    from occlu.formats.hdf5 import FRAME_FIELDS
+
+    with h5py.File(path) as a, h5py.File(ref) as b:
+        if sorted(a["sequences"]) != sorted(b["sequences"]):
+            return False
+        for col in b["sequences"]:
+            x, y = a["sequences"][col][:], b["sequences"][col][:]
+            if x.shape != y.shape or (list(x) != list(y) if x.dtype == object else x.tobytes() != y.tobytes()):
+                return False
+        starts, lengths = b["sequences/start"][:], b["sequences/length"][:]
+        for name in FRAME_FIELDS:
+            if a[name].shape != b[name].shape or a[name].dtype != b[name].dtype:
+                return False
+            for s, n in zip(starts, lengths):
+                if np.asarray(a[name][s:s + n]).tobytes() != np.asarray(b[name][s:s + n]).tobytes():
+                    return False
+    return True
+
+
+def _git(*args: str) -> str:
+    repo = Path(__file__).resolve().parents[1]
+    return subprocess.run(["git", *args], cwd=repo, capture_output=True, text=True, check=True).stdout.strip()
+
+
+def _unpack(ref: str, folder: Path) -> Path:
+    """The package and benchmarks of commit ``ref``, unpacked into ``folder`` (not a git checkout: nothing of the
+    repository changes)."""
+    repo = Path(__file__).resolve().parents[1]
+    folder.mkdir(parents=True, exist_ok=True)
+    archive = subprocess.run(["git", "archive", ref, "occlu", "benchmarks", "camera_layouts"], cwd=repo, capture_output=True,
+                             check=True).stdout
+    subprocess.run(["tar", "-x", "-C", str(folder)], input=archive, check=True)
+    return folder
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--motions", nargs="*", default=[str(SHARED / "cmu"), str(SHARED / "cmu-iclone")])
@@ -115,6 +162,7 @@ def main(argv=None):
     ap.add_argument("--occlusion", default="both")
     ap.add_argument("--sim-params", default="physical", help="the physical rows' model (a YAML or 'physical')")
     ap.add_argument("--profile", type=int, default=0, help="an extra cProfile 1-worker row, print top N")
+    ap.add_argument("--baseline", default=None, help="also run every row on the code of this git commit, side by side")
     ap.add_argument("--keep", default=None, help="keep the output files in this folder (not the repository!)")
     ap.add_argument("--json", default=None, help="write the results as JSON")
     ap.add_argument("--row", default=None, help=argparse.SUPPRESS)  # internal: run one row, print JSON
@@ -142,21 +190,33 @@ def main(argv=None):
     plan += [(k, 1, d) for d in args.dask for k in kinds if k != "before"]
     if args.profile:
         plan.append((kinds[0], 1, "profile"))
+    head = _git("rev-parse", "--short", "HEAD") + ("+changes" if _git("status", "--porcelain", "--", "occlu") else "")
+    codes = [(head, None)]
+    if args.baseline:
+        ref = _git("rev-parse", "--short", args.baseline)
+        codes = [(ref, _unpack(ref, out_dir / f"baseline-{ref}")), (head, None)]
+        print(f"baseline: {ref} ({_git('log', '-1', '--format=%s', ref)[:80]}); this tree: {head}")
+    plan = [(kind, w, dask, code) for kind, w, dask in plan for code in codes]
     rows = []
     try:
-        for i, (kind, w, dask) in enumerate(plan):
+        for i, (kind, w, dask, (code, code_dir)) in enumerate(plan):
             config = {**base, "occluder": "full" if kind == "before" else "low"}
             if kind == "physical":
                 config["sim_params"] = sim
-            name = f"{kind}{i}-w{w}" + (f"-{dask.replace(':', '')}" if dask else "")
+            name = f"{kind}{i}-w{w}" + (f"-{dask.replace(':', '')}" if dask else "") + f"-{code}"
             out = str(out_dir / f"{name}.h5")
-            cache = out_dir / f"cache-w{w}-{(dask or '').replace(':', '')}"
+            cache = out_dir / f"cache-w{w}-{(dask or '').replace(':', '')}-{code}"
             if kind in ("after", "physical"):
                 shutil.rmtree(cache, ignore_errors=True)
             env = {**os.environ, "CMU_OCCLU_MOTION_CACHE": "off" if kind == "before" else str(cache)}
+            script = __file__
+            if code_dir is not None:  # the baseline's package and its own benchmark script
+                env["PYTHONPATH"] = os.pathsep.join([str(code_dir)] + [p for p in [env.get("PYTHONPATH")] if p])
+                script = str(code_dir / "benchmarks" / "generate.py")
             spec = {"config": config, "out": out, "workers": w, "dask": None if dask == "profile" else dask,
                     "profile": args.profile if dask == "profile" else 0}
-            r = subprocess.run([sys.executable, __file__, "--row", json.dumps(spec)], capture_output=True, text=True,
+            load0 = os.getloadavg()[0]
+            r = subprocess.run([sys.executable, script, "--row", json.dumps(spec)], capture_output=True, text=True,
                                env=env)
             if r.returncode != 0:
                 sys.exit(f"row {name} failed:\n{r.stderr[-3000:]}")
@@ -166,7 +226,8 @@ def main(argv=None):
             res = json.loads(next(line[4:] for line in r.stdout.splitlines() if line.startswith("ROW ")))
             t = res["stage_s"]
             total = sum(t.get(k, 0.0) for k in STAGES)
-            rows.append({"row": kind, "occluder": config["occluder"], "workers": dask or w, "frames": res["frames"],
+            rows.append({"row": kind, "code": code, "baseline": code_dir is not None, "load_start": round(load0, 2),
+                         "occluder": config["occluder"], "workers": dask or w, "frames": res["frames"],
                          "wall_s": round(res["wall_s"], 2), "frames_per_s": round(res["frames"] / res["wall_s"], 1),
                          "cpu_s": round(res["cpu_s"], 1),
                          "cpu_s_per_1000": round(1000 * res["cpu_s"] / res["frames"], 3),
@@ -175,21 +236,24 @@ def main(argv=None):
                          "stage_pct": {k: round(100 * t.get(k, 0.0) / max(total, 1e-9), 1) for k in STAGES},
                          "summary": res["summary"], "bytes": res["bytes"], "out": out})
         ref = next((r for r in rows if r["occluder"] == "full"), None)
-        for r in rows:
+        for i, r in enumerate(rows):
             r["agreement"] = flag_agreement(r["out"], ref["out"]) if ref else {}
+            if args.baseline and not r["baseline"] and i and rows[i - 1]["baseline"]:
+                r["same_arrays"] = same_arrays(r["out"], rows[i - 1]["out"])
     finally:
         if not args.keep:
             shutil.rmtree(out_dir, ignore_errors=True)
 
-    print(f"\n{'row':>6} {'occluder':>8} {'workers':>8} {'frames':>7} {'wall s':>7} {'frames/s':>9} {'cpu s':>6} "
-          f"{'cpu-s/1k fr':>11} {'RSS main':>8} {'RSS wkr':>7} {'load':>5} {'flags=':>8}  "
+    print(f"\n{'row':>6} {'code':>16} {'occluder':>8} {'workers':>8} {'frames':>7} {'wall s':>7} {'frames/s':>9} "
+          f"{'cpu s':>6} {'cpu-s/1k fr':>11} {'RSS main':>8} {'RSS wkr':>7} {'load':>11} {'flags=':>8} {'same':>5}  "
           + " ".join(f"{k:>10}" for k in STAGES))
     for r in rows:
         ag = r.get("agreement", {}).get("flags_identical_pct")
-        print(f"{r['row']:>6} {r['occluder']:>8} {str(r['workers']):>8} {r['frames']:>7} {r['wall_s']:>7.1f} "
-              f"{r['frames_per_s']:>9.0f} {r['cpu_s']:>6.1f} {r['cpu_s_per_1000']:>11.3f} "
-              f"{r['rss_main_mib']:>6}MB {r['rss_worker_mib']:>5}MB {r['load_avg']:>5.2f} "
-              f"{(f'{ag:.3f}%' if ag is not None else '-'):>8}  "
+        same = {True: "yes", False: "NO"}.get(r.get("same_arrays"), "-")
+        print(f"{r['row']:>6} {r['code']:>16} {r['occluder']:>8} {str(r['workers']):>8} {r['frames']:>7} "
+              f"{r['wall_s']:>7.1f} {r['frames_per_s']:>9.0f} {r['cpu_s']:>6.1f} {r['cpu_s_per_1000']:>11.3f} "
+              f"{r['rss_main_mib']:>6}MB {r['rss_worker_mib']:>5}MB {r['load_start']:>5.2f}-{r['load_avg']:<5.2f} "
+              f"{(f'{ag:.3f}%' if ag is not None else '-'):>8} {same:>5}  "
               + " ".join(f"{r['stage_pct'][k]:>9.1f}%" for k in STAGES))
     if ref:
         for r in rows:

@@ -197,9 +197,9 @@ class DatasetWriter:
         self._j = len(header.joint_names)
         self._frames = 0
         self._chunk = int(chunk_frames)
-        #: frames appended but not yet written (fewer than a chunk): per-frame datasets are written only in whole,
-        #: chunk-aligned chunks (each chunk compressed once), the last partial chunk on close
-        self._pending: dict[str, list[np.ndarray]] = {name: [] for name in FRAME_FIELDS}
+        #: frames appended but not yet written (fewer than a chunk), one chunk's buffer per dataset: per-frame
+        #: datasets are written only in whole, chunk-aligned chunks (each compressed once), the last one on close
+        self._pending: dict[str, np.ndarray] = {}
         self._pending_frames = 0
         self._written = 0
         self._names: set[str] = set()
@@ -244,16 +244,14 @@ class DatasetWriter:
 
     def _write_frames(self, arrays: dict[str, np.ndarray], t: int) -> None:
         """Write ``t`` new frames of every per-frame dataset, whole chunks only: the frames that complete the
-        pending partial chunk, then every whole chunk of the rest straight from ``arrays``; what is left (fewer
-        than a chunk) is copied and kept for the next call or :meth:`close`. Writing a chunk once, aligned,
-        compresses it once: appending a sequence that ends mid-chunk used to compress that chunk, read it back,
-        and compress it again with the next sequence's frames."""
+        pending partial chunk (kept in a one-chunk buffer per dataset), then every whole chunk of the rest
+        straight from ``arrays``; what is left (less than a chunk) is copied into the buffer for the next call or
+        :meth:`close`. Writing a chunk once, aligned, compresses it once: appending a sequence that ends
+        mid-chunk used to compress that chunk, read it back, and compress it again with the next frames."""
         c, lo = self._chunk, 0
         if self._pending_frames:
             lo = min(t, c - self._pending_frames)
-            for name, a in arrays.items():
-                self._pending[name].append(a[:lo])
-            self._pending_frames += lo
+            self._buffer(arrays, 0, lo)
             if self._pending_frames < c:
                 return
             self._flush_pending()
@@ -261,15 +259,21 @@ class DatasetWriter:
         if hi > lo:
             self._put({name: a[lo:hi] for name, a in arrays.items()}, hi - lo)
         if hi < t:
-            for name, a in arrays.items():
-                self._pending[name] = [np.array(a[hi:])]
-            self._pending_frames = t - hi
+            self._buffer(arrays, hi, t)
+
+    def _buffer(self, arrays: dict[str, np.ndarray], a: int, b: int) -> None:
+        p = self._pending_frames
+        for name, data in arrays.items():
+            buf = self._pending.get(name)
+            if buf is None:
+                buf = self._pending[name] = np.empty((self._chunk,) + data.shape[1:], data.dtype)
+            buf[p:p + b - a] = data[a:b]
+        self._pending_frames = p + b - a
 
     def _flush_pending(self) -> None:
         if self._pending_frames:
             n = self._pending_frames
-            self._put({name: np.concatenate(parts) for name, parts in self._pending.items()}, n)
-            self._pending = {name: [] for name in FRAME_FIELDS}
+            self._put({name: buf[:n] for name, buf in self._pending.items()}, n)
             self._pending_frames = 0
 
     def _put(self, arrays: dict[str, np.ndarray], n: int) -> None:
