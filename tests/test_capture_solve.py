@@ -234,3 +234,37 @@ def test_static_trial_with_other_labels_is_refused(tmp_path, model_path):  # noq
     r = run([motion, tmp_path / "o.bvh", "--static", static, "--model", model_path, "-q"])
     assert r.exit_code == 2 and "static.c3d" in r.output and "shares only 0" in r.output
     assert not (tmp_path / "o.bvh").exists()
+
+
+def test_network_stride_frames_and_interpolation():
+    from scipy.spatial.transform import Rotation
+
+    from solver.capture.take import interpolate_frames, strided_frames
+
+    assert strided_frames(10, 4).tolist() == [0, 4, 8, 9]            # every 4th and the last
+    assert strided_frames(9, 4).tolist() == [0, 4, 8]
+    assert strided_frames(5, 1).tolist() == [0, 1, 2, 3, 4]
+    keep = strided_frames(9, 4)
+    pts = np.stack([np.full((2, 3), float(k)) for k in keep])          # the value is the frame number
+    ang = np.radians(np.array([0.0, 80.0, 170.0]))                      # about z, and past 180 deg between keys
+    rot = np.stack([Rotation.from_rotvec([[0, 0, a], [a, 0, 0]]).as_matrix() for a in ang])
+    rot[2, 1] = Rotation.from_rotvec([-190.0 * np.pi / 180, 0, 0]).as_matrix()   # the same as +170 deg
+    p, j, r = interpolate_frames(keep, 9, pts, pts[:, :1], rot)
+    assert np.allclose(p[:, 0, 0], np.arange(9)) and np.allclose(j[:, 0, 0], np.arange(9))
+    assert np.array_equal(r[keep], rot)                               # solved frames are kept exactly
+    got = Rotation.from_matrix(r[:, 0]).as_rotvec()[:, 2]
+    # frame 2 is halfway between 0 and 80 deg about one axis: 40 deg (nlerp of a fixed axis is exact at halfway)
+    assert np.degrees(got[2]) == pytest.approx(40.0, abs=1e-6)
+    assert np.all(np.diff(np.degrees(got)) > 0)                       # monotone between keys
+    # between 80 and +170 (stored as -190) deg about x the shorter way is through 125, not through -55
+    mid = Rotation.from_matrix(r[6, 1]).as_rotvec()
+    assert np.degrees(np.linalg.norm(mid)) == pytest.approx(125.0, abs=1e-6) and mid[0] > 0
+    assert np.allclose(np.einsum("tjab,tjcb->tjac", r, r), np.eye(3), atol=1e-12)   # rotations stay rotations
+
+
+def test_network_stride_follows_the_frame_rate():
+    from solver.capture.take import MAX_NETWORK_STRIDE, network_stride
+
+    assert network_stride(30.0) == 1 and network_stride(25.0) == 1 and network_stride(60.0) == 2
+    assert network_stride(100.0) == 3 and network_stride(120.0) == 4
+    assert network_stride(480.0) == MAX_NETWORK_STRIDE == 4

@@ -44,6 +44,14 @@ MIN_FIT_MARKERS = 6
 THREADED_CLASSICAL = True
 #: the fills --fill auto stacks into its "blend" candidate (those the take has)
 BLENDED = ("kinematic", "regression", "rigid")
+#: the network solves frames at least this often (Hz; every ``fps // NETWORK_HZ``-th frame, at most
+#: :data:`MAX_NETWORK_STRIDE`, and the last); the frames between get its joints and markers interpolated linearly
+#: and its rotations by normalised quaternion interpolation. The network is the fit's start and a soft prior,
+#: smoothed over frames anyway (KinematicConfig.prior_smooth_frames), and a fill only where nothing else fills: on
+#: the real captures' hold-out every 4th frame gave the same errors as every frame (benchmarks/gapfill.py; auto /
+#: best classical 0.7398 vs 0.7400), on the synthetic held-out takes the same JPE / JOE (docs/mocap_solve.md)
+NETWORK_HZ = 30.0
+MAX_NETWORK_STRIDE = 4
 
 
 @dataclass
@@ -142,16 +150,17 @@ def solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None, 
         from solver.capture.solve import solve_capture
 
         s0 = time.perf_counter()
-        cap_cv = replace(capture, positions=pos_cv, visible=vis_cv)
+        keep = strided_frames(t, network_stride(capture.fps))
+        cap_cv = replace(capture, positions=pos_cv[keep], visible=vis_cv[keep])
         solved = solve_capture(model, checkpoint, cap_cv, match, device=device, batch_size=batch_size,
                                progress=progress)
         timings["network_s"] = time.perf_counter() - s0
+        net_m, joints, rots = interpolate_frames(keep, t, solved.markers, solved.joints, solved.joint_rotations)
         for i, c in enumerate(match.column):
             if c >= 0:
-                net_markers[:, c] = solved.markers[:, i]
+                net_markers[:, c] = net_m[:, i]
         for k, i in enumerate(absent):
-            net_markers[:, n_file + k] = solved.markers[:, i]
-        joints, rots = solved.joints, solved.joint_rotations
+            net_markers[:, n_file + k] = net_m[:, i]
         joint_names, parents = list(solved.joint_names), np.asarray(solved.joint_parents)
 
     # no network: a first pose from the labels the marker layouts know (Plug-in Gait, CMU 41, ...)
@@ -314,6 +323,44 @@ def solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None, 
     if use_net:
         sol.info["matched"] = [int(match.n_matched), len(match.model_names)]
     return sol
+
+
+def network_stride(fps: float) -> int:
+    """Every how many frames the network solves a take at ``fps`` (see :data:`NETWORK_HZ`)."""
+    return int(min(MAX_NETWORK_STRIDE, max(1, np.floor(float(fps) / NETWORK_HZ + 1e-9))))
+
+
+def strided_frames(t: int, stride: int) -> np.ndarray:
+    """Every ``stride``-th frame of ``t`` and the last one."""
+    return np.unique(np.concatenate([np.arange(0, t, max(1, int(stride))), [t - 1]])) if t else np.zeros(0, int)
+
+
+def interpolate_frames(keep: np.ndarray, t: int, points: np.ndarray, joints: np.ndarray, rotations: np.ndarray):
+    """Per-frame values at frames ``keep`` (sorted, first 0 and last t - 1) brought to all ``t`` frames: points
+    (K, P, 3) and joints (K, J, 3) linearly, rotations (K, J, 3, 3) by normalised quaternion interpolation (the
+    shorter way round). Rows at ``keep`` are returned as given."""
+    from scipy.spatial.transform import Rotation
+
+    if len(keep) == t:
+        return points, joints, rotations
+    hi = np.clip(np.searchsorted(keep, np.arange(t)), 1, len(keep) - 1)
+    lo = hi - 1
+    a = ((np.arange(t) - keep[lo]) / (keep[hi] - keep[lo]).astype(np.float64))
+
+    def lerp(x):
+        w = a.reshape((-1,) + (1,) * (x.ndim - 1))
+        return (1.0 - w) * x[lo] + w * x[hi]
+
+    j = rotations.shape[1]
+    q = Rotation.from_matrix(rotations.reshape(-1, 3, 3)).as_quat().reshape(len(keep), j, 4)
+    q0, q1 = q[lo], q[hi]
+    q1 = np.where((np.einsum("tjk,tjk->tj", q0, q1) < 0)[..., None], -q1, q1)
+    qi = (1.0 - a)[:, None, None] * q0 + a[:, None, None] * q1
+    rot = Rotation.from_quat(qi.reshape(-1, 4)).as_matrix().reshape(t, j, 3, 3)
+    at = np.zeros(t, dtype=bool)
+    at[keep] = True
+    rot[at] = rotations
+    return lerp(points), lerp(joints), rot
 
 
 def _classical_fills(fill_method: str, pos, vis, pos_cv, vis_cv, hidden, n: int, fps: float):
