@@ -64,6 +64,7 @@ def run_row(config: dict, out: str, workers: int, dask: str | None, profile: int
     kw = {"dask": dask} if dask else {}
     summary = generate(cfg, out, workers=workers, quiet=True, force=True, timings=timings, **kw)
     wall = time.perf_counter() - t0
+    _stop_fork_server()
     cpu = _cpu() - cpu0
     if prof:
         import pstats
@@ -75,6 +76,17 @@ def run_row(config: dict, out: str, workers: int, dask: str | None, profile: int
             "rss_main_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024 / kib,
             "rss_worker_mib": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024 / kib,
             "bytes": Path(out).stat().st_size}
+
+
+def _stop_fork_server() -> None:
+    """Stop the fork server ``--workers N`` forks its workers from (occlu.pipeline.generate._start_pool): they are
+    its children, so their CPU seconds and peak memory reach this process's children counters only once the server
+    has exited and been waited for. (Private multiprocessing API, guarded: without it the counters miss them.)"""
+    import multiprocessing.forkserver as fs
+
+    server = getattr(fs, "_forkserver", None)
+    if server is not None and getattr(server, "_forkserver_pid", None) and hasattr(server, "_stop"):
+        server._stop()
 
 
 def _cpu() -> float:

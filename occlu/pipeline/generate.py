@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import sys
 import threading
 import time
 from contextlib import ExitStack
@@ -75,7 +76,14 @@ def _worker_init(config_json: str, rig_paths: dict[str, str], threads: int):
 def _start_pool(config: GenerateConfig, rig_paths: dict[str, str], workers: int):
     import multiprocessing as mp
 
-    ctx = mp.get_context("spawn")  # numba's thread pools do not survive fork
+    # numba's thread pools do not survive fork: on Linux the workers are forked from a fork server that has
+    # imported what a job needs and readied numba's compiler but started no thread (occlu.pipeline.preload), so
+    # that is done once, not once per worker; elsewhere they are spawned
+    if sys.platform.startswith("linux") and "forkserver" in mp.get_all_start_methods():
+        ctx = mp.get_context("forkserver")
+        ctx.set_forkserver_preload(["occlu.pipeline.preload"])
+    else:
+        ctx = mp.get_context("spawn")
     threads = max(1, (os.cpu_count() or 1) // workers)
     return ctx.Pool(workers, initializer=_worker_init, initargs=(config.to_json(), rig_paths, threads))
 
