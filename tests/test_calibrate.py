@@ -185,3 +185,26 @@ def test_rate_weight_scales_the_rate_term():
     assert objective(row, "all", 3.0) == pytest.approx(0.875)  # the weight only matters with the rate term
     with pytest.raises(InputError, match="--rate-weight"):
         tiny(rate_weight=-1.0).validate()
+
+
+def test_calibrate_cli_reference_motions_and_bad_values(tmp_path):
+    from cli.occlu_cli import main
+
+    base = ["calibrate", "--reference", "sfu", "--rigs", "rig8", "--motions", "builtin:walk", "--max-motions", "1",
+            "--window", "40", "--fps", "60", "--bodies", "1", "--budget", "2", "--population", "2", "-q"]
+    out = tmp_path / "p.yaml"
+    rep = tmp_path / "r.json"
+    r = CliRunner().invoke(main, base + ["--reference-motions", "sfu=builtin:squat", "--objective", "rate",
+                                         "--out", str(out), "--json", str(rep)])
+    assert r.exit_code == 0, r.output
+    data = json.loads(rep.read_text())
+    assert data["sample"]["groups"] == ["sfu"] and data["config"]["reference_motions"] == {"sfu": ["builtin:squat"]}
+    assert "abs_log_rate" in data["best"]["per_reference"]["sfu"]
+    for extra, field in ((["--reference-motions", "sfu"], "--reference-motions"),
+                         (["--reference-motions", "squat=builtin:walk"], "--reference-motions"),
+                         (["--arm-abduction", "60"], "--arm-abduction"),
+                         (["--objective", "rate", "--rate-weight", "-2"], "--rate-weight")):
+        bad = tmp_path / "bad.yaml"
+        r = CliRunner().invoke(main, base + extra + ["--out", str(bad)])
+        assert r.exit_code == 2 and field in r.output, (extra, r.output)
+        assert len(r.output.strip().splitlines()) == 1 and not bad.exists()
