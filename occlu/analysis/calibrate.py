@@ -3,7 +3,9 @@
 The objective is the KL that ``kl-select`` reports: for each training reference, ``kl_total = kl_marker + kl_gap``
 of :func:`occlu.analysis.kl_select.compare_stats` between the reference's statistics and those of the simulated
 motion sample; the fit minimises the mean over the training references. A reference that shares no marker name
-with the simulated layout (lab-specific labels) counts with its gap term only.
+with the simulated layout (lab-specific labels) counts with its gap term only. ``objective="all"`` adds the
+per-frame occluded-ratio KL, ``"rate"`` also |log(simulated / real missing share)| (:data:`OBJECTIVES`). A
+reference may be scored on motions of its own (``reference_motions``: a jog capture against simulated jogs).
 
 What is searched (:data:`SPACE`): the marker model (rays, the share that must get through, the maximum angle to
 the skin normal), the 2D merge distance, the rig family (one of the given rigs, or all of them with each sequence
