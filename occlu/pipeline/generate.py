@@ -88,9 +88,11 @@ def _start_pool(config: GenerateConfig, rig_paths: dict[str, str], workers: int)
     return ctx.Pool(workers, initializer=_worker_init, initargs=(config.to_json(), rig_paths, threads))
 
 
-def _count_frames(args: tuple[str, float | None]):
-    src, fps = args
-    n = _cached_count(src, fps)
+def _count_frames(args: tuple[str, float | None] | tuple[str, float | None, bool]):
+    """``(source, frames or None, InputError or None)``; ``args``: source, fps and, optionally, False when the
+    motion cache was already found not to hold it."""
+    src, fps, *maybe = args
+    n = _cached_count(src, fps) if not maybe or maybe[0] else None
     if n is not None:
         return src, n, None
     try:
@@ -297,7 +299,7 @@ def generate(config: GenerateConfig, out: str | os.PathLike, *, resume: bool = F
                         todo.append(src)
                     else:
                         yield src, n, None
-                yield from pool.imap(_count_frames, [(src, config.fps) for src in todo])
+                yield from pool.imap(_count_frames, [(src, config.fps, False) for src in todo])
             reads = count_all()
         for src, motion, err in tqdm(reads, total=len(sources), desc="reading motions", unit="file",
                                      disable=quiet or len(sources) < 4):
