@@ -186,6 +186,25 @@ def test_fit_matches_visible_markers_and_fills_hidden_runs(solved):
     assert fit.info["cost"][-1] < fit.info["cost"][0]
 
 
+
+def test_a_fit_started_from_the_holed_fit_matches_a_cold_fit_to_every_sample(solved):
+    # solve_take's second fit: every measured sample, the same calibration, started from the fit to the holed take
+    take, fit, hidden, vis_h, (pj, pr, _) = solved
+    vis = vis_h | hidden
+    obs = take["observed"].copy()
+    cold = K.fit_take(obs, vis, PARENTS, pj, pr, fit.calibration, fps=FPS)
+    warm = K.fit_take(obs, vis, PARENTS, pj, pr, fit.calibration, fps=FPS, warm=fit)
+    assert warm.info["iterations"] == K.KinematicConfig().warm_iterations < cold.info["iterations"]
+    d = np.linalg.norm(warm.markers - cold.markers, axis=-1) * 1000
+    assert d.mean() < 0.5 and d.max() < 5.0, (d.mean(), d.max())
+    # the samples the holed fit did not see now pull: the warm fit is closer to them than the holed fit was
+    e_h = np.linalg.norm(fit.markers - take["markers"], axis=-1)[hidden].mean()
+    e_w = np.linalg.norm(warm.markers - take["markers"], axis=-1)[hidden].mean()
+    assert e_w < 0.8 * e_h, (e_w, e_h)
+    assert abs(warm.residuals["mean_mm"] - cold.residuals["mean_mm"]) < 0.1
+    with pytest.raises(ValueError, match="same take"):
+        K.fit_take(obs[:-1], vis[:-1], PARENTS, pj[:-1], pr[:-1], fit.calibration, fps=FPS, warm=fit)
+
 def test_calibration_recovers_the_subjects_skeleton(solved):
     take, fit, _, _, (pj, _, _) = solved
     cal = fit.calibration

@@ -61,7 +61,7 @@ from __future__ import annotations
 
 import time
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import scipy.sparse as sp
@@ -101,6 +101,7 @@ class KinematicConfig:
     gap_max_frames: int = 240  #: longer under-determined runs get the network prior only
     min_visible_segment: int = 3  #: a segment with fewer visible markers gets the network prior
     iterations: int = 10  #: Gauss-Newton iterations of the full-take fit
+    warm_iterations: int = 4  #: ... of a fit started from a fit of the same take with fewer samples (fit_take's warm)
     fit_float32: bool = True  #: run the full-take fit in float32 (about 1.5x faster; calibration is float64)
     damping: float = 1e-3  #: initial Levenberg-Marquardt damping (relative to the normal equations' diagonal)
     # calibration
@@ -1292,21 +1293,35 @@ def residual_stats(predicted, observed, visible, outlier_mm: float = 30.0) -> di
 
 
 def fit_take(observed, visible, parents, init_joints, init_rotations, calibration: Calibration, *,
-             fps: float = 120.0, config: KinematicConfig | None = None) -> KinematicFit:
+             fps: float = 120.0, config: KinematicConfig | None = None,
+             warm: "KinematicFit | None" = None) -> KinematicFit:
     """Kinematic fit of every frame at once with a fixed calibration, initialised from (init_joints,
-    init_rotations) (the network's), which also serve as the soft prior. See the module docstring."""
+    init_rotations) (the network's), which also serve as the soft prior. See the module docstring.
+
+    ``warm``: a fit of the same take and calibration to fewer samples (the take with cross-validation holes) to
+    start from instead: ``config.warm_iterations`` iterations at the final robust scale with the smoothness term
+    on from the start (the annealing already ran in ``warm``); the prior stays (init_joints, init_rotations)."""
     cfg = config or KinematicConfig()
     with torch_threads(cfg.threads):
-        return _fit_take(observed, visible, parents, init_joints, init_rotations, calibration, fps=fps, cfg=cfg)
+        return _fit_take(observed, visible, parents, init_joints, init_rotations, calibration, fps=fps, cfg=cfg,
+                         warm=warm)
 
 
 def _fit_take(observed, visible, parents, init_joints, init_rotations, calibration: Calibration, *, fps: float,
-              cfg: KinematicConfig) -> KinematicFit:
+              cfg: KinematicConfig, warm: "KinematicFit | None" = None) -> KinematicFit:
     t0 = time.perf_counter()
     obs, vis, par, p0, r_raw, r0 = _take_inputs(observed, visible, parents, init_joints, init_rotations, cfg)
     tree = _Tree(par, calibration.marker_bones)
-    pose, info = _pose_fit(tree, obs, vis, p0, r0, calibration.offsets, calibration.marker_offsets, cfg,
-                           iterations=cfg.iterations, smooth=True, fps=fps,
+    start, iterations, run_cfg = None, cfg.iterations, cfg
+    if warm is not None:
+        if warm.joints.shape != p0.shape:
+            raise ValueError("warm must be a fit of the same take (frames and joints)")
+        start = _Pose(torch.as_tensor(warm.joints[:, 0], dtype=_DT),
+                      torch.as_tensor(np.asarray(warm.rotations, dtype=np.float64)[:, tree.act], dtype=_DT))
+        iterations = cfg.warm_iterations
+        run_cfg = replace(cfg, smooth_start=0.0)
+    pose, info = _pose_fit(tree, obs, vis, p0, r0, calibration.offsets, calibration.marker_offsets, run_cfg,
+                           iterations=iterations, smooth=True, fps=fps, init=start,
                            dtype=torch.float32 if cfg.fit_float32 else torch.float64)
     joints, rot = _complete_pose(tree, pose, r_raw, calibration.offsets)
     markers = marker_positions(joints, rot, calibration.marker_bones, calibration.marker_offsets)

@@ -214,16 +214,11 @@ def solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None, 
                 if hidden.any():
                     # the fit to the holed take scores the CV holes; the real gaps and the output skeleton come
                     # from a second fit, to every measured sample, with the same calibration (on the hold-out
-                    # better than reusing the holed fit: basketball, runs of 60-240 frames, 8.8 -> 7.5 mm). The
-                    # two run in two threads (each fit is many small single-threaded ops)
-                    from concurrent.futures import ThreadPoolExecutor
-
-                    obs_r, v_r = _widen(pos, n), _widen_mask(vis, n)
-                    with ThreadPoolExecutor(max_workers=1) as pool:
-                        job = pool.submit(fit_take, obs, v, parents, joints, rots, cal, fps=capture.fps,
-                                          config=inner)
-                        fit_real = fit_take(obs_r, v_r, parents, joints, rots, cal, fps=capture.fps, config=inner)
-                        fit = job.result()
+                    # better than reusing the holed fit: basketball, runs of 60-240 frames, 8.8 -> 7.5 mm),
+                    # started from the first (the two differ only where the CV holes hid samples)
+                    fit = fit_take(obs, v, parents, joints, rots, cal, fps=capture.fps, config=inner)
+                    fit_real = fit_take(_widen(pos, n), _widen_mask(vis, n), parents, joints, rots, cal,
+                                        fps=capture.fps, config=inner, warm=fit)
                 else:
                     fit = fit_real = fit_take(obs, v, parents, joints, rots, cal, fps=capture.fps, config=inner)
             fit.info["calibration_seconds"] = cal.info["seconds"]
