@@ -388,3 +388,25 @@ def test_real_sfu_chain_fills_everything_under_a_centimetre(shared_data):
     s = _holdout(path, chain)
     assert s.coverage == 1.0 and s.mean_mm < 5.0
     assert (res["r"].method == F.DEFAULT_CHAIN[0]).sum() > 0.9 * s.n_hidden
+
+
+def test_distance_stats_are_shared_between_calls_on_the_same_take_and_read_only():
+    from solver.capture.donors import distance_stats
+
+    rng = np.random.default_rng(5)
+    pos = rng.normal(size=(50, 6, 3))
+    vis = rng.random((50, 6)) > 0.2
+    a = distance_stats(pos, vis)
+    b = distance_stats(pos.copy(), vis.copy())                     # same content: the same result, not recomputed
+    assert all(x is y for x, y in zip(a, b))
+    with pytest.raises(ValueError):
+        a[0][0, 1] = 0.0                                            # read-only: a caller cannot spoil the shared copy
+    pos2 = pos.copy()
+    pos2[~vis] = 99.0                                               # hidden samples do not matter
+    assert distance_stats(pos2, vis)[0] is a[0]
+    pos2[vis.nonzero()[0][0], vis.nonzero()[1][0]] += 0.5           # a visible one does
+    c = distance_stats(pos2, vis)
+    assert c[0] is not a[0] and not np.array_equal(c[1], a[1])
+    vis2 = vis.copy()
+    vis2[0, 0] = not vis2[0, 0]
+    assert distance_stats(pos, vis2)[2][0, 0] != a[2][0, 0]

@@ -7,6 +7,9 @@ holds what both need, so neither imports the other's internals.
 """
 from __future__ import annotations
 
+import hashlib
+import threading
+from collections import OrderedDict
 from typing import Sequence
 
 import numpy as np
@@ -14,6 +17,11 @@ import numpy as np
 __all__ = ["check_take", "missing_runs", "output_like", "distance_stats", "rank_rigid_donors", "best_rotations"]
 
 _NEWTON_STEPS = 12
+#: distance_stats results kept for takes already seen (the rigid and the regression fill both rank donors on the same
+#: take, and solve_take fills the take and the take with cross-validation holes): keyed by the take's content
+_STATS_KEEP = 4
+_stats_cache: OrderedDict = OrderedDict()
+_stats_lock = threading.Lock()
 
 
 def check_take(pos: np.ndarray, visible: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -51,9 +59,29 @@ def output_like(pos: np.ndarray, visible: np.ndarray) -> np.ndarray:
 def distance_stats(pos: np.ndarray, visible: np.ndarray, chunk: int = 256) -> tuple[np.ndarray, np.ndarray,
                                                                                       np.ndarray]:
     """(M, M) pairwise distance std and mean over the frames where both markers are visible, and the number of
-    those frames (std inf and mean NaN where never co-visible; the diagonal's std is inf)."""
+    those frames (std inf and mean NaN where never co-visible; the diagonal's std is inf). The arrays are read-only:
+    the last few takes' results are kept and shared (keyed by the visible samples' content)."""
     t, m, _ = pos.shape
     p = np.where(visible[..., None], pos, 0.0)
+    key = (p.shape, chunk, hashlib.sha1(np.ascontiguousarray(p).view(np.uint8)).hexdigest(),
+           hashlib.sha1(np.ascontiguousarray(visible, dtype=bool).view(np.uint8)).hexdigest())
+    with _stats_lock:
+        hit = _stats_cache.get(key)
+        if hit is not None:
+            _stats_cache.move_to_end(key)
+            return hit
+    out = _distance_stats(p, visible, chunk)
+    for a in out:
+        a.setflags(write=False)
+    with _stats_lock:
+        _stats_cache[key] = out
+        while len(_stats_cache) > _STATS_KEEP:
+            _stats_cache.popitem(last=False)
+    return out
+
+
+def _distance_stats(p: np.ndarray, visible: np.ndarray, chunk: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    t, m, _ = p.shape
     v = visible.astype(np.float64)
     s1 = np.zeros((m, m))
     s2 = np.zeros((m, m))
