@@ -45,3 +45,14 @@ def test_two_workers_over_cached_takes_give_the_uncached_bytes(takes, tmp_path, 
     generate(GenerateConfig(**cfg), tmp_path / "on.h5", workers=2, quiet=True)
     digest = [hashlib.sha256((tmp_path / f).read_bytes()).hexdigest() for f in ("off.h5", "on.h5")]
     assert digest[0] == digest[1]
+
+
+def test_workers_see_the_callers_cache_setting_not_the_fork_servers(takes, tmp_path, monkeypatch):
+    """The fork server keeps the environment it started with; each run's workers get the caller's current one."""
+    cfg = dict(layouts=["rig8"], motions=[str(takes / "walk.bvh")], fps=20, window=40, seed=5)
+    monkeypatch.setenv(cache.ENV_DIR, "off")
+    generate(GenerateConfig(**cfg), tmp_path / "a.h5", workers=2, quiet=True)  # starts the server (if not yet)
+    folder = tmp_path / "later"
+    monkeypatch.setenv(cache.ENV_DIR, str(folder))
+    generate(GenerateConfig(**cfg), tmp_path / "b.h5", workers=2, quiet=True)
+    assert list(folder.glob("*.npz")), "the workers wrote the take into the cache folder set after the first run"

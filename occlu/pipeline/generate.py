@@ -65,9 +65,19 @@ def run_job(res: Resources, job: Job, parts_dir: Path, progress=None,
 
 
 # --------------------------------------------------------------------------------------------------- a whole run
-def _worker_init(config_json: str, rig_paths: dict[str, str], threads: int):
+#: environment variables a worker reads (the motion cache's folder and size): a worker forked from the fork server
+#: has the server's environment, taken when it started, so the caller's current values are passed along
+WORKER_ENV = ("CMU_OCCLU_MOTION_CACHE", "CMU_OCCLU_MOTION_CACHE_MB", "XDG_CACHE_HOME", "HOME")
+
+
+def _worker_init(config_json: str, rig_paths: dict[str, str], threads: int, env: dict[str, str] | None = None):
     import numba
 
+    for key in WORKER_ENV if env is not None else ():
+        if key in env:
+            os.environ[key] = env[key]
+        else:
+            os.environ.pop(key, None)
     numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
     global _WORKER
     _WORKER = Resources(GenerateConfig(**json.loads(config_json)), rig_paths)
@@ -85,7 +95,8 @@ def _start_pool(config: GenerateConfig, rig_paths: dict[str, str], workers: int)
     else:
         ctx = mp.get_context("spawn")
     threads = max(1, (os.cpu_count() or 1) // workers)
-    return ctx.Pool(workers, initializer=_worker_init, initargs=(config.to_json(), rig_paths, threads))
+    env = {k: os.environ[k] for k in WORKER_ENV if k in os.environ}
+    return ctx.Pool(workers, initializer=_worker_init, initargs=(config.to_json(), rig_paths, threads, env))
 
 
 def _count_frames(args: tuple[str, float | None] | tuple[str, float | None, bool]):
