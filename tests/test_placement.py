@@ -4,7 +4,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from occlu.analysis.placement import abduct_arms, compare_table, summarise
+from occlu.analysis.placement import compare_table, summarise
+from occlu.motion.ops import abduct_arms
 
 NAMES = ["LFWT", "RFWT", "LBWT", "RBWT", "CLAV", "C7", "LFSH", "LBSH", "RFSH", "RBSH", "RELB", "RIEL", "RIWR", "ROWR"]
 

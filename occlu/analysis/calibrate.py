@@ -305,7 +305,7 @@ class Sample:
             rec = _Recorder()
             G = target.global_transforms()
             if config.arm_abduction_deg:
-                from occlu.analysis.placement import abduct_arms
+                from occlu.motion.ops import abduct_arms
 
                 G = abduct_arms(G, _canonical_names(body), body.skeleton.parents, config.arm_abduction_deg)
             simulate(self.res, body, target, G, placed, rec, occluder=occ)

@@ -235,47 +235,6 @@ def compare_table(summaries: dict[str, dict]) -> str:
 __all__ = ["PAIRS", "summarise", "trunk_frame", "capture_summary", "sample_summaries", "compare_table"]
 
 
-def abduct_arms(global_transforms: np.ndarray, names, parents, degrees: float) -> np.ndarray:
-    """``global_transforms`` (T, J, 4, 4) with both upper arms (and everything they carry) turned ``degrees`` away
-    from the trunk about the chest's front axis, at the shoulder joints -- a pose change for measuring how much the
-    arms' closeness to the trunk matters (positive: abduction, the same on both sides).
-
-    ``names``: the skeleton's canonical joint names (``LeftArm``, ``RightArm`` and the ``Hips``/``Neck`` used for
-    the trunk's up axis must be among them, else :class:`ValueError`); ``parents``: the parent index per joint."""
-    G = np.array(global_transforms, np.float64, copy=True)
-    if not degrees:
-        return G
-    names = list(names)
-    need = ("LeftArm", "RightArm", "Hips", "Neck")
-    missing = [n for n in need if n not in names]
-    if missing:
-        raise ValueError(f"abduct_arms: the skeleton lacks {', '.join(missing)}")
-    parents = np.asarray(parents)
-    pos = G[:, :, :3, 3]
-    la, ra = names.index("LeftArm"), names.index("RightArm")
-    left = _unit(pos[:, la] - pos[:, ra])
-    up = pos[:, names.index("Neck")] - pos[:, names.index("Hips")]
-    up = _unit(up - np.sum(up * left, -1, keepdims=True) * left)
-    front = np.cross(left, up)
-    th = np.radians(float(degrees))
-    for root, sign in ((la, 1.0), (ra, -1.0)):
-        sub = [root]
-        for j in range(len(parents)):  # parents precede children in the skeleton's order
-            if parents[j] in sub and j not in sub:
-                sub.append(j)
-        k = front
-        c, s = np.cos(sign * th), np.sin(sign * th)
-        K = np.zeros((G.shape[0], 3, 3))
-        K[:, 0, 1], K[:, 0, 2], K[:, 1, 0] = -k[:, 2], k[:, 1], k[:, 2]
-        K[:, 1, 2], K[:, 2, 0], K[:, 2, 1] = -k[:, 0], -k[:, 1], k[:, 0]
-        R = np.eye(3)[None] + s * K + (1 - c) * (K @ K)  # Rodrigues, per frame
-        p0 = pos[:, root].copy()
-        for j in sub:
-            G[:, j, :3, :3] = R @ G[:, j, :3, :3]
-            G[:, j, :3, 3] = np.einsum("tij,tj->ti", R, G[:, j, :3, 3] - p0) + p0
-    return G
-
-
 def main(argv: list[str] | None = None) -> int:
     """``python -m occlu.analysis.placement --real FILE ... --sim NAME=MOTIONS ...``: the comparison table of
     docs/visibility.md ("The inner elbows"). MOTIONS: comma-separated files, folders or globs, posed on the

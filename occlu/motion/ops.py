@@ -1,4 +1,4 @@
-"""Pure functions on whole takes: resampling, windowing, rotating about the up axis."""
+"""Pure functions on whole takes: resampling, windowing, rotating about the up axis, turning the arms out."""
 from __future__ import annotations
 
 from dataclasses import replace
@@ -69,3 +69,49 @@ def rotate_about_up(motion: Motion, angle_rad: float) -> Motion:
     rot = motion.rotations.copy()
     rot[:, 0] = (rest.T @ rz @ rest) @ rot[:, 0]  # G_root = rest @ R_root, so world Rz G_root needs this local
     return replace(motion, rotations=rot, root_translation=motion.root_translation @ rz.T)
+
+
+def abduct_arms(global_transforms: np.ndarray, names, parents, degrees: float) -> np.ndarray:
+    """``global_transforms`` (T, J, 4, 4) with both upper arms (and everything they carry) turned ``degrees`` away
+    from the trunk about the chest's front axis, at the shoulder joints -- a pose change for measuring how much the
+    arms' closeness to the trunk matters (positive: abduction, the same on both sides).
+
+    ``names``: the skeleton's canonical joint names (``LeftArm``, ``RightArm`` and the ``Hips``/``Neck`` used for
+    the trunk's up axis must be among them, else :class:`ValueError`); ``parents``: the parent index per joint."""
+    G = np.array(global_transforms, np.float64, copy=True)
+    if not degrees:
+        return G
+    names = list(names)
+    need = ("LeftArm", "RightArm", "Hips", "Neck")
+    missing = [n for n in need if n not in names]
+    if missing:
+        raise ValueError(f"abduct_arms: the skeleton lacks {', '.join(missing)}")
+    parents = np.asarray(parents)
+    pos = G[:, :, :3, 3]
+    la, ra = names.index("LeftArm"), names.index("RightArm")
+    left = _unit_rows(pos[:, la] - pos[:, ra])
+    up = pos[:, names.index("Neck")] - pos[:, names.index("Hips")]
+    up = _unit_rows(up - np.sum(up * left, -1, keepdims=True) * left)
+    front = np.cross(left, up)
+    th = np.radians(float(degrees))
+    for root, sign in ((la, 1.0), (ra, -1.0)):
+        sub = [root]
+        for j in range(len(parents)):  # parents precede children in the skeleton's order
+            if parents[j] in sub and j not in sub:
+                sub.append(j)
+        k = front
+        c, s = np.cos(sign * th), np.sin(sign * th)
+        K = np.zeros((G.shape[0], 3, 3))
+        K[:, 0, 1], K[:, 0, 2], K[:, 1, 0] = -k[:, 2], k[:, 1], k[:, 2]
+        K[:, 1, 2], K[:, 2, 0], K[:, 2, 1] = -k[:, 0], -k[:, 1], k[:, 0]
+        R = np.eye(3)[None] + s * K + (1 - c) * (K @ K)  # Rodrigues, per frame
+        p0 = pos[:, root].copy()
+        for j in sub:
+            G[:, j, :3, :3] = R @ G[:, j, :3, :3]
+            G[:, j, :3, 3] = np.einsum("tij,tj->ti", R, G[:, j, :3, 3] - p0) + p0
+    return G
+
+
+def _unit_rows(v: np.ndarray) -> np.ndarray:
+    """Rows of ``v`` scaled to unit length."""
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
