@@ -1299,8 +1299,9 @@ def fit_take(observed, visible, parents, init_joints, init_rotations, calibratio
     init_rotations) (the network's), which also serve as the soft prior. See the module docstring.
 
     ``warm``: a fit of the same take and calibration to fewer samples (the take with cross-validation holes) to
-    start from instead: ``config.warm_iterations`` iterations at the final robust scale with the smoothness term
-    on from the start (the annealing already ran in ``warm``); the prior stays (init_joints, init_rotations)."""
+    start from instead: ``config.warm_iterations`` iterations, the robust scale annealed over them as in a full fit
+    (the samples ``warm`` did not see may lie far from it), the smoothness term on from the start; the prior stays
+    (init_joints, init_rotations)."""
     cfg = config or KinematicConfig()
     with torch_threads(cfg.threads):
         return _fit_take(observed, visible, parents, init_joints, init_rotations, calibration, fps=fps, cfg=cfg,

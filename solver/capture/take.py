@@ -7,13 +7,14 @@ Steps:
    (another marker set), the network prior is not used and the summary says so.
 2. With ``fill="auto"``, cross-validation holes are cut into visible stretches (:func:`solver.capture.auto.cv_holes`);
    every method below sees the take with those holes, so its error on them can be scored.
-3. The network solves every frame (:func:`solver.capture.solve.solve_capture`): joints, rotations and markers, the
-   initial pose and prior of the fit.
+3. The network solves the take (:func:`solver.capture.solve.solve_capture`; every ``fps // 30``-th frame, at most
+   every 4th, the frames between interpolated): joints, rotations and markers, the initial pose and prior of the
+   fit.
 4. Subject calibration and the kinematic fit (:func:`solver.capture.kinematic.solve_kinematic`): bone lengths and
    each marker's offset on the bone the layouts bind it to (unknown labels: the bone it is most rigid on), then all
    frames at once against the visible markers of the holed take (its fills of the CV holes are scored); with the
-   same calibration, a second fit to every measured sample gives the skeleton of the output and the fills of the
-   real gaps.
+   same calibration, a second fit to every measured sample, started from the first, gives the skeleton of the
+   output and the fills of the real gaps.
 5. Classical fills (:mod:`solver.capture.fills`), on the take and on the holed take.
 6. ``auto``: per gap, the method with the lowest CV error for that marker and gap length
    (:func:`solver.capture.auto.choose_per_gap`), each compared with the rigid fill on the holes both filled. The
