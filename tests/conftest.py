@@ -37,3 +37,16 @@ def one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(n)
+
+
+@pytest.fixture
+def bvh_takes(tmp_path):
+    """A folder of two BVH files (the built-in walk and squat) for tests of reading, caching and planning takes."""
+    from occlu.formats.bvh import write_bvh
+    from occlu.motion.builtin import builtin_motion
+
+    folder = tmp_path / "takes"
+    folder.mkdir()
+    for name in ("walk", "squat"):
+        write_bvh(folder / f"{name}.bvh", builtin_motion(name))
+    return folder

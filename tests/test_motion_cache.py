@@ -7,20 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from occlu.formats.bvh import write_bvh
 from occlu.motion import cache
-from occlu.motion.builtin import builtin_motion
 from occlu.pipeline.generate import GenerateConfig, generate
 from occlu.pipeline.plan import load_source
-
-
-@pytest.fixture
-def takes(tmp_path):
-    folder = tmp_path / "takes"
-    folder.mkdir()
-    for name in ("walk", "squat"):
-        write_bvh(folder / f"{name}.bvh", builtin_motion(name))
-    return folder
 
 
 def _same(a, b):
@@ -34,9 +23,9 @@ def _same(a, b):
     np.testing.assert_array_equal(a.root_translation, b.root_translation)
 
 
-def test_a_cached_motion_is_the_parsed_one_and_is_keyed_by_content(takes, tmp_path, monkeypatch):
+def test_a_cached_motion_is_the_parsed_one_and_is_keyed_by_content(bvh_takes, tmp_path, monkeypatch):
     monkeypatch.setenv(cache.ENV_DIR, str(tmp_path / "c"))
-    src = str(takes / "walk.bvh")
+    src = str(bvh_takes / "walk.bvh")
     fresh = load_source(src, 30.0)
     assert len(list((tmp_path / "c").glob("*.npz"))) == 1
     _same(load_source(src, 30.0), fresh)  # from the cache
@@ -55,8 +44,8 @@ def test_a_cached_motion_is_the_parsed_one_and_is_keyed_by_content(takes, tmp_pa
     assert len(list((tmp_path / "c").glob("*.npz"))) == 3
 
 
-def test_runs_with_a_cold_warm_or_no_cache_write_the_same_file(takes, tmp_path, monkeypatch):
-    cfg = dict(layouts=["rig8"], motions=[str(takes)], fps=30, window=40, seed=2)
+def test_runs_with_a_cold_warm_or_no_cache_write_the_same_file(bvh_takes, tmp_path, monkeypatch):
+    cfg = dict(layouts=["rig8"], motions=[str(bvh_takes)], fps=30, window=40, seed=2)
     digests = []
     for mode in ("off", str(tmp_path / "c"), str(tmp_path / "c")):
         monkeypatch.setenv(cache.ENV_DIR, mode)
@@ -66,12 +55,12 @@ def test_runs_with_a_cold_warm_or_no_cache_write_the_same_file(takes, tmp_path, 
     assert len(set(digests)) == 1
 
 
-def test_the_cache_stays_under_its_size_limit(takes, tmp_path, monkeypatch):
+def test_the_cache_stays_under_its_size_limit(bvh_takes, tmp_path, monkeypatch):
     monkeypatch.setenv(cache.ENV_DIR, str(tmp_path / "c"))
-    load_source(str(takes / "walk.bvh"), None)
+    load_source(str(bvh_takes / "walk.bvh"), None)
     one = next((tmp_path / "c").glob("*.npz")).stat().st_size
     monkeypatch.setenv(cache.ENV_MB, str(1.5 * one / 2 ** 20))
     for fps in (10.0, 20.0, 30.0):
-        load_source(str(takes / "walk.bvh"), fps)
+        load_source(str(bvh_takes / "walk.bvh"), fps)
     assert sum(p.stat().st_size for p in (tmp_path / "c").glob("*.npz")) <= 1.5 * one
     assert len(list((tmp_path / "c").glob("*.npz"))) >= 1

@@ -7,25 +7,14 @@ import hashlib
 
 import pytest
 
-from occlu.formats.bvh import write_bvh
 from occlu.motion import cache
-from occlu.motion.builtin import builtin_motion
 from occlu.pipeline.generate import GenerateConfig, _cached_count, generate
 from occlu.pipeline.plan import load_source
 
 
-@pytest.fixture
-def takes(tmp_path):
-    folder = tmp_path / "takes"
-    folder.mkdir()
-    for name in ("walk", "squat"):
-        write_bvh(folder / f"{name}.bvh", builtin_motion(name))
-    return folder
-
-
-def test_the_cached_count_is_the_loaded_motions(takes, tmp_path, monkeypatch):
+def test_the_cached_count_is_the_loaded_motions(bvh_takes, tmp_path, monkeypatch):
     monkeypatch.setenv(cache.ENV_DIR, str(tmp_path / "c"))
-    src = str(takes / "walk.bvh")
+    src = str(bvh_takes / "walk.bvh")
     assert cache.cached_frame_count(src, 30.0) is None  # not read yet
     n = load_source(src, 30.0).num_frames
     assert cache.cached_frame_count(src, 30.0) == n == _cached_count(src, 30.0)
@@ -35,21 +24,21 @@ def test_the_cached_count_is_the_loaded_motions(takes, tmp_path, monkeypatch):
     assert cache.cached_frame_count(src, 30.0) is None
 
 
-def test_two_workers_over_cached_takes_give_the_uncached_bytes(takes, tmp_path, monkeypatch):
-    cfg = dict(layouts=["rig8"], motions=[str(takes)], fps=20, window=40, seed=5)
+def test_two_workers_over_cached_takes_give_the_uncached_bytes(bvh_takes, tmp_path, monkeypatch):
+    cfg = dict(layouts=["rig8"], motions=[str(bvh_takes)], fps=20, window=40, seed=5)
     monkeypatch.setenv(cache.ENV_DIR, "off")
     generate(GenerateConfig(**cfg), tmp_path / "off.h5", workers=2, quiet=True)
     monkeypatch.setenv(cache.ENV_DIR, str(tmp_path / "c"))
-    for src in takes.iterdir():
+    for src in bvh_takes.iterdir():
         load_source(str(src), 20.0)  # every take in the cache: planning counts from the headers
     generate(GenerateConfig(**cfg), tmp_path / "on.h5", workers=2, quiet=True)
     digest = [hashlib.sha256((tmp_path / f).read_bytes()).hexdigest() for f in ("off.h5", "on.h5")]
     assert digest[0] == digest[1]
 
 
-def test_workers_see_the_callers_cache_setting_not_the_fork_servers(takes, tmp_path, monkeypatch):
+def test_workers_see_the_callers_cache_setting_not_the_fork_servers(bvh_takes, tmp_path, monkeypatch):
     """The fork server keeps the environment it started with; each run's workers get the caller's current one."""
-    cfg = dict(layouts=["rig8"], motions=[str(takes / "walk.bvh")], fps=20, window=40, seed=5)
+    cfg = dict(layouts=["rig8"], motions=[str(bvh_takes / "walk.bvh")], fps=20, window=40, seed=5)
     monkeypatch.setenv(cache.ENV_DIR, "off")
     generate(GenerateConfig(**cfg), tmp_path / "a.h5", workers=2, quiet=True)  # starts the server (if not yet)
     folder = tmp_path / "later"
