@@ -99,11 +99,11 @@ def _start_pool(config: GenerateConfig, rig_paths: dict[str, str], workers: int)
     return ctx.Pool(workers, initializer=_worker_init, initargs=(config.to_json(), rig_paths, threads, env))
 
 
-def _count_frames(args: tuple[str, float | None] | tuple[str, float | None, bool]):
-    """``(source, frames or None, InputError or None)``; ``args``: source, fps and, optionally, False when the
-    motion cache was already found not to hold it."""
-    src, fps, *maybe = args
-    n = _cached_count(src, fps) if not maybe or maybe[0] else None
+def _count_frames(args: tuple[str, float | None, bool]):
+    """``(source, frames or None, InputError or None)``; ``args``: source, fps, and whether to look in the motion
+    cache first (False when the caller already found it not there)."""
+    src, fps, look_in_cache = args
+    n = _cached_count(src, fps) if look_in_cache else None
     if n is not None:
         return src, n, None
     try:
@@ -144,7 +144,7 @@ def _on_worker(src: str, cwd: str) -> str:
 
 def _dask_count(args: tuple[str, float | None, str]):
     src, fps, cwd = args
-    _src, n, err = _count_frames((_on_worker(src, cwd), fps))
+    _src, n, err = _count_frames((_on_worker(src, cwd), fps, True))
     return src, n, err
 
 
