@@ -435,6 +435,22 @@ def bone_frames(body: Body) -> dict[str, dict]:
 
 
 # --------------------------------------------------------------------------------------------------- geometry
+def _hit_distances(o: np.ndarray, d: np.ndarray, v0: np.ndarray, e1: np.ndarray, e2: np.ndarray) -> np.ndarray:
+    """Möller–Trumbore, element by element: the forward distance at which ray (o, d) hits the triangle with corner
+    v0 and edges e1, e2 (inf: no hit), all arrays (..., 3) of one shape."""
+    p = np.cross(d, e2)
+    det = np.einsum("...c,...c->...", p, e1)
+    ok = np.abs(det) > 1e-12
+    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+    tv = o - v0
+    u = np.einsum("...c,...c->...", tv, p) * inv
+    q = np.cross(tv, e1)
+    v = np.einsum("...c,...c->...", d, q) * inv
+    tt = np.einsum("...c,...c->...", q, e2) * inv
+    hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (tt > 1e-9)
+    return np.where(hit, tt, np.inf)
+
+
 def _ray_first_hits(origins: np.ndarray, dirs: np.ndarray, tri: np.ndarray, chunk: int = 8) -> tuple[np.ndarray, np.ndarray]:
     """Nearest forward hit (Möller–Trumbore) of each ray against triangles (F,3,3): (face or -1, distance)."""
     v0 = tri[:, 0]
@@ -446,17 +462,8 @@ def _ray_first_hits(origins: np.ndarray, dirs: np.ndarray, tri: np.ndarray, chun
     for s in range(0, n, chunk):
         o = origins[s:s + chunk, None]
         d = dirs[s:s + chunk, None]
-        p = np.cross(d, e2[None])
-        det = np.einsum("rfc,fc->rf", p, e1)
-        ok = np.abs(det) > 1e-12
-        inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
-        tv = o - v0[None]
-        u = np.einsum("rfc,rfc->rf", tv, p) * inv
-        q = np.cross(tv, e1[None])
-        v = np.einsum("rfc,rfc->rf", np.broadcast_to(d, q.shape), q) * inv
-        tt = np.einsum("rfc,fc->rf", q, e2) * inv
-        hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (tt > 1e-9)
-        tt = np.where(hit, tt, np.inf)
+        shape = (len(o), len(v0), 3)
+        tt = _hit_distances(*(np.broadcast_to(a, shape) for a in (o, d, v0[None], e1[None], e2[None])))
         best = np.argmin(tt, axis=1)
         bd = tt[np.arange(len(best)), best]
         face[s:s + chunk] = np.where(np.isfinite(bd), best, -1)
@@ -470,7 +477,7 @@ def _cast(origins: np.ndarray, dirs: np.ndarray, tri: np.ndarray,
 
     The spheres are screened by a compiled loop (:func:`occlu.markers.kernel.ray_sphere_screen`, the radii
     widened by :data:`_CAST_SLACK`: a superset of the spheres each ray crosses); the Möller–Trumbore test of
-    :func:`_ray_first_hits` then runs on every (ray, candidate) pair at once, with each ray's candidates in
+    :func:`_ray_first_hits` (:func:`_hit_distances`) then runs on every (ray, candidate) pair at once, with each ray's candidates in
     ascending triangle order. A triangle the ray hits lies inside its sphere, so every candidate set holds all
     hit triangles in the same order, and the nearest hit (the first one on a tie) is the same whatever the
     superset. ``surface``: the :class:`Surface` of ``tri`` (its centroids and radii), when there is one."""
@@ -489,20 +496,7 @@ def _cast(origins: np.ndarray, dirs: np.ndarray, tri: np.ndarray,
         return face, dist
     t = tri[cols]
     v0 = t[:, 0]
-    e1 = t[:, 1] - v0
-    e2 = t[:, 2] - v0
-    o, d = origins[rows], dirs[rows]
-    p = np.cross(d, e2)
-    det = np.einsum("fc,fc->f", p, e1)
-    ok = np.abs(det) > 1e-12
-    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
-    tv = o - v0
-    u = np.einsum("fc,fc->f", tv, p) * inv
-    q = np.cross(tv, e1)
-    v = np.einsum("fc,fc->f", d, q) * inv
-    tt = np.einsum("fc,fc->f", q, e2) * inv
-    hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (tt > 1e-9)
-    tt = np.where(hit, tt, np.inf)
+    tt = _hit_distances(origins[rows], dirs[rows], v0, t[:, 1] - v0, t[:, 2] - v0)
     starts = np.searchsorted(rows, np.arange(len(origins)))
     has = np.bincount(rows, minlength=len(origins)) > 0
     best = np.minimum.reduceat(tt, starts[has])  # per ray with candidates: the nearest hit (inf: none)
