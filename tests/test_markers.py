@@ -39,11 +39,18 @@ def test_presets_load_with_their_names_and_order():
     assert {"LASI", "RPSI", "RBAK", "LWRA", "RWRB", "LHEE", "RTIB"} <= set(pig.names)
     assert load_layout("plug-in-gait39").names == pig.names  # alias of marker_names' spelling
     assert load_layout("cmu41").num_markers == 41
+    # rules of their own where the set's convention differs from the anatomical landmark (docs/markers.md)
+    own = {"production56": {"LFHD", "LBHD", "LHIP", "LTSH"}, "production53": {"LFHD", "LBHD", "LHIP"},
+           "cmu41": {"LFHD", "LBHD", "LBWT", "LTHI", "LSHN"}, "plugin-gait39": set()}
+    bar = {"cmu41": {"LWRA", "LWRB"}}   # the ends of a wrist bar, 3.5 cm off the skin
+    every = set(landmark_rules())
     for name in PRESETS:
         lay = load_layout(name)
-        assert np.allclose(lay.offsets, DEFAULT_OFFSET) and np.all(lay.sigmas > 0)
-        every = set(landmark_rules())
-        assert all(r.landmark in every for r in lay.rules)
+        assert np.all(lay.sigmas > 0)
+        for r, off in zip(lay.rules, lay.offsets):
+            left = "L" + r.name[1:] if r.name[0] == "R" and r.name != "RBAK" else r.name
+            assert off == pytest.approx(0.035 if left in bar.get(name, ()) else DEFAULT_OFFSET), (name, r.name)
+            assert (r.landmark in every) != (left in own[name]), (name, r.name, r.landmark)
 
 
 def test_cmu41_order_matches_the_cmu_c3d_labels(shared_data):
@@ -95,14 +102,17 @@ def test_midline_markers_on_the_midline_and_landmarks_in_anatomical_order(bound_
         assert x["LMT5"][0] > x["LMT1"][0] and x["LHEL"][1] > x["LANK"][1]
 
 
-def test_radial_wrist_marker_is_on_the_thumb_side(bound_bank):
+def test_outer_wrist_and_hand_markers_are_on_the_thumb_side(bound_bank):
+    # OWR / OHAND: radial styloid and 2nd metacarpal head; IWR / IHAND: ulnar styloid and 5th metacarpal head (the
+    # real production captures pair IHAND with IWR: test_layout_vs_real.py)
     for name, (body, placed) in bound_bank.items():
         x = dict(zip(placed.names, placed.rest_positions(body)))
         g = body.skeleton.rest_global()
         for side, thumb in (("L", "LThumb"), ("R", "RThumb")):
             t = g[body.skeleton.index(thumb), :3, 3]
             assert np.linalg.norm(x[side + "OWR"] - t) < np.linalg.norm(x[side + "IWR"] - t), name
-            assert np.linalg.norm(x[side + "IHAND"] - t) < np.linalg.norm(x[side + "OHAND"] - t), name
+            assert np.linalg.norm(x[side + "OHAND"] - t) < np.linalg.norm(x[side + "IHAND"] - t), name
+            assert np.linalg.norm(x[side + "IHAND"] - x[side + "IWR"]) < np.linalg.norm(x[side + "IHAND"] - x[side + "OWR"])
 
 
 def test_presets_bind_on_an_smpl_format_body(tmp_path):
@@ -117,7 +127,7 @@ def test_presets_bind_on_an_smpl_format_body(tmp_path):
         assert x.shape == (lay.num_markers, 3) and np.all(np.isfinite(x))
         assert np.all(placed.triangles >= 0)
         base = placed.surface_points(body.rest_vertices, body.faces)
-        assert np.allclose(np.linalg.norm(x - base, axis=1), DEFAULT_OFFSET, atol=1e-4)
+        assert np.allclose(np.linalg.norm(x - base, axis=1), lay.offsets, atol=1e-4)
     x = dict(zip(lay.names, x))
     assert x["LFHD"][2] > x["LKNE"][2] and x["LKNE"][0] > 0 > x["RKNE"][0]
 

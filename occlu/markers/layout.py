@@ -55,6 +55,10 @@ _ALIASES = {"plug-in-gait39": "plugin-gait39", "pig39": "plugin-gait39", "produc
 _CHAIN_ROOTS = {"Hips", "LowerBack", "Spine", "Spine1", "Neck", "Neck1", "Head", "LHipJoint", "RHipJoint",
                 "LeftShoulder", "RightShoulder", "LeftUpLeg", "RightUpLeg"}
 _CHAIN = dict(CHAIN_CHILD, Hips="LowerBack")
+#: the hand spans wrist -> knuckles (LeftHandIndex1) for placing markers, past a finger-base joint where the body has
+#: one: anny's LeftHand -> LeftFingerBase is a 3.5 cm carpal bone, a CMU skeleton's has length 0 and SMPL has none,
+#: so "t along the hand" means the same on every body
+_PLACE_CHILD = {"LeftHand": "LeftHandIndex1", "RightHand": "RightHandIndex1"}
 _PARENT = {}
 for _p, _c in _CHAIN.items():
     _PARENT.setdefault(_c, _p)
@@ -381,7 +385,7 @@ def bone_frames(body: Body) -> dict[str, dict]:
     frames: dict[str, dict] = {}
 
     def chain_child(bone: str) -> str | None:
-        c = _CHAIN.get(bone)
+        c = _PLACE_CHILD.get(bone, _CHAIN.get(bone))
         while c is not None and c not in idx:
             c = _CHAIN.get(c)
         return c
@@ -435,6 +439,9 @@ def bone_frames(body: Body) -> dict[str, dict]:
 
 
 # --------------------------------------------------------------------------------------------------- geometry
+_EDGE_EPS = 1e-9
+
+
 def _hit_distances(o: np.ndarray, d: np.ndarray, v0: np.ndarray, e1: np.ndarray, e2: np.ndarray) -> np.ndarray:
     """Möller–Trumbore, element by element: the forward distance at which ray (o, d) hits the triangle with corner
     v0 and edges e1, e2 (inf: no hit), all arrays (..., 3) of one shape."""
@@ -447,7 +454,9 @@ def _hit_distances(o: np.ndarray, d: np.ndarray, v0: np.ndarray, e1: np.ndarray,
     q = np.cross(tv, e1)
     v = np.einsum("...c,...c->...", d, q) * inv
     tt = np.einsum("...c,...c->...", q, e2) * inv
-    hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (tt > 1e-9)
+    # barycentric bounds widened by _EDGE_EPS: a ray through an edge shared by two triangles (the midline of a
+    # mirror-symmetric mesh) would otherwise miss both by rounding
+    hit = ok & (u >= -_EDGE_EPS) & (v >= -_EDGE_EPS) & (u + v <= 1 + _EDGE_EPS) & (tt > 1e-9)
     return np.where(hit, tt, np.inf)
 
 

@@ -12,8 +12,8 @@ markers:
   - {name: LBHD, bone: Head, t: 0.4, dir: [0.1, -1, 0.6]}            # back head, level with the front markers
   # spine and chest
   - {name: C7, bone: Neck, t: 0.0, dir: [0.15, -1, 0]}                 # spinous process of the 7th cervical vertebra
-  - {name: CLAV, bone: Spine1, t: 0.95, dir: [0, 1, 0]}                # jugular notch
-  - {name: STRN, bone: Spine1, t: 0.3, dir: [0, 1, 0]}                 # xiphoid process
+  - {name: CLAV, bone: Spine1, t: 0.85, dir: [0, 1, 0]}                # jugular notch
+  - {name: STRN, bone: Spine1, t: 0.05, dir: [0, 1, 0]}                           # xiphoid process
   - {name: T10, bone: Spine, t: 0.6, dir: [0, -1, 0]}                  # 10th thoracic vertebra
   - {name: L4, bone: LowerBack, t: 0.1, dir: [0, -1, 0]}               # 4th lumbar vertebra, iliac-crest level
   - {name: RBAK, bone: Spine1, t: 0.45, dir: [0, -1, -0.6]}            # middle of the right scapula (asymmetric)
@@ -28,13 +28,13 @@ markers:
   - {name: LWRE, bone: LeftForeArm, t: 0.7, dir: [0, -0.7, 1]}         # dorsal forearm above the wrist
   - {name: LOWR, bone: LeftForeArm, t: 0.97, dir: [0, 1, 0]}           # radial styloid (thumb side); = PiG LWRA
   - {name: LIWR, bone: LeftForeArm, t: 0.97, dir: [0, -1, 0]}          # ulnar styloid (little-finger side); = PiG LWRB
-  - {name: LIHAND, bone: LeftHand, t: 0.75, shift: [0, 0.25, 0], dir: [0, 0.2, 1]}          # back of the hand, 2nd metacarpal head
-  - {name: LOHAND, bone: LeftHand, t: 0.75, shift: [0, -0.25, 0], dir: [0, -0.2, 1]}         # back of the hand, 5th metacarpal head
-  - {name: LFIN, bone: LeftHand, t: 0.85, shift: [0, 0.15, 0], dir: [0, 0, 1]}             # PiG finger marker, proximal to the 2nd MCP
+  - {name: LIHAND, bone: LeftHand, t: 0.6, shift: [0, -0.45, 0], dir: [0, -0.3, 1]} # back of the hand, 5th metacarpal head (little-finger side, like LIWR)
+  - {name: LOHAND, bone: LeftHand, t: 0.9, shift: [0, 0.05, 0], dir: [0, 0.3, 1]} # back of the hand, 2nd metacarpal head (index side, like LOWR)
+  - {name: LFIN, bone: LeftHand, t: 0.7, shift: [0, 0.05, 0], dir: [0, 0, 1]}    # PiG finger marker, proximal to the 2nd MCP
   # pelvis
   - {name: LFWT, bone: Hips, t: 0.4, dir: [0, 1, 0.8]}                 # anterior superior iliac spine; = PiG LASI
-  - {name: LMWT, bone: Hips, t: 0.8, dir: [0, 0, 1]}                   # mid waist, iliac crest
-  - {name: LBWT, bone: Hips, t: 0.75, dir: [0, -1, 0.7]}                # back waist
+  - {name: LMWT, bone: Hips, t: 0.8, dir: [0, 0.0, 1]}                   # mid waist, iliac crest
+  - {name: LBWT, bone: Hips, t: 0.75, dir: [0, -1, 0.9]}                # back waist
   - {name: LPSI, bone: Hips, t: 0.7, dir: [0, -1, 0.3]}               # posterior superior iliac spine
   # leg and foot
   - {name: LHIP, bone: LeftUpLeg, t: 0.08, dir: [0, 0, 1]}             # greater trochanter
@@ -45,7 +45,7 @@ markers:
   - {name: LSHN, bone: LeftLeg, t: 0.45, dir: [0, 1, 0.3]}             # shin, front of the tibia
   - {name: LTIB, bone: LeftLeg, t: 0.65, dir: [0, 0, 1]}               # lateral shank, lower third
   - {name: LANK, bone: LeftLeg, t: 1.0, dir: [0, 0, 1]}                # lateral malleolus
-  - {name: LHEL, bone: LeftFoot, t: 0.0, shift: [0, -0.25, 0], dir: [-1, -0.3, 0]}  # back of the heel
+  - {name: LHEL, bone: LeftFoot, t: 0.0, shift: [0, -0.3, 0], dir: [-1, -0.2, 0]} # back of the heel, low
   - {name: LMT1, bone: LeftFoot, t: 0.95, dir: [0, 0.2, -1]}           # head of the 1st metatarsal (medial)
-  - {name: LMT5, bone: LeftFoot, t: 0.8, dir: [0, 0.2, 1]}             # head of the 5th metatarsal (lateral)
-  - {name: LTOE, bone: LeftFoot, t: 0.95, dir: [0.2, 1, -0.2]}            # toe box, over the 2nd metatarsal head
+  - {name: LMT5, bone: LeftFoot, t: 0.95, dir: [0, 0.2, 1]}                       # head of the 5th metatarsal (lateral)
+  - {name: LTOE, bone: LeftFoot, t: 1.0, shift: [0, 0, -0.12], dir: [0.2, 1, 0]}                    # toe box, near the tips of the toes (the hand and foot spans: docs/markers.md)
