@@ -149,3 +149,26 @@ def test_copies_keep_the_physical_models_flicker(tmp_path):
     o, c = lost["flicker"]
     assert o > 0 and c > 0  # the copies keep the flicker ...
     assert 0.5 < c / o < 2.0  # ... at the original's rate (another draw, not the same one)
+
+
+@pytest.mark.parametrize("field, edit", [
+    ("config", lambda cfg: "{not json"),
+    ("config.sim_params.flicker", lambda cfg: json.dumps(dict(json.loads(cfg), sim_params={"flicker": {"rate": "often"}}))),
+    ("config.corruption", lambda cfg: json.dumps(dict(json.loads(cfg), corruption={"no_such_field": 1}))),
+])
+def test_copies_refuse_generator_settings_they_cannot_read(small_h5, tmp_path, field, edit):
+    """The copies are redrawn with the file's own settings; settings that cannot be read stop the run with one line
+    naming the file and the field, and leave no output (they used to be dropped silently: a copy without the
+    original's flicker or corruption)."""
+    import shutil
+
+    src = tmp_path / "bad.h5"
+    shutil.copy(small_h5, src)
+    with h5py.File(src, "r+") as f:
+        f.attrs["config"] = edit(f.attrs["config"])
+    out = tmp_path / "out.h5"
+    cfg = OversampleConfig(by="sequence-occluded-ratio", mode="copies", max_weight=4, seed=1)
+    with pytest.raises(InputError) as err:
+        oversample(src, out, cfg)
+    assert str(src) in str(err.value) and err.value.field.startswith(field) and "\n" not in str(err.value)
+    assert not out.exists() and not (tmp_path / "out.h5.copies.h5").exists()

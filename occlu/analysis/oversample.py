@@ -224,7 +224,7 @@ def oversample(in_path: str | os.PathLike, out_path: str | os.PathLike, config: 
         else:
             tmp = out.with_name(out.name + ".copies.h5")
             try:
-                report.update(_write_copies(ds, tmp, w_elem, elem_of_frame, config, ratio, edges, progress))
+                report.update(_write_copies(ds, tmp, w_elem, elem_of_frame, config, ratio, edges, progress, src))
                 ds.close()
                 _finish(report, before)
                 _set_report(tmp, report)
@@ -283,22 +283,23 @@ def _set_report(out: Path, report: dict) -> None:
         f.attrs[ATTR_OVERSAMPLE] = json.dumps(report, sort_keys=True)
 
 
-def _flicker_of(gen_config: dict):
+def _flicker_of(gen_config: dict, src: Path | None = None):
     """The flicker process of the file's physical model (``config.sim_params.flicker``), or None when the file
-    was made without one (the centre-ray model) or its parameters cannot be read."""
+    was made without one (the centre-ray model). Parameters that cannot be read are an :class:`InputError` naming
+    the file and the field: the copies would otherwise be drawn without the flicker the originals have."""
     sp = gen_config.get("sim_params")
     if not sp:
         return None
     from occlu.visibility.physical import SimParams
 
     try:
-        fl = SimParams.from_dict(sp, "config.sim_params").flicker
-    except InputError:
-        return None
+        fl = SimParams.from_dict(sp, src).flicker
+    except InputError as err:
+        raise InputError(src, "config.sim_params" + (f".{err.field}" if err.field else ""), err.message) from None
     return fl if fl.enabled else None
 
 
-def _recorrupt(rec, rng: np.random.Generator, gen_config: dict, min_cameras: int):
+def _recorrupt(rec, rng: np.random.Generator, gen_config: dict, min_cameras: int, src: Path | None = None):
     """A copy's (observed, visible, shifted): the ray-traced visibility kept, the physical model's flicker (when the
     file has one) and the random corruption drawn afresh from ``rng`` -- in the order ``generate`` draws them
     (occlu.pipeline.sequence.observe), so a copy is another draw of the same processes."""
@@ -307,19 +308,22 @@ def _recorrupt(rec, rng: np.random.Generator, gen_config: dict, min_cameras: int
     occlusion = gen_config.get("occlusion", "both")
     cams = np.asarray(rec.camera_count)
     seen = cams >= min_cameras if occlusion != "random" else np.ones(cams.shape, bool)
-    fl = _flicker_of(gen_config) if occlusion != "random" else None
+    fl = _flicker_of(gen_config, src) if occlusion != "random" else None
     if fl is not None:
         seen = seen & ~flicker_mask(seen, rng, fps=rec.fps, rate=fl.rate, median_s=fl.median_s, sigma=fl.sigma,
                                     max_s=fl.max_s, counts=cams, min_cameras=min_cameras,
                                     marginal_boost=fl.marginal_boost)
     if occlusion == "raytrace":
         return np.where(seen[..., None], rec.markers, np.nan).astype(np.float32), seen, np.zeros_like(seen)
-    cc = CorruptionConfig.from_dict(gen_config.get("corruption") or {}, "config.corruption")
+    try:
+        cc = CorruptionConfig.from_dict(gen_config.get("corruption") or {}, "config.corruption")
+    except InputError as err:
+        raise InputError(src, "config." + (err.field or "corruption"), err.message) from None
     r = corrupt(np.asarray(rec.markers), rng, cc, visible=seen, fps=rec.fps)
     return r.observed.astype(np.float32), r.visible, r.shifted
 
 
-def _write_copies(ds, out: Path, w_elem, elem_of_frame, config, ratio, edges, progress) -> dict:
+def _write_copies(ds, out: Path, w_elem, elem_of_frame, config, ratio, edges, progress, src: Path | None = None) -> dict:
     from tqdm import tqdm
 
     from occlu.cameras.rig import rig_from_dict
@@ -328,10 +332,13 @@ def _write_copies(ds, out: Path, w_elem, elem_of_frame, config, ratio, edges, pr
 
     import yaml
 
+    # the copies are redrawn with the generator's own settings, so settings that cannot be read stop the run
     try:
         gen_config = json.loads(ds.config) if ds.config else {}
-    except json.JSONDecodeError:
-        gen_config = {}
+    except json.JSONDecodeError as err:
+        raise InputError(src, "config", f"not valid JSON ({err.msg} at character {err.pos})") from None
+    if not isinstance(gen_config, dict):
+        raise InputError(src, "config", f"expected a JSON object, got {type(gen_config).__name__}")
     table = ds.sequence_table()
     starts, lengths = table["start"], table["length"]
     seq_w = np.array([w_elem[elem_of_frame[s:s + n]].mean() if n else 0.0 for s, n in zip(starts, lengths)])
@@ -342,8 +349,10 @@ def _write_copies(ds, out: Path, w_elem, elem_of_frame, config, ratio, edges, pr
     for name, text in ds.rig_yaml.items():
         try:
             min_cams[name] = int(rig_from_dict(yaml.safe_load(text), name).min_cameras)
-        except Exception:
-            min_cams[name] = 2
+        except InputError as err:
+            raise InputError(src, f"rigs/{name}" + (f": {err.field}" if err.field else ""), err.message) from None
+        except yaml.YAMLError as err:
+            raise InputError(src, f"rigs/{name}", f"not valid YAML ({' '.join(str(err).split())})") from None
     override = gen_config.get("min_cameras")
     after = np.zeros(len(edges) - 1)
     frames = 0
@@ -360,7 +369,7 @@ def _write_copies(ds, out: Path, w_elem, elem_of_frame, config, ratio, edges, pr
             for k in range(1, int(copies[i]) + 1):
                 name = f"{seq.name}~os{k}"
                 seed = sequence_seed(config.seed, "oversample:" + name)
-                obs, vis, shifted = _recorrupt(rec, np.random.default_rng(seed), gen_config, mc)
+                obs, vis, shifted = _recorrupt(rec, np.random.default_rng(seed), gen_config, mc, src)
                 copy = type(rec)(name=name, markers=rec.markers, observed=obs, visible=vis,
                                  camera_count=rec.camera_count, shifted=shifted, joints=rec.joints,
                                  joint_rotations=rec.joint_rotations, fps=rec.fps, source=rec.source,
