@@ -172,3 +172,20 @@ def test_copies_refuse_generator_settings_they_cannot_read(small_h5, tmp_path, f
         oversample(src, out, cfg)
     assert str(src) in str(err.value) and err.value.field.startswith(field) and "\n" not in str(err.value)
     assert not out.exists() and not (tmp_path / "out.h5.copies.h5").exists()
+
+
+def test_copies_refuse_a_stored_rig_they_cannot_read(small_h5, tmp_path):
+    import shutil
+
+    src = tmp_path / "bad_rig.h5"
+    shutil.copy(small_h5, src)
+    with h5py.File(src, "r+") as f:
+        rigs = json.loads(f.attrs["rig_yaml"])
+        name = sorted(rigs)[0]
+        rigs[name] = "cameras: [unclosed"
+        f.attrs["rig_yaml"] = json.dumps(rigs)
+    out = tmp_path / "out.h5"
+    with pytest.raises(InputError) as err:
+        oversample(src, out, OversampleConfig(by="sequence-occluded-ratio", mode="copies", max_weight=4, seed=1))
+    assert str(src) in str(err.value) and err.value.field == f"rigs/{name}" and "\n" not in str(err.value)
+    assert not out.exists()
