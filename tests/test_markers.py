@@ -229,3 +229,27 @@ def test_custom_yaml_layout_and_its_errors(tmp_path):
     with pytest.raises(InputError) as err:
         load_layout("no-such-layout")
     assert "production56" in str(err.value)
+
+
+def test_every_rule_ray_meets_the_skin_on_every_bank_body():
+    """The binding ray of every preset marker crosses the skin (no fallback to the nearest surface point). A ray in
+    the body's plane of symmetry passes through edges shared by two triangles; before the barycentric bounds got
+    their tolerance, STRN's missed both on 16 of the bank's bodies and landed on a wrong skin point."""
+    from occlu.markers import layout as lay_mod
+
+    for body_name in list_bodies():
+        body = load_body(body_name)
+        frames = lay_mod.bone_frames(body)
+        surf = lay_mod.body_surface(body)
+        for preset in PRESETS:
+            rules = load_layout(preset).rules
+            o, d = [], []
+            for r in rules:
+                fr = frames[r.bone]
+                length = np.linalg.norm(fr["tail"] - fr["joint"])
+                o.append(fr["joint"] + r.t * (fr["tail"] - fr["joint"]) + fr["axes"] @ np.asarray(r.shift) * length)
+                v = fr["axes"] @ np.asarray(r.dir)
+                d.append(v / np.linalg.norm(v))
+            face, _ = lay_mod._cast(np.array(o), np.array(d), surf.tri, surf)
+            missed = [r.name for r, f in zip(rules, face) if f < 0]
+            assert not missed, (body_name, preset, missed)
