@@ -32,16 +32,18 @@ def _twin(name: str) -> str:
 
 
 def same_segment_pairs(layout) -> list[tuple[str, str]]:
-    """Every pair of ``layout``'s markers bound to the same bone, a right-only pair dropped when its left twin is
-    there (it is averaged into it)."""
+    """Every pair of ``layout``'s markers bound to the same bone, in the layout's order; a pair whose mirror twin
+    came first (RBHD-RFHD after LBHD-LFHD, ARIEL-RBHD after ARIEL-LBHD) is left out: it is averaged into the twin."""
     names = [r.name for r in layout.rules]
     bone = {r.name: r.bone for r in layout.rules}
-    pairs = []
+    pairs, seen = [], set()
     for a, b in itertools.combinations(names, 2):
         if bone[a] != bone[b]:
             continue
-        if a[0] == "R" and b[0] == "R" and _twin(a) in bone and _twin(b) in bone:
+        key, twin = frozenset((a, b)), frozenset((_twin(a), _twin(b)))
+        if twin != key and twin in seen:
             continue
+        seen.add(key)
         pairs.append((a, b))
     return pairs
 
