@@ -4,8 +4,8 @@ A layout (``MarkerLayout``) is a list of named markers, each given by a landmark
 skeleton maps onto the canonical CMU joint names (the anny bank, SMPL/SMPL-H bodies, ...):
 
 * a point on a bone: ``bone`` (canonical name) and ``t``, the fraction of the way from the bone's joint to its chain
-  child (``occlu.motion.retarget_maps.CHAIN_CHILD``; a bone without one – Head, toes, fingers – ends at its End Site or at
-  the farthest rest vertex it drives), optionally ``shift``-ed by a vector in the bone frame (units: bone lengths);
+  child (``occlu.motion.retarget_maps.CHAIN_CHILD``; the hand's is its knuckles, ``LeftHandIndex1``; a bone without
+  one – Head, toes, fingers – ends at its End Site or at the farthest rest vertex it drives), optionally ``shift``-ed by a vector in the bone frame (units: bone lengths);
 * a direction ``dir = [along, front, out]`` in the bone's rest frame:
 
   - ``along``: the bone axis, joint → chain child;
