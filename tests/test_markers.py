@@ -242,14 +242,8 @@ def test_every_rule_ray_meets_the_skin_on_every_bank_body():
         frames = lay_mod.bone_frames(body)
         surf = lay_mod.body_surface(body)
         for preset in PRESETS:
-            rules = load_layout(preset).rules
-            o, d = [], []
-            for r in rules:
-                fr = frames[r.bone]
-                length = np.linalg.norm(fr["tail"] - fr["joint"])
-                o.append(fr["joint"] + r.t * (fr["tail"] - fr["joint"]) + fr["axes"] @ np.asarray(r.shift) * length)
-                v = fr["axes"] @ np.asarray(r.dir)
-                d.append(v / np.linalg.norm(v))
-            face, _ = lay_mod._cast(np.array(o), np.array(d), surf.tri, surf)
-            missed = [r.name for r, f in zip(rules, face) if f < 0]
+            lay = load_layout(preset)
+            o, d = lay_mod.rule_rays(lay, body, frames)
+            face, _ = lay_mod._cast(o, d, surf.tri, surf)
+            missed = [r.name for r, f in zip(lay.rules, face) if f < 0]
             assert not missed, (body_name, preset, missed)

@@ -16,6 +16,8 @@ import itertools
 
 import numpy as np
 
+from occlu.markers.layout import mirror_name
+
 __all__ = ["SCALE_PAIR", "same_segment_pairs", "capture_pair_distances", "layout_pair_distances", "check_table",
            "main"]
 
@@ -23,12 +25,6 @@ __all__ = ["SCALE_PAIR", "same_segment_pairs", "capture_pair_distances", "layout
 SCALE_PAIR = ("LKNE", "LANK")
 #: a pair's distance, reported per this many mm of SCALE_PAIR
 SCALE_MM = 400.0
-
-
-def _twin(name: str) -> str:
-    if len(name) > 1 and name[0] in "LR" and name[1:2].isupper():
-        return ("R" if name[0] == "L" else "L") + name[1:]
-    return name
 
 
 def same_segment_pairs(layout) -> list[tuple[str, str]]:
@@ -40,7 +36,7 @@ def same_segment_pairs(layout) -> list[tuple[str, str]]:
     for a, b in itertools.combinations(names, 2):
         if bone[a] != bone[b]:
             continue
-        key, twin = frozenset((a, b)), frozenset((_twin(a), _twin(b)))
+        key, twin = frozenset((a, b)), frozenset((mirror_name(a), mirror_name(b)))
         if twin != key and twin in seen:
             continue
         seen.add(key)
@@ -51,12 +47,12 @@ def same_segment_pairs(layout) -> list[tuple[str, str]]:
 def _scaled(dist, pairs) -> dict[tuple[str, str], float]:
     """``{pair: distance per SCALE_MM of the scale pair}`` from ``dist(a, b)`` (NaN where a marker is missing),
     each pair averaged with its mirror twin where both exist."""
-    scale = np.nanmean([dist(*SCALE_PAIR), dist(*map(_twin, SCALE_PAIR))])
+    scale = np.nanmean([dist(*SCALE_PAIR), dist(*map(mirror_name, SCALE_PAIR))])
     out = {}
     for a, b in pairs:
         v = [dist(a, b)]
-        if (_twin(a), _twin(b)) != (a, b):
-            v.append(dist(_twin(a), _twin(b)))
+        if (mirror_name(a), mirror_name(b)) != (a, b):
+            v.append(dist(mirror_name(a), mirror_name(b)))
         v = [x for x in v if np.isfinite(x)]
         out[(a, b)] = float(np.mean(v)) / scale * SCALE_MM if v and np.isfinite(scale) else float("nan")
     return out
@@ -88,11 +84,11 @@ def layout_pair_distances(layout, bodies: int = 8, pairs=None) -> tuple[dict, di
 
     pairs = same_segment_pairs(layout) if pairs is None else list(pairs)
     adults = [i for i, b in enumerate(body_info()) if b["category"] == "adult"][:bodies]
+    ix = {n: k for k, n in enumerate(layout.names)}
     per_body = []
     for i in adults:
         body = load_body(i)
         x = bind_layout(layout, body).rest_positions(body).astype(np.float64)
-        ix = {n: k for k, n in enumerate(layout.names)}
         per_body.append(_scaled(lambda a, b: float(np.linalg.norm(x[ix[a]] - x[ix[b]]))
                                 if a in ix and b in ix else float("nan"), pairs + [SCALE_PAIR]))
     mean = {p: float(np.mean([d[p] for d in per_body])) for p in pairs}

@@ -43,8 +43,8 @@ from occlu.core.errors import InputError
 from occlu.motion.retarget_maps import CANONICAL, CHAIN_CHILD, resolve_map
 
 __all__ = ["MarkerRule", "MarkerLayout", "PlacedMarkers", "load_layout", "list_marker_layouts", "landmark_rules",
-           "bind_layout", "jitter_layout", "place_markers", "bone_frames", "Surface", "DEFAULT_OFFSET",
-           "DEFAULT_SIGMA", "MARKER_LAYOUT_DIR", "landmark_bones", "RestLandmarks", "rest_landmarks"]
+           "bind_layout", "rule_rays", "jitter_layout", "mirror_name", "place_markers", "bone_frames", "Surface",
+           "DEFAULT_OFFSET", "DEFAULT_SIGMA", "MARKER_LAYOUT_DIR", "landmark_bones", "RestLandmarks", "rest_landmarks"]
 
 MARKER_LAYOUT_DIR = Path(__file__).resolve().parents[1] / "assets" / "marker_layouts"
 DEFAULT_OFFSET = 0.0095  # m, marker centre above the skin (marker radius 7 mm + base 2.5 mm)
@@ -87,8 +87,8 @@ class MarkerRule:
         d, sh = self.dir, self.shift
         if _side(self.bone) == 0:
             d, sh = (d[0], d[1], -d[2]), (sh[0], sh[1], -sh[2])
-        return replace(self, name=name or _mirror_name(self.name), bone=_mirror_bone(self.bone), dir=d, shift=sh,
-                       landmark=_mirror_name(self.landmark) if self.landmark else "")
+        return replace(self, name=name or mirror_name(self.name), bone=_mirror_bone(self.bone), dir=d, shift=sh,
+                       landmark=mirror_name(self.landmark) if self.landmark else "")
 
     @property
     def has_mirror(self) -> bool:
@@ -167,7 +167,8 @@ class PlacedMarkers:
 
 
 # --------------------------------------------------------------------------------------------------- name helpers
-def _mirror_name(name: str) -> str:
+def mirror_name(name: str) -> str:
+    """The marker name of the other side: ``L*`` <-> ``R*`` (any other name is its own)."""
     if name.startswith("L"):
         return "R" + name[1:]
     if name.startswith("R"):
@@ -682,12 +683,10 @@ def _body_key(body: Body) -> tuple:
     return body.name, h.hexdigest()
 
 
-def bind_layout(layout: MarkerLayout, body: Body, cache: bool = True) -> PlacedMarkers:
-    """Place the layout's landmark rules on ``body`` at rest → triangle + barycentric per marker (cached)."""
-    key = (layout.key(), _body_key(body)) if cache else None
-    if key is not None and key in _BIND_CACHE:
-        return _copy(_BIND_CACHE[key])
-    frames = bone_frames(body)
+def rule_rays(layout: MarkerLayout, body: Body, frames: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(M, 3) origins and unit directions of the rays that place ``layout``'s markers on ``body`` at rest: the
+    rule's point on its bone and its direction in the bone frame (:func:`bone_frames`, computed when not given)."""
+    frames = bone_frames(body) if frames is None else frames
     origins, dirs = [], []
     for r in layout.rules:
         if r.bone not in frames:
@@ -697,12 +696,18 @@ def bind_layout(layout: MarkerLayout, body: Body, cache: bool = True) -> PlacedM
         fr = frames[r.bone]
         axes = fr["axes"]
         length = np.linalg.norm(fr["tail"] - fr["joint"])
-        o = fr["joint"] + r.t * (fr["tail"] - fr["joint"]) + axes @ np.asarray(r.shift) * length
+        origins.append(fr["joint"] + r.t * (fr["tail"] - fr["joint"]) + axes @ np.asarray(r.shift) * length)
         d = axes @ np.asarray(r.dir)
-        origins.append(o)
         dirs.append(d / np.linalg.norm(d))
-    origins = np.array(origins)
-    dirs = np.array(dirs)
+    return np.array(origins).reshape(-1, 3), np.array(dirs).reshape(-1, 3)
+
+
+def bind_layout(layout: MarkerLayout, body: Body, cache: bool = True) -> PlacedMarkers:
+    """Place the layout's landmark rules on ``body`` at rest → triangle + barycentric per marker (cached)."""
+    key = (layout.key(), _body_key(body)) if cache else None
+    if key is not None and key in _BIND_CACHE:
+        return _copy(_BIND_CACHE[key])
+    origins, dirs = rule_rays(layout, body)
     surf = body_surface(body)
     tri = surf.tri
     face, dist = _cast(origins, dirs, tri, surf)
