@@ -16,6 +16,7 @@ import itertools
 
 import numpy as np
 
+from occlu.analysis.placement import median_distance
 from occlu.markers.layout import mirror_name
 
 __all__ = ["SCALE_PAIR", "same_segment_pairs", "capture_pair_distances", "layout_pair_distances", "check_table",
@@ -66,12 +67,7 @@ def capture_pair_distances(positions: np.ndarray, visible: np.ndarray, names, pa
     ix = {n: i for i, n in enumerate(names)}
 
     def dist(a, b):
-        if a not in ix or b not in ix:
-            return float("nan")
-        both = v[:, ix[a]] & v[:, ix[b]]
-        if not both.any():
-            return float("nan")
-        return float(np.median(np.linalg.norm(p[both, ix[a]] - p[both, ix[b]], axis=-1)))
+        return median_distance(p, v, ix[a], ix[b]) if a in ix and b in ix else float("nan")
 
     return _scaled(dist, pairs)
 

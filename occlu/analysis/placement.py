@@ -32,6 +32,14 @@ WAIST = ("LFWT", "RFWT", "LBWT", "RBWT", "LMWT", "RMWT")
 SHOULDERS = ("CLAV", "C7", "LFSH", "RFSH", "LBSH", "RBSH", "LSHO", "RSHO")
 
 
+def median_distance(P: np.ndarray, V: np.ndarray, i: int, j: int) -> float:
+    """Median distance between markers ``i`` and ``j`` over the frames where both are seen (NaN: never)."""
+    both = V[:, i] & V[:, j]
+    if not both.any():
+        return float("nan")
+    return float(np.median(np.linalg.norm(P[both, i] - P[both, j], axis=-1)))
+
+
 def _idx(names) -> dict[str, int]:
     return {n: i for i, n in enumerate(names)}
 
@@ -88,9 +96,8 @@ def summarise(positions: np.ndarray, visible: np.ndarray, names) -> dict:
     out: dict = {"frames": int(P.shape[0]), "distances_mm": {}, "arms": {}, "lost_pct": {}}
     for a, b in PAIRS:
         if a in ix and b in ix:
-            both = V[:, ix[a]] & V[:, ix[b]]
-            d = np.linalg.norm(P[both, ix[a]] - P[both, ix[b]], axis=-1)
-            out["distances_mm"][f"{a}-{b}"] = None if d.size == 0 else round(1000 * float(np.median(d)), 1)
+            d = median_distance(P, V, ix[a], ix[b])
+            out["distances_mm"][f"{a}-{b}"] = None if np.isnan(d) else round(1000 * d, 1)
     for n in ("RIEL", "LIEL", "RELB", "LELB", "STRN", "CLAV", "RFWT", "LFWT", "RKNI", "LKNI"):
         if n in ix:
             out["lost_pct"][n] = round(100 * float(1 - V[:, ix[n]].mean()), 2)
@@ -232,7 +239,8 @@ def compare_table(summaries: dict[str, dict]) -> str:
     return "\n".join(rows)
 
 
-__all__ = ["PAIRS", "summarise", "trunk_frame", "capture_summary", "sample_summaries", "compare_table"]
+__all__ = ["PAIRS", "median_distance", "summarise", "trunk_frame", "capture_summary", "sample_summaries",
+           "compare_table"]
 
 
 def main(argv: list[str] | None = None) -> int:
