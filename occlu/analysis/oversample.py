@@ -299,26 +299,38 @@ def _flicker_of(gen_config: dict, src: Path | None = None):
     return fl if fl.enabled else None
 
 
-def _recorrupt(rec, rng: np.random.Generator, gen_config: dict, min_cameras: int, src: Path | None = None):
-    """A copy's (observed, visible, shifted): the ray-traced visibility kept, the physical model's flicker (when the
-    file has one) and the random corruption drawn afresh from ``rng`` -- in the order ``generate`` draws them
-    (occlu.pipeline.sequence.observe), so a copy is another draw of the same processes."""
-    from occlu.corruption import CorruptionConfig, corrupt, flicker_mask
+def _copy_processes(gen_config: dict, src: Path | None):
+    """(occlusion, flicker or None, corruption config or None) of the file's generate config, read once per file;
+    settings that cannot be read are an :class:`InputError` naming the file and the field."""
+    from occlu.corruption import CorruptionConfig
 
     occlusion = gen_config.get("occlusion", "both")
+    fl = _flicker_of(gen_config, src) if occlusion != "random" else None
+    cc = None
+    if occlusion != "raytrace":
+        try:
+            cc = CorruptionConfig.from_dict(gen_config.get("corruption") or {}, "config.corruption")
+        except InputError as err:
+            raise InputError(src, "config." + (err.field or "corruption"), err.message) from None
+    return occlusion, fl, cc
+
+
+def _recorrupt(rec, rng: np.random.Generator, processes, min_cameras: int):
+    """A copy's (observed, visible, shifted): the ray-traced visibility kept, the physical model's flicker (when the
+    file has one) and the random corruption drawn afresh from ``rng`` -- in the order ``generate`` draws them
+    (occlu.pipeline.sequence.observe), so a copy is another draw of the same processes (``processes``:
+    :func:`_copy_processes`)."""
+    from occlu.corruption import corrupt, flicker_mask
+
+    occlusion, fl, cc = processes
     cams = np.asarray(rec.camera_count)
     seen = cams >= min_cameras if occlusion != "random" else np.ones(cams.shape, bool)
-    fl = _flicker_of(gen_config, src) if occlusion != "random" else None
     if fl is not None:
         seen = seen & ~flicker_mask(seen, rng, fps=rec.fps, rate=fl.rate, median_s=fl.median_s, sigma=fl.sigma,
                                     max_s=fl.max_s, counts=cams, min_cameras=min_cameras,
                                     marginal_boost=fl.marginal_boost)
     if occlusion == "raytrace":
         return np.where(seen[..., None], rec.markers, np.nan).astype(np.float32), seen, np.zeros_like(seen)
-    try:
-        cc = CorruptionConfig.from_dict(gen_config.get("corruption") or {}, "config.corruption")
-    except InputError as err:
-        raise InputError(src, "config." + (err.field or "corruption"), err.message) from None
     r = corrupt(np.asarray(rec.markers), rng, cc, visible=seen, fps=rec.fps)
     return r.observed.astype(np.float32), r.visible, r.shifted
 
@@ -339,6 +351,7 @@ def _write_copies(ds, out: Path, w_elem, elem_of_frame, config, ratio, edges, pr
         raise InputError(src, "config", f"not valid JSON ({err.msg} at character {err.pos})") from None
     if not isinstance(gen_config, dict):
         raise InputError(src, "config", f"expected a JSON object, got {type(gen_config).__name__}")
+    processes = _copy_processes(gen_config, src)
     table = ds.sequence_table()
     starts, lengths = table["start"], table["length"]
     seq_w = np.array([w_elem[elem_of_frame[s:s + n]].mean() if n else 0.0 for s, n in zip(starts, lengths)])
@@ -369,7 +382,7 @@ def _write_copies(ds, out: Path, w_elem, elem_of_frame, config, ratio, edges, pr
             for k in range(1, int(copies[i]) + 1):
                 name = f"{seq.name}~os{k}"
                 seed = sequence_seed(config.seed, "oversample:" + name)
-                obs, vis, shifted = _recorrupt(rec, np.random.default_rng(seed), gen_config, mc, src)
+                obs, vis, shifted = _recorrupt(rec, np.random.default_rng(seed), processes, mc)
                 copy = type(rec)(name=name, markers=rec.markers, observed=obs, visible=vis,
                                  camera_count=rec.camera_count, shifted=shifted, joints=rec.joints,
                                  joint_rotations=rec.joint_rotations, fps=rec.fps, source=rec.source,
