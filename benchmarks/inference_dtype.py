@@ -1,8 +1,9 @@
 """Inference speed of the shipped solver through ``solver.infer.solve``, side by side in one run: fp32 with the
-whole batch in one forward pass (how solve ran before 2026-12-17), fp32 in chunks of 32 / 64 / 128 / 256 frames per
-pass (solve's CPU default: ``CPU_CHUNK`` = 128 per torch thread), and the transformer blocks in bf16
-(``torch.autocast`` around the attention/MLP stacks; the SVD/Procrustes alignment and the 6D rotation head stay fp32, where bf16 is not
-implemented on the CPU).
+whole batch in one forward pass (how solve ran before 2026-12-17), fp32 in chunks of 32 / 64 / 128 / 256 frames one
+after another with every torch thread on each pass (how solve ran until the afternoon of 2026-12-17), the same
+chunks side by side, one per thread with one torch thread each (solve's CPU default: ``CPU_CHUNK`` = 128 frames, ``cpu_workers()``
+threads), and the transformer blocks in bf16 (``torch.autocast`` around the attention/MLP stacks; the SVD/Procrustes
+alignment and the 6D rotation head stay fp32, where bf16 is not implemented on the CPU).
 
     .venv/bin/python benchmarks/inference_dtype.py [--frames 4096] [--batch 2048] [--repeat 3] [--threads N]
 
@@ -81,21 +82,27 @@ def main(argv=None) -> int:
             y = plain(self, x, mask)
         return y.float()
 
-    from solver.infer import cpu_chunk
+    from solver.infer import cpu_chunk, cpu_workers
 
-    default = cpu_chunk()
-    variants = [(f"fp32, {a.batch} frames a pass (before)", plain, a.batch)]
-    for c in sorted({32, 64, 128, 256, default}):
-        variants.append((f"fp32, {c} frames a pass" + (" (solve's default)" if c == default else ""), plain, c))
+    default, workers = cpu_chunk(), cpu_workers()
+    threads = torch.get_num_threads()
+    variants = [(f"fp32, {a.batch} frames a pass (before 2026-12-17)", plain, a.batch, 1)]
+    for c in (32, 64, 128, 256):
+        variants.append((f"fp32, {c} frames a pass, {threads} torch threads each" +
+                         (" (solve before, at 2 threads)" if c == 128 * threads else ""), plain, c, 1))
+    if workers > 1:
+        for c in (64, 128, 256):
+            variants.append((f"fp32, {c} frames a pass, {workers} side by side" +
+                             (" (solve's default)" if c == default else ""), plain, c, workers))
     if not a.no_bf16:
-        variants.append((f"bf16 blocks (autocast), {default} a pass", bf16_forward, default))
+        variants.append((f"bf16 blocks (autocast), {default} a pass", bf16_forward, default, None))
     best = {name: (np.inf, np.inf) for name, *_ in variants}
     outs = {}
     for _ in range(a.repeat):  # interleaved rounds
-        for name, fwd, chunk in variants:
+        for name, fwd, chunk, nw in variants:
             solver_model.Stack.forward = fwd
             t0, c0 = time.perf_counter(), time.process_time()
-            outs[name] = solve(model, obs, vis, batch_size=a.batch, chunk=chunk)
+            outs[name] = solve(model, obs, vis, batch_size=a.batch, chunk=chunk, workers=nw)
             w, c = time.perf_counter() - t0, time.process_time() - c0
             best[name] = (min(best[name][0], w), min(best[name][1], c))
     solver_model.Stack.forward = plain

@@ -4,7 +4,10 @@ official OpenMoCap size (measured in the same run), and training throughput (tim
     python benchmarks/solver.py [--threads 2] [--markers 56] [--joints 31] [--device cpu] [--json out.json]
 
 Random weights and random inputs (speed does not depend on the values). Batch throughput is the best of several
-repetitions, single-frame latency the median. Prints a Markdown table.
+repetitions, single-frame latency the median. The row "shipped model through solve" is what users get: the packaged
+model (solver/default_model.pt) through ``solver.infer.solve`` with its CPU defaults (chunks of ``CPU_CHUNK`` frames
+side by side, one per torch thread) on ``--batch`` frames; the other rows call the network once on the whole
+batch. Prints a Markdown table.
 """
 from __future__ import annotations
 
@@ -92,6 +95,10 @@ def train_fps(model, m, j, batch, steps, device, rng) -> float:
     return batch * steps / (time.perf_counter() - t)
 
 
+def _ms(x: float) -> str:
+    return f"{x:.2f}" if np.isfinite(x) else "-"
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--threads", type=int, default=2)
@@ -124,6 +131,24 @@ def main(argv=None):
         n_par = sum(p.numel() for p in model.parameters())
         tfps = train_fps(model, m, j, 256, 3 if a.quick else 10, dev, rng) if i == 0 else None
         rows.append({"model": label, "params": n_par, "batch_fps": fps[i], "single_ms": lat[i], "train_fps": tfps})
+    if dev.type == "cpu":
+        from solver.capture.solve import DEFAULT_MODEL
+        from solver.checkpoint import load_checkpoint
+        from solver.infer import solve
+
+        if DEFAULT_MODEL.exists():
+            shipped, _ = load_checkpoint(DEFAULT_MODEL, "cpu")
+            obs, vis = _inputs(a.batch, shipped.n_markers, rng, dev)
+            obs, vis = obs.numpy(), vis.numpy()
+            solve(shipped, obs, vis)
+            best = float("inf")
+            for _ in range(reps):
+                t = time.perf_counter()
+                solve(shipped, obs, vis)
+                best = min(best, time.perf_counter() - t)
+            rows.append({"model": "shipped model through solve", "params": sum(p.numel() for p in
+                                                                             shipped.parameters()),
+                         "batch_fps": a.batch / best, "single_ms": float("nan"), "train_fps": None})
     ours = rows[0]
     off = official_size_model(m, j).to(dev).eval()
     n_par = sum(p.numel() for p in off.parameters())
@@ -138,8 +163,12 @@ def main(argv=None):
     for r in rows:
         tf = f"{r['train_fps']:.0f}" if r["train_fps"] else "-"
         ep = f"{1e5 / r['train_fps']:.0f}" if r["train_fps"] else "-"
-        print(f"| {r['model']} | {r['params'] / 1e6:.2f} M | {r['batch_fps']:.0f} | {r['single_ms']:.2f} | {tf} | {ep} |")
+        print(f"| {r['model']} | {r['params'] / 1e6:.2f} M | {r['batch_fps']:.0f} | {_ms(r['single_ms'])} | {tf} | {ep} |")
     print(f"\nthroughput ours / official size: {speedup:.0f}x")
+    through = [r for r in rows if r["model"] == "shipped model through solve"]
+    if through:
+        print(f"throughput of the shipped model through solve / official size: "
+              f"{through[0]['batch_fps'] / off_fps:.0f}x")
     if a.json:
         with open(a.json, "w") as fh:
             json.dump({"device": str(dev), "threads": a.threads, "rows": rows, "speedup": speedup}, fh, indent=2)

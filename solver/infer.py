@@ -1,23 +1,32 @@
 """Running a trained solver on marker data: batched, CPU or CUDA."""
 from __future__ import annotations
 
+import threading
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 import torch
 from tqdm import tqdm
 
 from .model import OpenMoCapSolver
 
-#: frames per forward pass on a CPU, per torch thread. The network is small (d_model 64, 87 tokens a frame), so its
-#: speed there is memory traffic: at 128 frames a thread a block's activations (128 x 87 x 192 floats for the
-#: attention input) stay in the caches, at 2,048 they do not (benchmarks/inference_dtype.py, docs/model_card.md
-#: "Speed of solve": best at 128 with 1 thread, at 256 with 2). Frames are independent, so the chunk changes the
-#: results only by float rounding.
+#: frames per forward pass on a CPU. The network is small (d_model 64, 87 tokens a frame), so its speed there is
+#: memory traffic: at 128 frames a block's activations (128 x 87 x 192 floats for the attention input) stay in the
+#: caches, at 2,048 they do not (benchmarks/inference_dtype.py, docs/model_card.md "Speed of solve"). Frames are
+#: independent, so the chunk changes the results only by float rounding.
 CPU_CHUNK = 128
+#: serialises the CPU passes that run chunks side by side: they set torch's intra-op threads to 1 while they run
+_PARALLEL = threading.Lock()
 
 
 def cpu_chunk() -> int:
-    """Frames per forward pass on a CPU: :data:`CPU_CHUNK` per torch thread."""
-    return CPU_CHUNK * max(1, torch.get_num_threads())
+    """Frames per forward pass on a CPU: :data:`CPU_CHUNK`."""
+    return CPU_CHUNK
+
+
+def cpu_workers() -> int:
+    """Chunks run side by side on a CPU: one per torch thread (``torch.get_num_threads()``)."""
+    return max(1, torch.get_num_threads())
 
 
 def pick_device(device: str | None = None) -> torch.device:
@@ -27,15 +36,19 @@ def pick_device(device: str | None = None) -> torch.device:
     return torch.device(device)
 
 
-@torch.inference_mode()
 def solve(model: OpenMoCapSolver, observed: np.ndarray, visible: np.ndarray | None = None, batch_size: int = 2048,
-          device: str | torch.device | None = None, progress: bool = False, chunk: int | None = None
-          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+          device: str | torch.device | None = None, progress: bool = False, chunk: int | None = None,
+          workers: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """observed (T, M, 3) metres, Z-up, NaN where missing; visible (T, M) bool (default: finite points).
 
     Returns ``joints`` (T, J, 3), ``joint_rotations`` (T, J, 3, 3) global, ``markers`` (T, M, 3) completed and
     corrected, all float32 numpy. The model is moved to ``device`` (default: the model's own device).
     ``chunk``: frames per forward pass (default: ``batch_size`` on a GPU, at most :func:`cpu_chunk` on a CPU).
+    ``workers``: on a CPU, chunks run side by side in this many threads, each with one torch thread (default:
+    :func:`cpu_workers`, torch's thread count), torch's own thread count restored afterwards: the network's
+    operators are too small for torch to spread one of them over two cores well, and whole chunks side by side do
+    (docs/model_card.md, "Speed of solve"). Every chunk's numbers are the one-thread pass's, bit for bit, whatever
+    ``workers`` is. On a GPU chunks run one after another.
     """
     observed = np.asarray(observed, dtype=np.float32)
     if observed.ndim != 3 or observed.shape[1:] != (model.n_markers, 3):
@@ -50,15 +63,37 @@ def solve(model: OpenMoCapSolver, observed: np.ndarray, visible: np.ndarray | No
     if chunk is None:
         chunk = batch_size if dev.type != "cpu" else min(batch_size, cpu_chunk())
     step = max(1, int(chunk))
+    starts = range(0, t, step)
+    n_workers = 1 if dev.type != "cpu" else min(len(starts), cpu_workers() if workers is None else int(workers))
     joints = np.empty((t, model.n_joints, 3), np.float32)
     rots = np.empty((t, model.n_joints, 3, 3), np.float32)
     markers = np.empty((t, model.n_markers, 3), np.float32)
-    for s in tqdm(range(0, t, step), disable=not progress, desc="solve", unit="batch"):
-        o = torch.from_numpy(observed[s:s + step]).to(dev)
-        v = torch.from_numpy(visible[s:s + step]).to(dev)
-        out = model(o, v)
-        joints[s:s + step] = out["joints"].float().cpu().numpy()
-        rots[s:s + step] = out["rotations"].float().cpu().numpy()
-        markers[s:s + step] = out["markers"].float().cpu().numpy()
-    model.train(was_training)
+
+    def run(s: int) -> int:
+        with torch.inference_mode():  # per thread: inference mode is thread-local
+            o = torch.from_numpy(observed[s:s + step]).to(dev)
+            v = torch.from_numpy(visible[s:s + step]).to(dev)
+            out = model(o, v)
+            joints[s:s + step] = out["joints"].float().cpu().numpy()
+            rots[s:s + step] = out["rotations"].float().cpu().numpy()
+            markers[s:s + step] = out["markers"].float().cpu().numpy()
+        return min(step, t - s)
+
+    try:
+        with tqdm(total=t, disable=not progress, desc="solve", unit="frame") as bar:
+            if n_workers <= 1:
+                for s in starts:
+                    bar.update(run(s))
+            else:
+                with _PARALLEL:
+                    threads = torch.get_num_threads()
+                    torch.set_num_threads(1)
+                    try:
+                        with ThreadPoolExecutor(n_workers, thread_name_prefix="solve") as pool:
+                            for n in pool.map(run, starts):
+                                bar.update(n)
+                    finally:
+                        torch.set_num_threads(threads)
+    finally:
+        model.train(was_training)
     return joints, rots, markers

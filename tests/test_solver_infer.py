@@ -1,6 +1,6 @@
-"""solver.infer.solve: frames go through the network in chunks (CPU_CHUNK per thread on a CPU); the chunk changes
-nothing but float rounding, every frame lands in its own row, and the shipped model's output matches the one-pass
-result."""
+"""solver.infer.solve: frames go through the network in chunks (CPU_CHUNK on a CPU, side by side in one thread per
+torch thread); the chunk changes nothing but float rounding, the threads nothing at all, every frame lands in its
+own row, and the shipped model's output matches the one-pass result."""
 from __future__ import annotations
 
 import numpy as np
@@ -46,12 +46,42 @@ def test_chunks_change_only_float_rounding(monkeypatch):
     solve(model, obs, vis)  # one thread (the fixture): 64 frames a pass
     assert calls == [64, 64, 64, 64, 44]
     calls.clear()
+    one_thread = solve(model, obs, vis)
+    calls.clear()
     torch.set_num_threads(2)
     try:
-        solve(model, obs, vis)  # per thread
+        two = solve(model, obs, vis)  # 64-frame chunks, two side by side
+        assert torch.get_num_threads() == 2  # torch's thread count is restored
     finally:
         torch.set_num_threads(1)
-    assert calls == [128, 128, 44]
+    assert sorted(calls) == [44, 64, 64, 64, 64]
+    for a, b in zip(two, one_thread):  # each chunk is a one-thread pass: bit for bit
+        np.testing.assert_array_equal(a, b)
+    calls.clear()
+    three = solve(model, obs, vis, workers=3)
+    assert sorted(calls) == [44, 64, 64, 64, 64]
+    for a, b in zip(three, one_thread):
+        np.testing.assert_array_equal(a, b)
     calls.clear()
     solve(model, obs, vis, batch_size=32)  # a smaller batch is never enlarged
     assert max(calls) == 32
+
+
+@pytest.mark.skipif(not DEFAULT_MODEL.exists(), reason="no packaged model")
+def test_a_failing_chunk_restores_threads_and_mode(monkeypatch):
+    model, _ = load_checkpoint(DEFAULT_MODEL)
+    obs, vis = _inputs(model, 300)
+    model.train()
+
+    def boom(self, o, v):
+        raise RuntimeError("boom")
+
+    monkeypatch.setattr(type(model), "forward", boom)
+    torch.set_num_threads(2)
+    try:
+        with pytest.raises(RuntimeError, match="boom"):
+            solve(model, obs, vis)
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(1)
+    assert model.training
