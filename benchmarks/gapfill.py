@@ -74,7 +74,7 @@ METHODS: dict[str, Method] = {
     "spline": lambda cap, pos, vis: fills.fill_spline(pos, vis, fps=cap.fps),
     "rigid": lambda cap, pos, vis: fills.fill_rigid(pos, vis),
     "pattern": lambda cap, pos, vis: fills.fill_pattern(pos, vis),
-    "regression": lambda cap, pos, vis: fills.fill_regression(pos, vis),
+    "regression": lambda cap, pos, vis: fills.fill_regression(pos, vis, fps=cap.fps),
     "chain": lambda cap, pos, vis: fills.fill(pos, vis, fps=cap.fps).positions,
 }
 CHAIN_NOTE = "chain = " + " > ".join(fills.DEFAULT_CHAIN) + " (each fills what the ones before left)"

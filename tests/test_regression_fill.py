@@ -18,17 +18,19 @@ def _rotation_z(angle: np.ndarray) -> np.ndarray:
     return r
 
 
-def sliding_limb(t: int = 600, seed: int = 0) -> np.ndarray:
+def sliding_limb(t: int = 600, seed: int = 0, drift: float = 0.0) -> np.ndarray:
     """A thigh (markers 0-3) and a shank (markers 4-6) hinged at a knee that bends 0-90 degrees, the whole limb
-    tumbling in the room; marker 7 is a skin marker on the thigh that slides 4 cm along it as the knee bends (as
-    a real thigh marker does). Returns pos (T, 8, 3)."""
+    tumbling in the room at 100 Hz; marker 7 is a skin marker on the thigh that slides 4 cm along it as the knee
+    bends (as a real thigh marker does); with ``drift``, how far it slides per radian of knee changes by that
+    much (metres) from the first frame to the last (a marker base that creeps). Returns pos (T, 8, 3)."""
     rng = np.random.default_rng(seed)
     time = np.arange(t) / 100.0
     knee = 0.8 * (1.0 - np.cos(4.0 * time))                                   # 0 .. 1.6 rad
     thigh = np.array([[0.05, 0.20, 0.0], [-0.04, 0.25, 0.03], [0.0, 0.10, -0.05], [0.05, 0.05, 0.04]])
     shank = np.array([[0.04, -0.10, 0.0], [-0.04, -0.20, 0.03], [0.0, -0.30, -0.04]])
     shank_pos = np.einsum("tij,mj->tmi", _rotation_z(knee), shank)           # about the knee at the origin
-    slide = np.stack([0.06 + 0.0 * knee, 0.12 + 0.025 * knee, 0.045 + 0.0 * knee], axis=1)
+    slide = np.stack([0.06 + 0.0 * knee, 0.12 + (0.025 + drift * (time / time[-1] - 0.5)) * knee,
+                      0.045 + 0.0 * knee], axis=1)
     local = np.concatenate([np.broadcast_to(thigh, (t, 4, 3)), shank_pos, slide[:, None]], axis=1)
     axis = np.array([0.3, 1.0, 0.2]) / np.linalg.norm([0.3, 1.0, 0.2])
     k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
@@ -72,6 +74,27 @@ def test_regression_measured_bits_exact_deterministic_and_whole_samples():
     nan = np.isnan(one)
     assert (nan.all(axis=-1) == nan.any(axis=-1)).all()
     assert np.isfinite(one[559:600, 7]).all()                                 # a gap at the take's end: filled
+
+
+def test_regression_weighted_in_time_follows_a_drifting_marker():
+    """Where how the marker slides drifts over the take, the fit weighted around each gap (the default) follows
+    it; one fit over the take averages it."""
+    pos = sliding_limb(drift=0.05)
+    vis = np.ones(pos.shape[:2], dtype=bool)
+    spans = [(7, a, a + 60) for a in (20, 140, 260, 380, 500)]
+    p, v = holes(pos, vis, spans)
+    gap = ~v
+    local = np.linalg.norm(fill_regression(p, v, fps=100.0)[gap] - pos[gap], axis=-1).mean()
+    whole = np.linalg.norm(fill_regression(p, v, fps=100.0, time_scale=None)[gap] - pos[gap], axis=-1).mean()
+    assert local < 0.6 * whole, (local, whole)   # 2.0 against 4.4 mm
+    assert whole > 2e-3, whole                 # the drift is there to follow
+    # without drift the two agree closely, and the time scale is checked
+    pos = sliding_limb()
+    p, v = holes(pos, vis, spans)
+    a, b = fill_regression(p, v, fps=100.0), fill_regression(p, v, fps=100.0, time_scale=None)
+    assert np.abs(a[gap] - b[gap]).max() < 1e-3
+    with pytest.raises(ValueError, match="time_scale"):
+        fill_regression(p, v, time_scale=0.0)
 
 
 def test_regression_needs_enough_context_and_training():

@@ -517,7 +517,8 @@ def fill(pos: np.ndarray, visible: np.ndarray, methods: Sequence[str] = DEFAULT_
     """Run fills in order; each one only fills what the ones before it left missing.
 
     options: keyword arguments per method name, e.g. ``{"spline": {"max_gap": 24}}``. fps: the capture rate, for the
-    spline's default ``max_gap`` (:func:`max_gap_frames`; 120 Hz when not given). progressive: later methods treat
+    spline's default ``max_gap`` (:func:`max_gap_frames`) and the regression fill's time weighting (120 Hz when not
+    given). progressive: later methods treat
     samples filled by earlier ones as known (so, e.g., a spline spans only the part of a gap rigid could not fill);
     with False each method sees only the measured samples.
     """
@@ -530,7 +531,7 @@ def fill(pos: np.ndarray, visible: np.ndarray, methods: Sequence[str] = DEFAULT_
         if name not in METHODS:
             raise ValueError(f"unknown fill method {name!r}; expected one of {', '.join(METHODS)}")
         kw = dict(options.get(name, {}))
-        if name == "spline" and fps is not None:
+        if name in ("spline", "regression") and fps is not None:
             kw.setdefault("fps", fps)
         src_pos, src_vis = (out, known) if progressive else (pos, visible)
         res = METHODS[name](src_pos, src_vis, **kw)

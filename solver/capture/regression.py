@@ -15,7 +15,10 @@ in a gap frame:
    markers riding with the target define the frame and the others mostly feed the regression;
 4. features are the set's deviation from the mean shape in that local frame (3 per marker), the output is the
    target in the local frame; a ridge regression maps one to the other (the rigid fill is the special case of a
-   constant output);
+   constant output), fitted per gap with the training frames weighted by their distance in time from the gap's
+   middle (a Gaussian of ``time_scale`` seconds plus a floor of :data:`TIME_FLOOR`, so the whole take still
+   counts): how a skin marker slides against its neighbours drifts over a take (the subject warms up, a strap
+   settles, a marker base creeps), and the frames near the gap know the current relation best;
 5. in the gap, the local frame and features come from the measured set, the regression gives the target's local
    position, the frame puts it back in the room.
 
@@ -34,18 +37,25 @@ giving such sets the target's mean local position instead was far worse than the
 
 On the real captures' hold-out (``benchmarks/gapfill.py``, runs of 10-60 frames) this more than halves the rigid
 fill's error on the SFU jog (4.5 -> 2.0 mm) and cuts it by a quarter on the CMU 41-marker take 85_02 (9.8 -> 7.1 mm);
-docs/gapfill_results.md has every take. Deterministic; measured samples are returned bit for bit.
+docs/gapfill_results.md has every take. The time weighting lowered the mean over the 18 takes of its error / the
+rigid fill's from 0.736 to 0.714 (runs of 10-60 frames) and from 0.686 to 0.667 (60-240) against one fit per take
+(``time_scale=None``); scales of 0.5, 2 and 4 s and floors of 0.01 and 0.2 were within 0.012 of that, 4 s and 0.5 s
+the worst. Deterministic; measured samples are returned bit for bit.
 """
 from __future__ import annotations
 
 import numpy as np
 
+from occlu.core.units import DEFAULT_FPS
 from solver.capture.donors import (best_rotations, check_take, distance_stats, missing_runs, output_like,
                                    rank_rigid_donors)
 
 __all__ = ["fill_regression", "LocalModel"]
 
 MAX_TRAIN = 512    # training frames per model, evenly spread over the take (1,024 gave the same fills, slower)
+MAX_TRAIN_LOCAL = 2048   # ... when the fit is weighted in time (enough frames near every gap of a long take)
+TIME_SCALE = 1.0   # s: the Gaussian width of the training frames' weight around a gap's middle (None: one fit)
+TIME_FLOOR = 0.05  # every training frame's weight at least this (relative to a frame at the gap's middle)
 MAX_SHAPE = 128    # frames for the mean shape
 JUMP = 0.025      # m: a marker this far off the mean of its neighbouring frames has jumped (see _steady)
 FRAME_NOISE = 0.002   # m: a context marker's weight in the local frame is 1 / (its distance std to the target + this)^2
@@ -69,12 +79,15 @@ class LocalModel:
     """The ridge regression of one target marker on one set of context markers (see the module docstring).
 
     ``weights`` (K,): each context marker's weight in the local frame (its centroid and rotation), so the markers
-    that stay rigid with the target define the frame and the others mostly inform the features."""
+    that stay rigid with the target define the frame and the others mostly inform the features. ``time_scale``
+    (frames): None for one fit to every training frame; else the fit is solved per ``center`` frame (cached),
+    the training frames weighted by a Gaussian of this width around it plus :data:`TIME_FLOOR`."""
 
     def __init__(self, pos: np.ndarray, target: int, cols: np.ndarray, train: np.ndarray, ridge: float,
-                 weights: np.ndarray):
+                 weights: np.ndarray, time_scale: float | None = None):
         self.cols, self.wk = np.asarray(cols), np.asarray(weights, dtype=np.float64) / np.sum(weights)
-        train = _spread(train, MAX_TRAIN)
+        self.ridge, self.time_scale = ridge, time_scale
+        train = _spread(train, MAX_TRAIN if time_scale is None else MAX_TRAIN_LOCAL)
         p = pos[train][:, cols]                                                   # (N, K, 3)
         x = p - np.einsum("nki,k->ni", p, self.wk)[:, None]
         shape_x = x[_spread(np.arange(len(x)), MAX_SHAPE)]
@@ -85,11 +98,37 @@ class LocalModel:
         self.ref = ref
         c, r, feats = self._frames(p)
         y = np.einsum("nij,nj->ni", r, pos[train, target] - c)                    # target in the local frame
-        self.mu, self.y_mean = feats.mean(axis=0), y.mean(axis=0)
-        a = feats - self.mu
-        g = a.T @ a
-        lam = ridge * np.trace(g) / g.shape[0] + 1e-12
-        self.w = np.linalg.solve(g + lam * np.eye(g.shape[0]), a.T @ (y - self.y_mean))
+        self._feats, self._y, self._times = feats, y, train.astype(np.float64)
+        self._solved: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        if time_scale is None:
+            self.mu, self.y_mean, self.w = self._solve(None)
+
+    def _solve(self, center: int | None):
+        """(feature mean, output mean, coefficients) of the ridge fit, weighted around ``center`` (None:
+        unweighted)."""
+        feats, y = self._feats, self._y
+        if center is None:
+            mu, y_mean = feats.mean(axis=0), y.mean(axis=0)
+            a = feats - mu
+            g, rhs = a.T @ a, a.T @ (y - y_mean)
+        else:
+            wt = np.exp(-0.5 * ((self._times - center) / self.time_scale) ** 2) + TIME_FLOOR
+            wt /= wt.sum()
+            mu, y_mean = wt @ feats, wt @ y
+            a = feats - mu
+            aw = a * wt[:, None]
+            g, rhs = aw.T @ a, aw.T @ (y - y_mean)
+        lam = self.ridge * np.trace(g) / g.shape[0] + 1e-12
+        return mu, y_mean, np.linalg.solve(g + lam * np.eye(g.shape[0]), rhs)
+
+    def coefficients(self, center: int | None = None):
+        """(feature mean, output mean, coefficients) for a gap whose middle is frame ``center``."""
+        if self.time_scale is None or center is None:
+            return self.mu, self.y_mean, self.w
+        key = int(center)
+        if key not in self._solved:
+            self._solved[key] = self._solve(key)
+        return self._solved[key]
 
     def _frames(self, p: np.ndarray):
         c = np.einsum("nki,k->ni", p, self.wk)
@@ -97,15 +136,27 @@ class LocalModel:
         r = _align(x, self.ref, self.wk)
         return c, r, (np.einsum("nij,nkj->nki", r, x) - self.ref).reshape(len(p), -1)
 
-    def predict(self, pos: np.ndarray, rows: np.ndarray) -> np.ndarray:
-        """(R, 3) the target at ``rows`` of ``pos`` (NaN where missing); NaN where a context marker is missing."""
+    def predict(self, pos: np.ndarray, rows: np.ndarray, centers: np.ndarray | int | None = None) -> np.ndarray:
+        """(R, 3) the target at ``rows`` of ``pos`` (NaN where missing), each row with the fit for a gap whose
+        middle is its frame in ``centers`` (one for all, or one per row); NaN where a context marker is
+        missing."""
         p = pos[rows][:, self.cols]
         out = np.full((len(rows), 3), np.nan)
         ok = np.isfinite(p).all(axis=(1, 2))
-        if ok.any():
-            c, r, feats = self._frames(p[ok])
-            local = self.y_mean + (feats - self.mu) @ self.w
-            out[ok] = np.einsum("nji,nj->ni", r, local) + c
+        if not ok.any():
+            return out
+        c, r, feats = self._frames(p[ok])
+        local = np.empty((len(c), 3))
+        if centers is None or np.ndim(centers) == 0 or self.time_scale is None:
+            mu, y_mean, w = self.coefficients(None if centers is None or np.ndim(centers) else int(centers))
+            local[:] = y_mean + (feats - mu) @ w
+        else:
+            cen = np.asarray(centers)[ok]
+            for k in np.unique(cen):
+                sel = cen == k
+                mu, y_mean, w = self.coefficients(int(k))
+                local[sel] = y_mean + (feats[sel] - mu) @ w
+        out[ok] = np.einsum("nji,nj->ni", r, local) + c
         return out
 
 
@@ -142,21 +193,24 @@ def _first_bits(bits: np.ndarray, k: int) -> np.ndarray:
     return out
 
 
-def _predict_grouped(model, measured: np.ndarray, rows: np.ndarray, keys: np.ndarray) -> np.ndarray:
-    """(R, 3) predictions at ``rows``, each from ``model(key)`` of its context set (NaN where there is none)."""
+def _predict_grouped(model, measured: np.ndarray, rows: np.ndarray, keys: np.ndarray,
+                     centers: np.ndarray) -> np.ndarray:
+    """(R, 3) predictions at ``rows``, each from ``model(key)`` of its context set with the fit for its gap's
+    middle frame ``centers`` (NaN where there is no model)."""
     out = np.full((rows.size, 3), np.nan)
     for b in np.unique(keys):
         m = model(int(b))
         if m is not None:
             sel = keys == b
-            out[sel] = m.predict(measured, rows[sel])
+            out[sel] = m.predict(measured, rows[sel], centers[sel])
     return out
 
 
 def fill_regression(pos: np.ndarray, visible: np.ndarray, context: int = 6, candidates: int = 10,
                     min_context: int = 3, max_std: float = 0.06, max_rel_std: float = 0.3, min_covisible: int = 20,
                     ridge: float = 1e-2, min_train: int = 40, max_gap: int | None = None,
-                    donors: list[np.ndarray] | None = None) -> np.ndarray:
+                    donors: list[np.ndarray] | None = None, fps: float = DEFAULT_FPS,
+                    time_scale: float | None = TIME_SCALE) -> np.ndarray:
     """Local-frame regression fill (see the module docstring).
 
     ``candidates``: context markers per target, ranked by :func:`~solver.capture.donors.rank_rigid_donors` with
@@ -173,6 +227,9 @@ def fill_regression(pos: np.ndarray, visible: np.ndarray, context: int = 6, cand
     t = pos.shape[0]
     measured = np.where(visible[..., None], pos, np.nan)
     stats = distance_stats(pos, visible)
+    scale = None if time_scale is None else float(time_scale) * float(fps)
+    if scale is not None and not scale > 0:
+        raise ValueError(f"time_scale and fps must be positive, got {time_scale} s at {fps} Hz")
     if donors is None:
         donors = rank_rigid_donors(pos, visible, max_std, max_rel_std, min_covisible, candidates, stats)
     for j in np.unique(mk):
@@ -201,7 +258,8 @@ def fill_regression(pos: np.ndarray, visible: np.ndarray, context: int = 6, cand
                         m = models.get(key) if key != b else None
                         if m is None:
                             m = LocalModel(pos, int(j), cols, train, ridge,
-                                           1.0 / (np.nan_to_num(stats[0][j, cols], posinf=1.0) + FRAME_NOISE) ** 2)
+                                           1.0 / (np.nan_to_num(stats[0][j, cols], posinf=1.0) + FRAME_NOISE) ** 2,
+                                           scale)
                             models.setdefault(key, m)
                 models[b] = m
             return models[b]
@@ -210,14 +268,15 @@ def fill_regression(pos: np.ndarray, visible: np.ndarray, context: int = 6, cand
         lens = ge - gs
         rows = np.repeat(gs - np.concatenate([[0], np.cumsum(lens)[:-1]]), lens) + np.arange(lens.sum())
         gap_of = np.repeat(np.arange(gs.size), lens)
+        middle = (gs + ge - 1) // 2                                       # each gap's fit is weighted around here
         clean = measured.copy()
         clean[:, cj] = np.where(ctx[..., None], measured[:, cj], np.nan)
-        pred = _predict_grouped(model, clean, rows, bits[rows])
+        pred = _predict_grouped(model, clean, rows, bits[rows], middle[gap_of])
         # join the measured samples at the edges, with the model of the gap frame next to each edge
         has_b, has_a = gs > 0, ge < t
         first, last = np.cumsum(np.concatenate([[0], lens[:-1]])), np.cumsum(lens) - 1
-        edge_b = _predict_grouped(model, clean, np.maximum(gs - 1, 0), bits[gs])
-        edge_a = _predict_grouped(model, clean, np.minimum(ge, t - 1), bits[ge - 1])
+        edge_b = _predict_grouped(model, clean, np.maximum(gs - 1, 0), bits[gs], middle)
+        edge_a = _predict_grouped(model, clean, np.minimum(ge, t - 1), bits[ge - 1], middle)
         corr_b = np.where((has_b & np.isfinite(pred[first]).all(-1))[:, None], pos[np.maximum(gs - 1, 0), j] - edge_b,
                           np.nan)
         corr_a = np.where((has_a & np.isfinite(pred[last]).all(-1))[:, None], pos[np.minimum(ge, t - 1), j] - edge_a,
