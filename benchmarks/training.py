@@ -1,0 +1,97 @@
+"""Training throughput on this machine's cores, side by side in one run: one `mocap-solve train` process with
+every torch thread against `torchrun` with one rank per core, each rank one torch thread (gloo), at the same global
+batch.
+
+    .venv/bin/python benchmarks/training.py DATA.h5 [--steps 40] [--batch 256] [--cores 2] [--rounds 2]
+
+Each variant trains ``--steps`` optimiser steps of the default model from scratch on DATA.h5 (``--max-steps``,
+``--log-every 10``, seed 0, no validation pass beyond the one at the end of the run) in a fresh temporary folder;
+the number reported is the training frames per second over all ranks from the metrics CSV's step rows after the
+first (the first 10 steps hold start-up: reading statistics, building the model, warming the allocator), the best
+of ``--rounds`` interleaved rounds. Variants:
+
+* ``1 process x N threads``: ``OMP_NUM_THREADS=N mocap-solve train ... --batch-size B`` (how training runs by
+  default);
+* ``1 process x 1 thread``: the same with one thread;
+* ``torchrun N ranks x 1 thread``: ``torchrun --standalone --nproc_per_node N --no-python mocap-solve train ...
+  --batch-size B/N`` with ``OMP_NUM_THREADS=1`` (the same global batch; gradients averaged by DDP, the loss
+  normalised by the global batch's counts, docs/solver.md).
+
+Prints a Markdown table; run it by hand, on an otherwise idle machine, and quote it in docs/solver.md.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+BIN = Path(sys.executable).parent
+
+
+def _run(variant: str, data: Path, steps: int, batch: int, cores: int, workdir: Path) -> float:
+    out = workdir / f"{variant.replace(' ', '_')}.pt"
+    common = [str(data), "--out", str(out), "--max-steps", str(steps), "--log-every", "10", "--seed", "0",
+              "--workers", "1"]
+    env = dict(os.environ)
+    if variant == "many-threads":
+        env["OMP_NUM_THREADS"] = str(cores)
+        cmd = [str(BIN / "mocap-solve"), "train", *common, "--batch-size", str(batch)]
+    elif variant == "one-thread":
+        env["OMP_NUM_THREADS"] = "1"
+        cmd = [str(BIN / "mocap-solve"), "train", *common, "--batch-size", str(batch)]
+    else:
+        env["OMP_NUM_THREADS"] = "1"
+        cmd = [str(BIN / "torchrun"), "--standalone", "--nproc_per_node", str(cores), "--no-python",
+               str(BIN / "mocap-solve"), "train", *common, "--batch-size", str(batch // cores)]
+    res = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    if res.returncode != 0:
+        raise SystemExit(f"{variant} failed (exit {res.returncode}):\n{res.stderr[-2000:]}")
+    with open(out.with_suffix(".metrics.csv"), newline="") as f:
+        rows = [r for r in csv.DictReader(f) if r["kind"] == "step"]
+    later = rows[1:] or rows
+    return sum(float(r["frames_per_s"]) for r in later) / len(later)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("data", type=Path)
+    ap.add_argument("--steps", type=int, default=40)
+    ap.add_argument("--batch", type=int, default=256)
+    ap.add_argument("--cores", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--rounds", type=int, default=2)
+    a = ap.parse_args(argv)
+    if not a.data.is_file():
+        ap.error(f"{a.data}: no such file")
+    if a.batch % a.cores:
+        ap.error(f"--batch {a.batch} does not split over {a.cores} ranks")
+    names = {"many-threads": f"1 process x {a.cores} threads, batch {a.batch}",
+             "one-thread": f"1 process x 1 thread, batch {a.batch}",
+             "ranks": f"torchrun {a.cores} ranks x 1 thread, batch {a.batch // a.cores} each"}
+    best = {k: 0.0 for k in names}
+    work = Path(tempfile.mkdtemp(prefix="train-bench-"))
+    try:
+        for r in range(a.rounds):
+            for k in names:
+                fps = _run(k, a.data, a.steps, a.batch, a.cores, work)
+                best[k] = max(best[k], fps)
+                print(f"round {r + 1}: {names[k]}: {fps:.0f} frames/s", file=sys.stderr, flush=True)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(f"{a.data.name}; {a.steps} steps; {os.cpu_count()} CPUs; best of {a.rounds} rounds; load average "
+          f"{load:.1f} at the end\n")
+    print("| variant | training frames/s | vs 1 process x N threads |")
+    print("|---|---:|---:|")
+    ref = best["many-threads"]
+    for k, name in names.items():
+        print(f"| {name} | {best[k]:,.0f} | {best[k] / ref:.2f}x |")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
