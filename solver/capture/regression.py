@@ -52,10 +52,11 @@ from solver.capture.donors import (best_rotations, check_take, distance_stats, m
 
 __all__ = ["fill_regression", "LocalModel"]
 
-MAX_TRAIN = 512    # training frames per model, evenly spread over the take (1,024 gave the same fills, slower)
-MAX_TRAIN_LOCAL = 2048   # ... when the fit is weighted in time (enough frames near every gap of a long take)
+MAX_TRAIN = 512    # training frames per model, evenly spread over the take (1,024 gave the same fills, slower;
+#                    weighted in time too: 512, 1,024 and 2,048 within 0.001 of each other on the real captures)
 TIME_SCALE = 1.0   # s: the Gaussian width of the training frames' weight around a gap's middle (None: one fit)
 TIME_FLOOR = 0.05  # every training frame's weight at least this (relative to a frame at the gap's middle)
+TIME_BINS = 10     # training frames are summed in bins of time_scale / this; a gap's weights are the bins' (below)
 MAX_SHAPE = 128    # frames for the mean shape
 JUMP = 0.025      # m: a marker this far off the mean of its neighbouring frames has jumped (see _steady)
 FRAME_NOISE = 0.002   # m: a context marker's weight in the local frame is 1 / (its distance std to the target + this)^2
@@ -87,7 +88,7 @@ class LocalModel:
                  weights: np.ndarray, time_scale: float | None = None):
         self.cols, self.wk = np.asarray(cols), np.asarray(weights, dtype=np.float64) / np.sum(weights)
         self.ridge, self.time_scale = ridge, time_scale
-        train = _spread(train, MAX_TRAIN if time_scale is None else MAX_TRAIN_LOCAL)
+        train = _spread(train, MAX_TRAIN)
         p = pos[train][:, cols]                                                   # (N, K, 3)
         x = p - np.einsum("nki,k->ni", p, self.wk)[:, None]
         shape_x = x[_spread(np.arange(len(x)), MAX_SHAPE)]
@@ -98,36 +99,48 @@ class LocalModel:
         self.ref = ref
         c, r, feats = self._frames(p)
         y = np.einsum("nij,nj->ni", r, pos[train, target] - c)                    # target in the local frame
-        self._feats, self._y, self._times = feats, y, train.astype(np.float64)
         self._solved: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         if time_scale is None:
+            self._feats, self._y = feats, y
             self.mu, self.y_mean, self.w = self._solve(None)
+        else:
+            # sums per time bin: a gap's weighted fit is then a weighted sum over the bins, not over the frames
+            width = self._width = max(1.0, float(time_scale) / TIME_BINS)
+            b = np.floor(train / width).astype(np.int64)                  # train is sorted: bins are runs
+            starts = np.flatnonzero(np.concatenate([[True], b[1:] != b[:-1]]))
+            self._bin_n = np.diff(np.append(starts, len(b))).astype(np.float64)
+            self._bin_t = np.add.reduceat(train.astype(np.float64), starts) / self._bin_n
+            self._bin_f = np.add.reduceat(feats, starts, axis=0)
+            self._bin_y = np.add.reduceat(y, starts, axis=0)
+            self._bin_ff = np.add.reduceat(feats[:, :, None] * feats[:, None, :], starts, axis=0)
+            self._bin_fy = np.add.reduceat(feats[:, :, None] * y[:, None, :], starts, axis=0)
 
-    def _solve(self, center: int | None):
+    def _solve(self, center: float | None):
         """(feature mean, output mean, coefficients) of the ridge fit, weighted around ``center`` (None:
-        unweighted)."""
-        feats, y = self._feats, self._y
+        unweighted). Weighted, every training frame in a time bin takes the weight of the bin's mean time: a
+        Gaussian of ``time_scale`` around ``center`` plus :data:`TIME_FLOOR`."""
         if center is None:
+            feats, y = self._feats, self._y
             mu, y_mean = feats.mean(axis=0), y.mean(axis=0)
             a = feats - mu
             g, rhs = a.T @ a, a.T @ (y - y_mean)
         else:
-            wt = np.exp(-0.5 * ((self._times - center) / self.time_scale) ** 2) + TIME_FLOOR
-            wt /= wt.sum()
-            mu, y_mean = wt @ feats, wt @ y
-            a = feats - mu
-            aw = a * wt[:, None]
-            g, rhs = aw.T @ a, aw.T @ (y - y_mean)
+            om = np.exp(-0.5 * ((self._bin_t - center) / self.time_scale) ** 2) + TIME_FLOOR   # per frame in a bin
+            total = om @ self._bin_n
+            mu, y_mean = om @ self._bin_f / total, om @ self._bin_y / total
+            g = np.einsum("b,bij->ij", om, self._bin_ff) / total - np.outer(mu, mu)
+            rhs = np.einsum("b,bij->ij", om, self._bin_fy) / total - np.outer(mu, y_mean)
         lam = self.ridge * np.trace(g) / g.shape[0] + 1e-12
         return mu, y_mean, np.linalg.solve(g + lam * np.eye(g.shape[0]), rhs)
 
     def coefficients(self, center: int | None = None):
-        """(feature mean, output mean, coefficients) for a gap whose middle is frame ``center``."""
+        """(feature mean, output mean, coefficients) for a gap whose middle is frame ``center`` (rounded to the
+        time bins' width: gaps whose middles share a bin share a fit)."""
         if self.time_scale is None or center is None:
             return self.mu, self.y_mean, self.w
-        key = int(center)
+        key = int(round(center / self._width))
         if key not in self._solved:
-            self._solved[key] = self._solve(key)
+            self._solved[key] = self._solve(key * self._width)
         return self._solved[key]
 
     def _frames(self, p: np.ndarray):
