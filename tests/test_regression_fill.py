@@ -154,3 +154,37 @@ def test_regression_ignores_context_markers_that_jump(monkeypatch):
     monkeypatch.setattr(R, "JUMP", np.inf)
     naive = np.nanmean(np.linalg.norm(fill_regression(p, v)[gap] - pos[gap], axis=-1))
     assert err < 5e-3 and naive > 5 * err, (err, naive)
+
+
+def test_time_weighted_fit_from_bin_sums_is_the_weighted_ridge(monkeypatch):
+    """The per-gap fit from per-bin sums is the ridge regression with every training frame weighted: exact with
+    bins of one frame, within a fraction of a millimetre with the default bins (0.1 s at a 1 s scale)."""
+    from solver.capture import regression as R
+
+    pos = sliding_limb(drift=0.05)
+    train = np.arange(0, 600, 2)
+    cols, w = np.array([0, 1, 2, 3, 4]), np.ones(5)
+
+    def direct(model, center):
+        frames = R._spread(train, R.MAX_TRAIN)
+        c, r, feats = model._frames(pos[frames][:, cols])
+        y = np.einsum("nij,nj->ni", r, pos[frames, 7] - c)
+        t = frames.astype(float)
+        wt = np.exp(-0.5 * ((t - center) / model.time_scale) ** 2) + R.TIME_FLOOR
+        wt /= wt.sum()
+        mu, ym = wt @ feats, wt @ y
+        a = feats - mu
+        g, rhs = (a * wt[:, None]).T @ a, (a * wt[:, None]).T @ (y - ym)
+        lam = model.ridge * np.trace(g) / g.shape[0] + 1e-12
+        return mu, ym, np.linalg.solve(g + lam * np.eye(g.shape[0]), rhs)
+
+    rows = np.arange(250, 310)
+    monkeypatch.setattr(R, "TIME_BINS", 1e9)                                  # one frame a bin
+    exact = R.LocalModel(pos, 7, cols, train, 1e-2, w, time_scale=100.0)
+    for center in (0, 280, 599):
+        for got, want in zip(exact.coefficients(center), direct(exact, center)):
+            np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)
+    monkeypatch.setattr(R, "TIME_BINS", 10)
+    binned = R.LocalModel(pos, 7, cols, train, 1e-2, w, time_scale=100.0)
+    d = np.linalg.norm(binned.predict(pos, rows, 280) - exact.predict(pos, rows, 280), axis=-1)
+    assert d.max() < 5e-4, d.max()
