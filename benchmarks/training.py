@@ -10,8 +10,9 @@ the number reported is the training frames per second over all ranks from the me
 first (the first 10 steps hold start-up: reading statistics, building the model, warming the allocator), the best
 of ``--rounds`` interleaved rounds. Variants:
 
-* ``1 process x N threads``: ``OMP_NUM_THREADS=N mocap-solve train ... --batch-size B`` (how training runs by
-  default);
+* ``1 process x N threads, micro-batches side by side``: ``OMP_NUM_THREADS=N mocap-solve train ... --batch-size
+  B`` (how training runs by default: the batch as N micro-batches, one thread each with one torch thread);
+* ``1 process x N threads, one pass``: the same with ``--micro-batches 1`` (how training ran before);
 * ``1 process x 1 thread``: the same with one thread;
 * ``torchrun N ranks x 1 thread``: ``torchrun --standalone --nproc_per_node N --no-python mocap-solve train ...
   --batch-size B/N`` with ``OMP_NUM_THREADS=1`` (the same global batch; gradients averaged by DDP, the loss
@@ -33,14 +34,16 @@ from pathlib import Path
 BIN = Path(sys.executable).parent
 
 
-def _run(variant: str, data: Path, steps: int, batch: int, cores: int, workdir: Path) -> float:
-    out = workdir / f"{variant.replace(' ', '_')}.pt"
+def _run(variant: str, data: Path, steps: int, batch: int, cores: int, workdir: Path, rnd: int) -> float:
+    out = workdir / f"{variant}-{rnd}.pt"
     common = [str(data), "--out", str(out), "--max-steps", str(steps), "--log-every", "10", "--seed", "0",
               "--workers", "1"]
     env = dict(os.environ)
-    if variant == "many-threads":
+    if variant in ("side-by-side", "many-threads"):
         env["OMP_NUM_THREADS"] = str(cores)
         cmd = [str(BIN / "mocap-solve"), "train", *common, "--batch-size", str(batch)]
+        if variant == "many-threads":
+            cmd += ["--micro-batches", "1"]
     elif variant == "one-thread":
         env["OMP_NUM_THREADS"] = "1"
         cmd = [str(BIN / "mocap-solve"), "train", *common, "--batch-size", str(batch)]
@@ -69,7 +72,8 @@ def main(argv=None) -> int:
         ap.error(f"{a.data}: no such file")
     if a.batch % a.cores:
         ap.error(f"--batch {a.batch} does not split over {a.cores} ranks")
-    names = {"many-threads": f"1 process x {a.cores} threads, batch {a.batch}",
+    names = {"many-threads": f"1 process x {a.cores} threads, batch {a.batch} in one pass (before)",
+             "side-by-side": f"1 process x {a.cores} threads, batch {a.batch} as {a.cores} micro-batches side by side",
              "one-thread": f"1 process x 1 thread, batch {a.batch}",
              "ranks": f"torchrun {a.cores} ranks x 1 thread, batch {a.batch // a.cores} each"}
     best = {k: 0.0 for k in names}
@@ -77,7 +81,7 @@ def main(argv=None) -> int:
     try:
         for r in range(a.rounds):
             for k in names:
-                fps = _run(k, a.data, a.steps, a.batch, a.cores, work)
+                fps = _run(k, a.data, a.steps, a.batch, a.cores, work, r)
                 best[k] = max(best[k], fps)
                 print(f"round {r + 1}: {names[k]}: {fps:.0f} frames/s", file=sys.stderr, flush=True)
     finally:
@@ -85,7 +89,7 @@ def main(argv=None) -> int:
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(f"{a.data.name}; {a.steps} steps; {os.cpu_count()} CPUs; best of {a.rounds} rounds; load average "
           f"{load:.1f} at the end\n")
-    print("| variant | training frames/s | vs 1 process x N threads |")
+    print("| variant | training frames/s | vs one pass |")
     print("|---|---:|---:|")
     ref = best["many-threads"]
     for k, name in names.items():

@@ -63,12 +63,15 @@ def main():
                    "placement_max=0.02, drop_max=0, scale_sigma=0.")
 @click.option("--log-every", type=int, default=0, show_default=True,
               help="Also a metrics row every N steps (OUT.metrics.csv; per epoch always).")
+@click.option("--micro-batches", type=click.IntRange(min=1), default=None,
+              help="On a CPU: each batch as N micro-batches side by side, one torch thread each (default: torch's "
+                   "thread count; 1: one pass with every thread). One process only, not under torchrun.")
 @force_option
 @quiet_option
 @user_errors
 def train_cmd(data, out, val, val_fraction, epochs, batch_size, lr, weight_decay, seed, workers, device, resume,
               d_model, heads, pos_layers, rot_layers, no_chain, no_decouple, no_augment, no_shuffle, max_steps, init,
-              subject_aug, subject_params, log_every, force, quiet):
+              subject_aug, subject_params, log_every, micro_batches, force, quiet):
     """Train the solver on DATA (an HDF5 dataset from `cmu-occlu generate`) and write a checkpoint.
 
     Metrics go beside it (OUT.metrics.csv, OUT.metrics.png at the end, OUT.tb/ when tensorboard is installed);
@@ -93,7 +96,8 @@ def train_cmd(data, out, val, val_fraction, epochs, batch_size, lr, weight_decay
                       lr=lr, weight_decay=weight_decay, seed=seed, workers=workers, device=device, resume=resume,
                       augment=not no_augment, shuffle=not no_shuffle, max_steps=max_steps, model=mcfg, init=init,
                       subject_augment=SubjectAugment.from_settings(subject_params)
-                      if subject_aug or subject_params else None, log_every=log_every)
+                      if subject_aug or subject_params else None, log_every=log_every,
+                      micro_batches=micro_batches)
     res = train(cfg, progress=not quiet)
     if res["rank"] != 0:  # under torchrun rank 0 reports
         return

@@ -21,10 +21,12 @@ from __future__ import annotations
 import math
 import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
 import torch
+from torch import nn
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
@@ -68,6 +70,10 @@ class TrainConfig:
     model: SolverConfig = field(default_factory=SolverConfig)
     augment_config: Augment = field(default_factory=Augment)
     subject_augment: SubjectAugment | None = None
+    #: on a CPU, each batch as this many micro-batches side by side, one thread each with one torch thread (None:
+    #: torch's thread count; 1: one pass with every torch thread). One process only: under torchrun each rank
+    #: runs its batch in one pass
+    micro_batches: int | None = None
 
 
 def dataset_statistics(path, ranges, ref_idx: list[int], parents, rng: np.random.Generator,
@@ -154,6 +160,46 @@ def _schedule(total: int, warmup: float):
         return 0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * prog))
 
     return f
+
+
+def micro_batch_count(cfg: TrainConfig, device: torch.device, dist: Dist) -> int:
+    """How many micro-batches side by side a training step runs (:attr:`TrainConfig.micro_batches`)."""
+    if device.type != "cpu" or dist.enabled:
+        return 1
+    n = torch.get_num_threads() if cfg.micro_batches is None else int(cfg.micro_batches)
+    if n < 1:
+        raise ValueError(f"micro_batches must be at least 1, got {cfg.micro_batches}")
+    return min(n, cfg.batch_size)
+
+
+def side_by_side_backward(model: nn.Module, batch: dict, pool: ThreadPoolExecutor, parts: int, scale, cfg: TrainConfig
+                          ) -> dict[str, torch.Tensor]:
+    """Forward and backward of one batch as ``parts`` micro-batches, each in a thread of ``pool`` with one torch
+    thread (torch's count restored afterwards): the network's operators are too small for torch to spread one over
+    two cores well, and whole micro-batches side by side do (docs/solver.md, "Training speed"). Each part's loss
+    means are divided by the whole batch's counts (:func:`~solver.model.loss_counts`), so the parts' losses sum to
+    the batch's loss and their gradients, summed into the parameters' ``.grad``, to its gradient (equal up to float
+    rounding; the same from run to run: the sum of two gradients does not depend on which thread adds first).
+    Returns the batch's loss terms (detached)."""
+    counts = loss_counts(batch)
+    n = len(batch["visible"])
+    edges = np.linspace(0, n, parts + 1).round().astype(np.int64)
+    pieces = [{k: v[a:b] for k, v in batch.items()} for a, b in zip(edges[:-1], edges[1:]) if b > a]
+
+    def run(piece):
+        with torch.enable_grad():  # grad mode is per thread
+            out = model(piece["observed"], piece["visible"])
+            losses = solver_loss(out, piece, scale, w_visible=cfg.w_visible, w_rot=cfg.w_rot, denominators=counts)
+            losses["total"].backward()
+        return {k: v.detach() for k, v in losses.items()}
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        parts_losses = list(pool.map(run, pieces))
+    finally:
+        torch.set_num_threads(threads)
+    return {k: sum((p[k] for p in parts_losses[1:]), parts_losses[0][k]) for k in parts_losses[0]}
 
 
 def train(cfg: TrainConfig, progress: bool = True, dist: Dist | None = None) -> dict:
@@ -285,6 +331,10 @@ def _train(cfg: TrainConfig, progress: bool, dist: Dist, device: torch.device) -
     def _terms_row(terms, n):
         return {f"loss_{k}": terms[k] / max(n, 1) for k in LOSS_TERMS}
 
+    parts = micro_batch_count(cfg, device, dist)
+    train_cfg["micro_batches_used"] = parts
+    # (shut down after the loop; on an error its idle threads end when it is collected)
+    pool = ThreadPoolExecutor(parts, thread_name_prefix="train") if parts > 1 else None
     bar = tqdm(total=total, initial=min(step, total), disable=not progress, desc="train", unit="step",
                dynamic_ncols=True)
     epoch = start_epoch - 1
@@ -309,11 +359,14 @@ def _train(cfg: TrainConfig, progress: bool, dist: Dist, device: torch.device) -
             elif batch is None:
                 break
             batch = _to(batch, device)
-            out = net(batch["observed"], batch["visible"])
-            losses = solver_loss(out, batch, model.scale, w_visible=cfg.w_visible, w_rot=cfg.w_rot,
-                                 denominators=denominators)
             opt.zero_grad(set_to_none=True)
-            losses["total"].backward()
+            if pool is not None:
+                losses = side_by_side_backward(model, batch, pool, parts, model.scale, cfg)
+            else:
+                out = net(batch["observed"], batch["visible"])
+                losses = solver_loss(out, batch, model.scale, w_visible=cfg.w_visible, w_rot=cfg.w_rot,
+                                     denominators=denominators)
+                losses["total"].backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
             opt.step()
             sched.step()
@@ -372,6 +425,8 @@ def _train(cfg: TrainConfig, progress: bool, dist: Dist, device: torch.device) -
                   "val_joe_deg": val_metrics.get("joe_deg"),
                   "val_joe_constrained_deg": val_metrics.get("joe_constrained_deg")})
     bar.close()
+    if pool is not None:
+        pool.shutdown()
     if mlog.enabled:
         mlog.close()
         plot_metrics(mlog.paths["csv"], mlog.paths["png"])
