@@ -18,7 +18,12 @@ of ``--rounds`` interleaved rounds. Variants:
   --batch-size B/N`` with ``OMP_NUM_THREADS=1`` (the same global batch; gradients averaged by DDP, the loss
   normalised by the global batch's counts, docs/solver.md).
 
-Prints a Markdown table; run it by hand, on an otherwise idle machine, and quote it in docs/solver.md.
+A second table times the optimiser step alone in this process (forward, backward and AdamW on a random batch of
+``--batch`` frames, the default model, no data loading), one pass with ``--cores`` torch threads against the batch as
+``--cores`` micro-batches side by side (``solver.train.side_by_side_backward``), best of 3 interleaved rounds of 5
+steps: what the micro-batches gain where data loading is not on the same cores.
+
+Prints Markdown tables; run it by hand, on an otherwise idle machine, and quote it in docs/solver.md.
 """
 from __future__ import annotations
 
@@ -60,6 +65,53 @@ def _run(variant: str, data: Path, steps: int, batch: int, cores: int, workdir: 
     return sum(float(r["frames_per_s"]) for r in later) / len(later)
 
 
+def step_only(batch: int, cores: int, rounds: int = 3, steps: int = 5) -> dict[str, float]:
+    """Frames/s of the optimiser step alone: one pass with ``cores`` threads and ``cores`` micro-batches."""
+    import time
+    from concurrent.futures import ThreadPoolExecutor
+
+    import torch
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from solver.model import OpenMoCapSolver, SolverConfig, solver_loss
+    from solver.train import TrainConfig, side_by_side_backward
+
+    torch.set_num_threads(cores)
+    m, j = 56, 31
+    torch.manual_seed(0)
+    model = OpenMoCapSolver(SolverConfig(), m, j, list(range(8)), torch.randn(8, 3) * 0.1, 0.4).train()
+    opt = torch.optim.AdamW(model.parameters(), 1e-3)
+    g = torch.Generator().manual_seed(0)
+    vis = torch.rand(batch, m, generator=g) > 0.15
+    data = {"observed": torch.randn(batch, m, 3, generator=g) * 0.4, "visible": vis,
+            "shifted": torch.zeros(batch, m, dtype=torch.bool), "markers": torch.randn(batch, m, 3, generator=g) * 0.4,
+            "joints": torch.randn(batch, j, 3, generator=g) * 0.4,
+            "joint_rotations": torch.eye(3).expand(batch, j, 3, 3).contiguous()}
+    cfg = TrainConfig(data="-", out="-")
+    pool = ThreadPoolExecutor(cores)
+
+    def one_pass():
+        opt.zero_grad(set_to_none=True)
+        solver_loss(model(data["observed"], data["visible"]), data, model.scale)["total"].backward()
+        opt.step()
+
+    def side_by_side():
+        opt.zero_grad(set_to_none=True)
+        side_by_side_backward(model, data, pool, cores, model.scale, cfg)
+        opt.step()
+
+    best = {}
+    for _ in range(rounds):
+        for name, f in (("one pass", one_pass), ("side by side", side_by_side)):
+            f()
+            t0 = time.perf_counter()
+            for _ in range(steps):
+                f()
+            best[name] = min(best.get(name, float("inf")), (time.perf_counter() - t0) / steps)
+    pool.shutdown()
+    return {k: batch / v for k, v in best.items()}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("data", type=Path)
@@ -94,6 +146,13 @@ def main(argv=None) -> int:
     ref = best["many-threads"]
     for k, name in names.items():
         print(f"| {name} | {best[k]:,.0f} | {best[k] / ref:.2f}x |")
+    alone = step_only(a.batch, a.cores)
+    print(f"\nthe optimiser step alone (random batch of {a.batch}, no data loading, {a.cores} torch threads):\n")
+    print("| variant | frames/s | vs one pass |")
+    print("|---|---:|---:|")
+    for name, fps in alone.items():
+        label = "one pass" if name == "one pass" else f"{a.cores} micro-batches side by side"
+        print(f"| {label} | {fps:,.0f} | {fps / alone['one pass']:.2f}x |")
     return 0
 
 
