@@ -188,3 +188,6 @@ def test_time_weighted_fit_from_bin_sums_is_the_weighted_ridge(monkeypatch):
     binned = R.LocalModel(pos, 7, cols, train, 1e-2, w, time_scale=100.0)
     d = np.linalg.norm(binned.predict(pos, rows, 280) - exact.predict(pos, rows, 280), axis=-1)
     assert d.max() < 5e-4, d.max()
+    # no centre: every training frame alike, as the unweighted model
+    plain = R.LocalModel(pos, 7, cols, train, 1e-2, w)
+    np.testing.assert_allclose(binned.predict(pos, rows), plain.predict(pos, rows), rtol=0, atol=1e-9)

@@ -38,7 +38,7 @@ giving such sets the target's mean local position instead was far worse than the
 On the real captures' hold-out (``benchmarks/gapfill.py``, runs of 10-60 frames) this more than halves the rigid
 fill's error on the SFU jog (4.5 -> 2.0 mm) and cuts it by a quarter on the CMU 41-marker take 85_02 (9.8 -> 7.1 mm);
 docs/gapfill_results.md has every take. The time weighting lowered the mean over the 18 takes of its error / the
-rigid fill's from 0.736 to 0.714 (runs of 10-60 frames) and from 0.686 to 0.667 (60-240) against one fit per take
+rigid fill's from 0.736 to 0.713 (runs of 10-60 frames) and from 0.686 to 0.667 (60-240) against one fit per take
 (``time_scale=None``); scales of 0.5, 2 and 4 s and floors of 0.01 and 0.2 were within 0.012 of that, 4 s and 0.5 s
 the worst. Deterministic; measured samples are returned bit for bit.
 """
@@ -99,7 +99,7 @@ class LocalModel:
         self.ref = ref
         c, r, feats = self._frames(p)
         y = np.einsum("nij,nj->ni", r, pos[train, target] - c)                    # target in the local frame
-        self._solved: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._solved: dict[int | None, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         if time_scale is None:
             self._feats, self._y = feats, y
             self.mu, self.y_mean, self.w = self._solve(None)
@@ -116,16 +116,17 @@ class LocalModel:
             self._bin_fy = np.add.reduceat(feats[:, :, None] * y[:, None, :], starts, axis=0)
 
     def _solve(self, center: float | None):
-        """(feature mean, output mean, coefficients) of the ridge fit, weighted around ``center`` (None:
-        unweighted). Weighted, every training frame in a time bin takes the weight of the bin's mean time: a
+        """(feature mean, output mean, coefficients) of the ridge fit, weighted around ``center`` (None: every
+        training frame alike). Weighted, every training frame in a time bin takes the weight of the bin's mean time: a
         Gaussian of ``time_scale`` around ``center`` plus :data:`TIME_FLOOR`."""
-        if center is None:
+        if center is None and self.time_scale is None:
             feats, y = self._feats, self._y
             mu, y_mean = feats.mean(axis=0), y.mean(axis=0)
             a = feats - mu
             g, rhs = a.T @ a, a.T @ (y - y_mean)
         else:
-            om = np.exp(-0.5 * ((self._bin_t - center) / self.time_scale) ** 2) + TIME_FLOOR   # per frame in a bin
+            om = np.ones(len(self._bin_n)) if center is None else \
+                np.exp(-0.5 * ((self._bin_t - center) / self.time_scale) ** 2) + TIME_FLOOR     # per frame in a bin
             total = om @ self._bin_n
             mu, y_mean = om @ self._bin_f / total, om @ self._bin_y / total
             g = np.einsum("b,bij->ij", om, self._bin_ff) / total - np.outer(mu, mu)
@@ -136,8 +137,12 @@ class LocalModel:
     def coefficients(self, center: int | None = None):
         """(feature mean, output mean, coefficients) for a gap whose middle is frame ``center`` (rounded to the
         time bins' width: gaps whose middles share a bin share a fit)."""
-        if self.time_scale is None or center is None:
+        if self.time_scale is None:
             return self.mu, self.y_mean, self.w
+        if center is None:
+            if None not in self._solved:
+                self._solved[None] = self._solve(None)
+            return self._solved[None]
         key = int(round(center / self._width))
         if key not in self._solved:
             self._solved[key] = self._solve(key * self._width)
