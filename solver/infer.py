@@ -9,6 +9,7 @@ import torch
 from tqdm import tqdm
 
 from .model import OpenMoCapSolver
+from .threads import torch_threads
 
 #: frames per forward pass on a CPU. The network is small (d_model 64, 87 tokens a frame), so its speed there is
 #: memory traffic: at 128 frames a block's activations (128 x 87 x 192 floats for the attention input) stay in the
@@ -85,15 +86,9 @@ def solve(model: OpenMoCapSolver, observed: np.ndarray, visible: np.ndarray | No
                 for s in starts:
                     bar.update(run(s))
             else:
-                with _PARALLEL:
-                    threads = torch.get_num_threads()
-                    torch.set_num_threads(1)
-                    try:
-                        with ThreadPoolExecutor(n_workers, thread_name_prefix="solve") as pool:
-                            for n in pool.map(run, starts):
-                                bar.update(n)
-                    finally:
-                        torch.set_num_threads(threads)
+                with _PARALLEL, torch_threads(1), ThreadPoolExecutor(n_workers, thread_name_prefix="solve") as pool:
+                    for n in pool.map(run, starts):
+                        bar.update(n)
     finally:
         model.train(was_training)
     return joints, rots, markers

@@ -40,6 +40,7 @@ from .infer import pick_device
 from .metrics import LOSS_TERMS, MetricsLog, plot_metrics
 from .model import OpenMoCapSolver, SolverConfig, loss_counts, reference_indices, solver_loss
 from .rotations import geodesic_angle, procrustes
+from .threads import torch_threads
 
 
 @dataclass
@@ -193,12 +194,8 @@ def side_by_side_backward(model: nn.Module, batch: dict, pool: ThreadPoolExecuto
             losses["total"].backward()
         return {k: v.detach() for k, v in losses.items()}
 
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
+    with torch_threads(1):
         parts_losses = list(pool.map(run, pieces))
-    finally:
-        torch.set_num_threads(threads)
     return {k: sum((p[k] for p in parts_losses[1:]), parts_losses[0][k]) for k in parts_losses[0]}
 
 

@@ -41,10 +41,12 @@ from solver.capture.donors import rank_rigid_donors
 
 __all__ = ["Gap", "find_gaps", "gap_lengths", "max_gap_frames", "fill_linear", "fill_spline", "fill_rigid",
            "fill_pattern", "fill_regression", "rank_rigid_donors", "rank_pattern_donors", "fill", "FillResult",
-           "METHODS", "MEASURED", "DEFAULT_CHAIN", "DEFAULT_SPLINE_SECONDS"]
+           "METHODS", "MEASURED", "DEFAULT_CHAIN", "DEFAULT_SPLINE_SECONDS", "FPS_METHODS"]
 
 MEASURED = "measured"                                # method code of a measured (visible) sample
 DEFAULT_SPLINE_SECONDS = 0.25                        # the spline's default longest gap
+#: the methods that take the capture rate (``fps=``): the spline's default max gap, the regression's time weighting
+FPS_METHODS = ("spline", "regression")
 DEFAULT_CHAIN = ("regression", "rigid", "spline", "pattern", "linear")   # best order on the real captures' hold-out
 
 
@@ -531,7 +533,7 @@ def fill(pos: np.ndarray, visible: np.ndarray, methods: Sequence[str] = DEFAULT_
         if name not in METHODS:
             raise ValueError(f"unknown fill method {name!r}; expected one of {', '.join(METHODS)}")
         kw = dict(options.get(name, {}))
-        if name in ("spline", "regression") and fps is not None:
+        if name in FPS_METHODS and fps is not None:
             kw.setdefault("fps", fps)
         src_pos, src_vis = (out, known) if progressive else (pos, visible)
         res = METHODS[name](src_pos, src_vis, **kw)

@@ -60,12 +60,13 @@ Units are the caller's (metres in this project); the ``sigma_*`` / ``robust_*`` 
 from __future__ import annotations
 
 import time
-from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 import scipy.sparse as sp
 import torch
+
+from solver.threads import torch_threads
 
 __all__ = [
     "KinematicConfig", "Calibration", "KinematicFit", "StaticTrial",
@@ -247,20 +248,6 @@ def _orthonormalise(r: np.ndarray) -> np.ndarray:
     b = b - (a * b).sum(-1, keepdims=True) * a
     b = b / np.linalg.norm(b, axis=-1, keepdims=True).clip(1e-12)
     return np.stack([a, b, np.cross(a, b)], axis=-1)
-
-
-@contextmanager
-def torch_threads(n: int | None):
-    """Temporarily run torch with ``n`` intra-op threads (None: unchanged)."""
-    if n is None or n == torch.get_num_threads():
-        yield
-        return
-    old = torch.get_num_threads()
-    torch.set_num_threads(int(n))
-    try:
-        yield
-    finally:
-        torch.set_num_threads(old)
 
 
 def _smooth_rotations(r: np.ndarray, sigma: float) -> np.ndarray:

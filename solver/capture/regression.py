@@ -165,15 +165,11 @@ class LocalModel:
             return out
         c, r, feats = self._frames(p[ok])
         local = np.empty((len(c), 3))
-        if centers is None or np.ndim(centers) == 0 or self.time_scale is None:
-            mu, y_mean, w = self.coefficients(None if centers is None or np.ndim(centers) else int(centers))
-            local[:] = y_mean + (feats - mu) @ w
-        else:
-            cen = np.asarray(centers)[ok]
-            for k in np.unique(cen):
-                sel = cen == k
-                mu, y_mean, w = self.coefficients(int(k))
-                local[sel] = y_mean + (feats[sel] - mu) @ w
+        cen = [None] * len(c) if centers is None else np.broadcast_to(np.asarray(centers), (len(rows),))[ok]
+        for k in ([None] if centers is None else np.unique(cen)):
+            sel = slice(None) if k is None else cen == k
+            mu, y_mean, w = self.coefficients(None if k is None else int(k))
+            local[sel] = y_mean + (feats[sel] - mu) @ w
         out[ok] = np.einsum("nji,nj->ni", r, local) + c
         return out
 

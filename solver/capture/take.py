@@ -35,7 +35,7 @@ import numpy as np
 from occlu.core.capture import Capture
 from occlu.core.errors import InputError
 from occlu.core.marker_names import shared_prefix
-from solver.capture.fills import DEFAULT_CHAIN, MEASURED, METHODS, fill, find_gaps
+from solver.capture.fills import DEFAULT_CHAIN, FPS_METHODS, MEASURED, METHODS, fill, find_gaps
 
 #: fill methods a user can name (`--fill`); ``auto`` chooses per gap among the others
 FILL_METHODS = ("auto", "kinematic", "network", *METHODS)
@@ -365,7 +365,7 @@ def _classical_fills(fill_method: str, pos, vis, pos_cv, vis_cv, hidden, n: int,
     classical = list(DEFAULT_CHAIN) if fill_method == "auto" else ([fill_method] if fill_method in METHODS else [])
     cand_real, cand_cv = {}, {}
     for m in classical:
-        kw = {"fps": fps} if m in ("spline", "regression") else {}
+        kw = {"fps": fps} if m in FPS_METHODS else {}
         cand_real[m] = _widen(METHODS[m](pos, vis, **kw), n)
         cand_cv[m] = _widen(METHODS[m](pos_cv, vis_cv, **kw), n) if hidden.any() else cand_real[m]
     return cand_real, cand_cv, time.perf_counter() - s0
