@@ -10,13 +10,13 @@ from __future__ import annotations
 import hashlib
 import threading
 from collections import OrderedDict
-from typing import Sequence
 
 import numpy as np
 
+from solver.capture import kabsch as _kabsch
+
 __all__ = ["check_take", "missing_runs", "output_like", "distance_stats", "rank_rigid_donors", "best_rotations"]
 
-_NEWTON_STEPS = 12
 #: distance_stats results kept for takes already seen (the rigid and the regression fill both rank donors on the same
 #: take, and solve_take fills the take and the take with cross-validation holes): keyed by the take's content
 _STATS_KEEP = 4
@@ -88,11 +88,11 @@ def _distance_stats(p: np.ndarray, visible: np.ndarray, chunk: int) -> tuple[np.
     for a in range(0, t, chunk):
         pc, vc = p[a:a + chunk], v[a:a + chunk]
         sq = (pc ** 2).sum(axis=-1)                                            # (C, M)
-        d2 = sq[:, :, None] + sq[:, None, :] - 2.0 * np.einsum("tik,tjk->tij", pc, pc)
+        d2 = sq[:, :, None] + sq[:, None, :] - 2.0 * (pc @ pc.transpose(0, 2, 1))
         d = np.sqrt(np.maximum(d2, 0.0)) * (vc[:, :, None] * vc[:, None, :])
         s1 += d.sum(axis=0)
         s2 += (d ** 2).sum(axis=0)
-    count = np.einsum("tj,td->jd", v, v).round().astype(np.int64)
+    count = (v.T @ v).round().astype(np.int64)
     with np.errstate(invalid="ignore", divide="ignore"):
         mean = s1 / count
         std = np.sqrt(np.maximum(s2 / count - mean ** 2, 0.0))
@@ -124,49 +124,7 @@ def rank_rigid_donors(pos: np.ndarray, visible: np.ndarray, max_std: float = 0.0
     return ranked
 
 
-def _cofactors(x: Sequence[np.ndarray]) -> tuple[list[np.ndarray], np.ndarray]:
-    """Cofactor matrix (9 component arrays, row-major) and determinant of 3x3 matrices given as 9 arrays."""
-    x00, x01, x02, x10, x11, x12, x20, x21, x22 = x
-    c = [x11 * x22 - x12 * x21, x12 * x20 - x10 * x22, x10 * x21 - x11 * x20,
-         x02 * x21 - x01 * x22, x00 * x22 - x02 * x20, x01 * x20 - x00 * x21,
-         x01 * x12 - x02 * x11, x02 * x10 - x00 * x12, x00 * x11 - x01 * x10]
-    return c, x00 * c[0] + x01 * c[1] + x02 * c[2]
-
-
 def best_rotations(h: np.ndarray) -> np.ndarray:
     """Rotations R maximising trace(R h) for cross-covariances h = sum_k a_k b_k^T given as (9, N) row-major
-    components (Kabsch); returns R as (9, N) row-major components.
-
-    R is the orthogonal polar factor of h^T, found by scaled Newton iteration X <- (g X + X^-T / g) / 2 on the
-    component arrays (vectorised; much faster than a batched SVD of 3x3 matrices). Where h is near singular, has a
-    non-positive determinant (a reflection would fit better) or Newton has not converged, the SVD solution with the
-    reflection removed is used instead.
-    """
-    x = h[[0, 3, 6, 1, 4, 7, 2, 5, 8]]                                # h^T
-    with np.errstate(divide="ignore", invalid="ignore"):
-        x = x / np.sqrt((x ** 2).sum(axis=0))
-        _, det = _cofactors(x)
-        ok = np.isfinite(det) & (det > 1e-9)
-        xs = x[:, ok]
-        for step in range(_NEWTON_STEPS if xs.size else 0):
-            c, d = _cofactors(xs)
-            inv_t = np.stack(c) / d                                  # X^-T
-            g = np.sqrt(np.sqrt((inv_t ** 2).sum(axis=0) / (xs ** 2).sum(axis=0)))
-            nxt = 0.5 * (g * xs + inv_t / g)
-            done = step >= 4 and np.abs(nxt - xs).max() < 1e-13    # quadratic convergence: one more step is moot
-            xs = nxt
-            if done:
-                break
-    rot = np.full(h.shape, np.nan)
-    rot[:, ok] = xs
-    r = rot.reshape(3, 3, -1)
-    with np.errstate(invalid="ignore"):
-        gram = np.einsum("kin,kjn->ijn", r, r) - np.eye(3)[:, :, None]   # R^T R - I
-        redo = ~(np.abs(gram).max(axis=(0, 1)) < 1e-10)
-    if redo.any():
-        hm = h[:, redo].T.reshape(-1, 3, 3)
-        u, _, vt = np.linalg.svd(hm)
-        flip = np.linalg.det(np.einsum("nji,nkj->nik", vt, u)) < 0      # det(V U^T) < 0: a reflection
-        vt[flip, 2] *= -1.0
-        rot[:, redo] = np.einsum("nji,nkj->nik", vt, u).reshape(-1, 9).T   # V U^T (last axis flipped if needed)
-    return rot
+    components (Kabsch); returns R as (9, N) row-major components. See :mod:`solver.capture.kabsch` (numba)."""
+    return _kabsch.best_rotations(h)

@@ -417,13 +417,15 @@ def rank_pattern_donors(pos: np.ndarray, visible: np.ndarray, min_covisible: int
     over their co-visible frames, smallest first (the donor that moves most like the target), among donors with at
     least ``min_covisible`` co-visible frames (all of the target's, at least 3, when it has fewer)."""
     pos, visible = _check(pos, visible)
-    # sums over co-visible frames as products over frames (einsum: small products, no threaded BLAS to stall)
+    # sums over co-visible frames as products over frames (matrix products: 20-130x faster than einsum here)
+    t, m = visible.shape
     v = visible.astype(np.float64)
     p = np.where(visible[..., None], pos, 0.0)
-    n = np.einsum("tj,td->jd", v, v)                                           # (M, M) co-visible frames
-    pv = np.einsum("tjk,td->jdk", p, v)                                        # sum of p_j where d is visible
-    qv = np.einsum("tjk,td->jd", p ** 2, v)                                    # sum of |p_j|^2 where d visible
-    pp = np.einsum("tjk,tdk->jd", p, p)                                        # sum of p_j . p_d
+    n = v.T @ v                                                                # (M, M) co-visible frames
+    pv = (p.reshape(t, 3 * m).T @ v).reshape(m, 3, m).transpose(0, 2, 1)     # sum of p_j where d is visible
+    qv = (p ** 2).sum(axis=-1).T @ v                                           # sum of |p_j|^2 where d visible
+    pm = np.ascontiguousarray(p.transpose(1, 0, 2)).reshape(m, 3 * t)
+    pp = pm @ pm.T                                                             # sum of p_j . p_d
     s1 = pv - pv.transpose(1, 0, 2)                                            # sum (p_j - p_d), (M, M, 3)
     s2 = qv + qv.T - 2.0 * pp                                                  # sum |p_j - p_d|^2
     with np.errstate(invalid="ignore", divide="ignore"):

@@ -44,11 +44,13 @@ the worst. Deterministic; measured samples are returned bit for bit.
 """
 from __future__ import annotations
 
+import numba as nb
 import numpy as np
 
 from occlu.core.units import DEFAULT_FPS
-from solver.capture.donors import (best_rotations, check_take, distance_stats, missing_runs, output_like,
+from solver.capture.donors import (check_take, distance_stats, missing_runs, output_like,
                                    rank_rigid_donors)
+from solver.capture.kabsch import local_frames
 
 __all__ = ["fill_regression", "LocalModel"]
 
@@ -69,11 +71,26 @@ def _spread(rows: np.ndarray, most: int) -> np.ndarray:
     return rows[np.linspace(0, rows.size - 1, most).round().astype(np.int64)]
 
 
-def _align(x: np.ndarray, ref: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """Rotations (N, 3, 3) that best carry the centred point sets ``x`` (N, K, 3) onto the centred ``ref`` (K, 3),
-    weighted least squares with weights ``w`` (K,), no reflection."""
-    h = np.einsum("nki,kj->ijn", x * w[:, None], ref).reshape(9, -1)           # sum_k w_k a_k b_k^T, row-major
-    return best_rotations(h).reshape(3, 3, -1).transpose(2, 0, 1)
+@nb.njit(cache=True, nogil=True)
+def _bin_sums(feats, y, starts):
+    """Per run of rows starting at ``starts``: the sums of ``feats`` (N, F), ``y`` (N, 3), their outer products
+    feats feats^T (F, F) and feats y^T (F, 3)."""
+    nb_, nf = starts.size, feats.shape[1]
+    sf, sy = np.zeros((nb_, nf)), np.zeros((nb_, 3))
+    sff, sfy = np.zeros((nb_, nf, nf)), np.zeros((nb_, nf, 3))
+    for b in range(nb_):
+        stop = starts[b + 1] if b + 1 < nb_ else feats.shape[0]
+        for t in range(starts[b], stop):
+            for i in range(nf):
+                fi = feats[t, i]
+                sf[b, i] += fi
+                for j in range(nf):
+                    sff[b, i, j] += fi * feats[t, j]
+                for j in range(3):
+                    sfy[b, i, j] += fi * y[t, j]
+            for j in range(3):
+                sy[b, j] += y[t, j]
+    return sf, sy, sff, sfy
 
 
 class LocalModel:
@@ -89,12 +106,11 @@ class LocalModel:
         self.cols, self.wk = np.asarray(cols), np.asarray(weights, dtype=np.float64) / np.sum(weights)
         self.ridge, self.time_scale = ridge, time_scale
         train = _spread(train, MAX_TRAIN)
-        p = pos[train][:, cols]                                                   # (N, K, 3)
-        x = p - np.einsum("nki,k->ni", p, self.wk)[:, None]
-        shape_x = x[_spread(np.arange(len(x)), MAX_SHAPE)]
-        ref = shape_x[0]
+        p = pos[train[:, None], cols]                                             # (N, K, 3)
+        shape_p = p[_spread(np.arange(len(p)), MAX_SHAPE)]
+        ref = shape_p[0] - self.wk @ shape_p[0]
         for _ in range(2):                                                        # generalised Procrustes
-            ref = np.einsum("nij,nkj->nki", _align(shape_x, ref, self.wk), shape_x).mean(axis=0)
+            ref = ref + local_frames(shape_p, self.wk, ref)[2].mean(axis=0)       # the mean of the aligned sets
             ref = ref - self.wk @ ref
         self.ref = ref
         c, r, feats = self._frames(p)
@@ -110,10 +126,7 @@ class LocalModel:
             starts = np.flatnonzero(np.concatenate([[True], b[1:] != b[:-1]]))
             self._bin_n = np.diff(np.append(starts, len(b))).astype(np.float64)
             self._bin_t = np.add.reduceat(train.astype(np.float64), starts) / self._bin_n
-            self._bin_f = np.add.reduceat(feats, starts, axis=0)
-            self._bin_y = np.add.reduceat(y, starts, axis=0)
-            self._bin_ff = np.add.reduceat(feats[:, :, None] * feats[:, None, :], starts, axis=0)
-            self._bin_fy = np.add.reduceat(feats[:, :, None] * y[:, None, :], starts, axis=0)
+            self._bin_f, self._bin_y, self._bin_ff, self._bin_fy = _bin_sums(feats, y, starts)
 
     def _solve(self, center: float | None):
         """(feature mean, output mean, coefficients) of the ridge fit, weighted around ``center`` (None: every
@@ -149,16 +162,14 @@ class LocalModel:
         return self._solved[key]
 
     def _frames(self, p: np.ndarray):
-        c = np.einsum("nki,k->ni", p, self.wk)
-        x = p - c[:, None]
-        r = _align(x, self.ref, self.wk)
-        return c, r, (np.einsum("nij,nkj->nki", r, x) - self.ref).reshape(len(p), -1)
+        c, r, dev = local_frames(p, self.wk, self.ref)
+        return c, r, dev.reshape(len(p), -1)
 
     def predict(self, pos: np.ndarray, rows: np.ndarray, centers: np.ndarray | int | None = None) -> np.ndarray:
         """(R, 3) the target at ``rows`` of ``pos`` (NaN where missing), each row with the fit for a gap whose
         middle is its frame in ``centers`` (one for all, or one per row); NaN where a context marker is
         missing."""
-        p = pos[rows][:, self.cols]
+        p = pos[rows[:, None], self.cols]
         out = np.full((len(rows), 3), np.nan)
         ok = np.isfinite(p).all(axis=(1, 2))
         if not ok.any():
@@ -240,6 +251,7 @@ def fill_regression(pos: np.ndarray, visible: np.ndarray, context: int = 6, cand
         return out
     t = pos.shape[0]
     measured = np.where(visible[..., None], pos, np.nan)
+    clean = measured.copy()
     stats = distance_stats(pos, visible)
     scale = None if time_scale is None else float(time_scale) * float(fps)
     if scale is not None and not scale > 0:
@@ -283,8 +295,7 @@ def fill_regression(pos: np.ndarray, visible: np.ndarray, context: int = 6, cand
         rows = np.repeat(gs - np.concatenate([[0], np.cumsum(lens)[:-1]]), lens) + np.arange(lens.sum())
         gap_of = np.repeat(np.arange(gs.size), lens)
         middle = (gs + ge - 1) // 2                                       # each gap's fit is weighted around here
-        clean = measured.copy()
-        clean[:, cj] = np.where(ctx[..., None], measured[:, cj], np.nan)
+        clean[:, cj] = np.where(ctx[..., None], measured[:, cj], np.nan)   # the context without its jumps
         pred = _predict_grouped(model, clean, rows, bits[rows], middle[gap_of])
         # join the measured samples at the edges, with the model of the gap frame next to each edge
         has_b, has_a = gs > 0, ge < t
@@ -300,4 +311,5 @@ def fill_regression(pos: np.ndarray, visible: np.ndarray, context: int = 6, cand
         corr_a = np.where(ok_a[:, None], corr_a, corr_b)
         w = ((rows - (gs[gap_of] - 1)) / (lens[gap_of] + 1.0))[:, None]
         out[rows, j] = pred + (1.0 - w) * corr_b[gap_of] + w * corr_a[gap_of]
+        clean[:, cj] = measured[:, cj]
     return out
