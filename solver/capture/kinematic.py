@@ -31,8 +31,8 @@ Pipeline (:func:`solve_kinematic` = :func:`calibrate` + :func:`fit_take`)
    per-frame step acceptance) over root translation + world-frame rotation increments of every joint that carries
    markers or has marked descendants, bone offsets fixed. Each frame's normal equations are solved exactly in O(J)
    by eliminating the kinematic tree from the leaves to the root (6x6 node blocks in (position, rotation),
-   closed-form 3x3 inverses), batched over frames in a batch-last layout, so the cost is linear in frames and
-   joints. Terms:
+   closed-form 3x3 inverses), each frame in scalar numba code (:mod:`solver.capture.pose_step`), so the cost is
+   linear in frames and joints. Terms:
 
    * Geman-McClure robust distances of predicted to visible markers, the scale annealed from 10 cm to 2 cm, so
      shifted or mislabelled samples lose their pull;
@@ -66,6 +66,7 @@ import numpy as np
 import scipy.sparse as sp
 import torch
 
+from solver.capture import pose_step
 from solver.threads import torch_threads
 
 __all__ = [
@@ -103,7 +104,6 @@ class KinematicConfig:
     min_visible_segment: int = 3  #: a segment with fewer visible markers gets the network prior
     iterations: int = 10  #: Gauss-Newton iterations of the full-take fit
     warm_iterations: int = 4  #: ... of a fit started from a fit of the same take with fewer samples (fit_take's warm)
-    fit_float32: bool = True  #: run the full-take fit in float32 (about 1.5x faster; calibration is float64)
     damping: float = 1e-3  #: initial Levenberg-Marquardt damping (relative to the normal equations' diagonal)
     # calibration
     calib_frames: int = 100  #: frames of the take used for calibration (evenly spread)
@@ -296,48 +296,6 @@ def _logmap(r: torch.Tensor) -> torch.Tensor:
     return s * f[..., None]
 
 
-def _bl_mm(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    return a[:, 0, None] * b[None, 0] + a[:, 1, None] * b[None, 1] + a[:, 2, None] * b[None, 2]
-
-
-def _bl_mv(a: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-    return a[:, 0] * v[0] + a[:, 1] * v[1] + a[:, 2] * v[2]
-
-
-def _bl_skew(v: torch.Tensor) -> torch.Tensor:
-    z = torch.zeros_like(v[0])
-    return torch.stack([torch.stack([z, -v[2], v[1]]), torch.stack([v[2], z, -v[0]]),
-                        torch.stack([-v[1], v[0], z])])
-
-
-def _bl_diag(s: torch.Tensor) -> torch.Tensor:
-    """s * I as (3, 3, ...)."""
-    z = torch.zeros_like(s)
-    return torch.stack([torch.stack([s, z, z]), torch.stack([z, s, z]), torch.stack([z, z, s])])
-
-
-def _bl_diagv(d: torch.Tensor) -> torch.Tensor:
-    """diag(d) for d (3, ...) as (3, 3, ...)."""
-    z = torch.zeros_like(d[0])
-    return torch.stack([torch.stack([d[0], z, z]), torch.stack([z, d[1], z]), torch.stack([z, z, d[2]])])
-
-
-def _bl_inv3(a: torch.Tensor) -> torch.Tensor:
-    c00 = a[1, 1] * a[2, 2] - a[1, 2] * a[2, 1]
-    c01 = a[0, 2] * a[2, 1] - a[0, 1] * a[2, 2]
-    c02 = a[0, 1] * a[1, 2] - a[0, 2] * a[1, 1]
-    c10 = a[1, 2] * a[2, 0] - a[1, 0] * a[2, 2]
-    c11 = a[0, 0] * a[2, 2] - a[0, 2] * a[2, 0]
-    c12 = a[0, 2] * a[1, 0] - a[0, 0] * a[1, 2]
-    c20 = a[1, 0] * a[2, 1] - a[1, 1] * a[2, 0]
-    c21 = a[0, 1] * a[2, 0] - a[0, 0] * a[2, 1]
-    c22 = a[0, 0] * a[1, 1] - a[0, 1] * a[1, 0]
-    det = a[0, 0] * c00 + a[0, 1] * c10 + a[0, 2] * c20
-    inv = 1.0 / det
-    return torch.stack([torch.stack([c00, c01, c02]), torch.stack([c10, c11, c12]),
-                        torch.stack([c20, c21, c22])]) * inv
-
-
 def _gm_weight(r2: torch.Tensor, c: float) -> torch.Tensor:
     """Geman-McClure IRLS weight for squared residual r2 at scale c: 1 / (1 + r^2/c^2)^2."""
     return 1.0 / (1.0 + r2 / (c * c)) ** 2
@@ -515,85 +473,34 @@ def _support(tree: _Tree, nvis: np.ndarray) -> np.ndarray:
     return out
 
 
-def _bl_expmap(w: torch.Tensor) -> torch.Tensor:
-    """Rodrigues, batch-last: (3, ...) axis-angle -> (3, 3, ...)."""
-    th2 = (w * w).sum(0)
-    th = th2.sqrt()
-    small = th < 1e-4
-    ths = torch.where(small, torch.ones_like(th), th)
-    a = torch.where(small, 1.0 - th2 / 6.0, torch.sin(ths) / ths)
-    b = torch.where(small, 0.5 - th2 / 24.0, (1.0 - torch.cos(ths)) / (ths * ths))
-    k = _bl_skew(w)
-    return _bl_diag(torch.ones_like(th)) + a * k + b * _bl_mm(k, k)
-
-
-def _bl_logmap(r: torch.Tensor) -> torch.Tensor:
-    """Batch-last (3, 3, ...) rotation -> (3, ...) axis-angle (accurate below ~179 degrees)."""
-    s = torch.stack([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]]) * 0.5
-    c = ((r[0, 0] + r[1, 1] + r[2, 2]) - 1.0) * 0.5
-    sn = (s * s).sum(0).sqrt()
-    th = torch.atan2(sn, c.clamp(-1.0, 1.0))
-    f = torch.where(sn > 1e-7, th / sn.clamp_min(1e-30), 1.0 + sn * sn / 6.0)
-    return s * f
-
-
-class _NodeFit:
-    """Geometry of the full-take Gauss-Newton, batch-last: rotations (3, 3, Ja, T), joints (3, Ja, T), markers
-    (3, Mk, T) — every matrix entry a contiguous vector over nodes and frames."""
-
-    def __init__(self, tree: _Tree, offsets: np.ndarray, marker_offsets: np.ndarray, dtype):
-        self.tree, self.dt = tree, dtype
-        na = len(tree.act)
-        self.na = na
-        self.npar = tree.node_parent
-        self.off_b = torch.as_tensor(offsets[tree.act[1:]].T[:, :, None].copy(), dtype=dtype)  # (3, Ja-1, 1)
-        self.mo_b = torch.as_tensor(np.nan_to_num(marker_offsets[tree.mk]).T[:, :, None].copy(), dtype=dtype)
-        self.mk_node = torch.as_tensor(tree.mk_node)
-        self.kid_par = torch.as_tensor(self.npar[1:])
-        depth = tree.depth
-        self.depth_levels = [np.flatnonzero(depth == d) for d in range(1, int(depth.max()) + 1)]
-        self.asg_t = tree.assign.T.to(dtype).contiguous()  # (Ja, Mk)
-
-    def geometry(self, tr: torch.Tensor, rot: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(joints (3, Ja, T), markers (3, Mk, T)) of a pose (tr (3, T), rot (3, 3, Ja, T))."""
-        na, t_len = rot.shape[2:]
-        pj = torch.empty(3, na, t_len, dtype=self.dt)
-        pj[:, 0] = tr
-        if na > 1:
-            bv = _bl_mv(rot[:, :, self.kid_par], self.off_b)
-            for lev in self.depth_levels:
-                pj[:, lev] = pj[:, self.npar[lev]] + bv[:, lev - 1]
-        x = pj[:, self.mk_node] + _bl_mv(rot[:, :, self.mk_node], self.mo_b)
-        return pj, x
-
-
 def _pose_fit(tree: _Tree, obs: np.ndarray, vis: np.ndarray, prior_joints: np.ndarray, prior_rot: np.ndarray,
               offsets: np.ndarray, marker_offsets: np.ndarray, cfg: KinematicConfig, *, iterations: int,
-              smooth: bool, fps: float, init: _Pose | None = None, dtype=torch.float64) -> tuple[_Pose, dict]:
+              smooth: bool, fps: float, init: _Pose | None = None) -> tuple[_Pose, dict]:
     """Damped Gauss-Newton over all frames at once; see the module docstring. ``prior_*`` (the network's pose)
-    are the soft prior and, unless ``init`` is given, the starting point. Works batch-last in ``dtype``."""
-    dt = dtype
+    are the soft prior and, unless ``init`` is given, the starting point. Each iteration fixes the smoothness and
+    local-rotation targets, then :func:`solver.capture.pose_step.gn_step` solves and steps every frame."""
     t_len = len(obs)
-    nf = _NodeFit(tree, offsets, marker_offsets, dt)
-    na = nf.na
+    na = len(tree.act)
     npar = tree.node_parent
     mk = tree.mk
     nmk = len(mk)
     if not nmk or not vis[:, mk].any():
         iterations = 0  # no marker to fit: the pose stays the initial one (the network's)
-    ok_m = torch.as_tensor(np.isfinite(marker_offsets[mk]).all(-1))
-    x_obs = torch.as_tensor(np.nan_to_num(obs[:, mk]).transpose(2, 1, 0).copy(), dtype=dt)  # (3, Mk, T)
-    v_obs = (torch.as_tensor(vis[:, mk].T) & ok_m[:, None]).contiguous()  # (Mk, T)
-    p_net, loc_net, w_rot, w_jp, nvis = _priors(tree, v_obs.T, prior_joints, prior_rot, cfg)
-    p_net = p_net.permute(2, 1, 0).to(dt).contiguous()  # (3, Ja, T)
-    loc_net = loc_net.permute(2, 3, 1, 0).to(dt).contiguous()  # (3, 3, Ja, T)
-    w_rot = w_rot.T.to(dt).contiguous()  # (Ja, T)
-    w_jp = w_jp.T.to(dt).contiguous()
+    ok_m = np.isfinite(marker_offsets[mk]).all(-1)
+    x_obs = np.ascontiguousarray(np.nan_to_num(obs[:, mk]), dtype=np.float64)  # (T, Mk, 3)
+    v_obs = np.ascontiguousarray(vis[:, mk] & ok_m[None, :])  # (T, Mk)
+    p_net, loc_net, w_rot, w_jp, nvis = _priors(tree, torch.as_tensor(v_obs), prior_joints, prior_rot, cfg)
+    p_net, loc_net = p_net.numpy(), np.ascontiguousarray(loc_net.numpy())
+    w_rot, w_jp = np.ascontiguousarray(w_rot.numpy()), np.ascontiguousarray(w_jp.numpy())
+    off_n = np.ascontiguousarray(np.where(np.arange(na)[:, None] > 0, offsets[tree.act], 0.0))
+    mo_n = np.ascontiguousarray(np.nan_to_num(marker_offsets[mk]), dtype=np.float64)
+    mk_node = np.ascontiguousarray(tree.mk_node, dtype=np.int64)
+    npar_a = np.ascontiguousarray(npar, dtype=np.int64)
     # segments whose rotation the frame leaves under-determined (the gap fill of local rotations, full-take fit
     # only): fewer than 2 anchors besides the joint, an anchor being a visible marker of the segment or a child
     # whose subtree has a visible marker
     support = _support(tree, nvis.T.numpy())
-    nominal = _support(tree, (tree.assign.T @ v_obs.any(1).to(_DT)).numpy()[:, None])[:, 0]
+    nominal = _support(tree, (tree.assign.T @ torch.as_tensor(v_obs.any(0)).to(_DT)).numpy()[:, None])[:, 0]
     dense = support >= np.minimum(2, nominal)[:, None]
     gap_fill = smooth and cfg.sigma_rot_gap > 0 and t_len > 2
     gap_nodes = np.flatnonzero((nominal >= 2) & ~dense.all(1)) if gap_fill else np.zeros(0, np.int64)
@@ -601,159 +508,57 @@ def _pose_fit(tree: _Tree, obs: np.ndarray, vis: np.ndarray, prior_joints: np.nd
     if smooth and t_len > 2 and cfg.sigma_smooth > 0:
         sig = cfg.sigma_smooth * (cfg.smooth_fps / max(fps, 1e-6)) ** 2
         ws_full = 1.0 / sig ** 2
-    w_sm = torch.zeros(t_len, dtype=dt)
+    w_sm = np.zeros(t_len)
     if ws_full:
         w_sm[1:-1] = ws_full
+    no_sm = np.zeros(t_len)
     smooth_from = int(round(cfg.smooth_start * iterations))
     wd0 = 1.0 / cfg.sigma_marker ** 2
     if init is None:
-        tr = torch.as_tensor(prior_joints[:, 0].T.copy(), dtype=dt)
-        rot = torch.as_tensor(prior_rot[:, tree.act], dtype=dt).permute(2, 3, 1, 0).contiguous()
+        tr = np.array(prior_joints[:, 0], dtype=np.float64)
+        rot = np.array(prior_rot[:, tree.act], dtype=np.float64)
     else:
-        tr = init.tr.to(dt).T.contiguous()
-        rot = init.rot.to(dt).permute(2, 3, 1, 0).contiguous()
-    kid_par = nf.kid_par
-    eye_b = _bl_diag(torch.ones(1, t_len, dtype=dt))  # (3, 3, 1, T)
-    lam = torch.full((t_len,), cfg.damping, dtype=dt)
+        tr = init.tr.numpy().astype(np.float64)
+        rot = init.rot.numpy().astype(np.float64)
+    tr, rot = np.ascontiguousarray(tr), np.ascontiguousarray(rot)
+    lam = np.full(t_len, cfg.damping)
     hist = []
     n_anneal = max(1, int(round(cfg.robust_anneal * iterations)))
-    levels = [(torch.as_tensor(lev), torch.as_tensor(npar[lev])) for lev in tree.levels]
 
-    def parent_rot(rt: torch.Tensor) -> torch.Tensor:
-        return torch.cat([eye_b, rt[:, :, kid_par]], 2)
-
-    def cost_of(rt, pj, x, c, tg):
-        """Per-frame cost (T,) and the residuals the normal equations need."""
-        d = x - x_obs
-        r2 = (d * d).sum(0)
-        cost = (torch.where(v_obs, _gm_cost(r2, c), 0.0) * wd0).sum(0)
-        if tg["ws"]:
-            dm = x - tg["mid_m"]
-            dj = pj - tg["mid_j"]
-            cost = cost + 0.5 * w_sm * ((dm * dm).sum((0, 1)) + (dj * dj).sum((0, 1)))
-        dp = pj - p_net
-        cost = cost + 0.5 * (w_jp * (dp * dp).sum(0)).sum(0)
-        rr = _bl_logmap(_bl_mm(rt, _bl_mm(parent_rot(rt), tg["loc"]).transpose(0, 1)))
-        cost = cost + 0.5 * (tg["w_rot"] * (rr * rr).sum(0)).sum(0)
-        return cost, d, r2, rr
-
-    def mid(a: torch.Tensor) -> torch.Tensor:
-        m = a.clone()
-        m[..., 1:-1] = 0.5 * (a[..., :-2] + a[..., 2:])
+    def mid(a: np.ndarray) -> np.ndarray:
+        m = a.copy()
+        m[1:-1] = 0.5 * (a[:-2] + a[2:])
         return m
 
-    tg = {"ws": 0.0, "mid_m": None, "mid_j": None, "loc": loc_net, "w_rot": w_rot}
     t0 = time.perf_counter()
-    pj, x = nf.geometry(tr, rot)
+    pj, x = pose_step.geometry(tr, rot, off_n, mo_n, mk_node, npar_a)
+    args = (x_obs, v_obs, p_net, loc_net, w_rot, w_jp, no_sm, x, pj)
     for it in range(iterations):
         c = cfg.robust_start * (cfg.robust_final / cfg.robust_start) ** min(1.0, it / n_anneal)
         phase2 = it >= smooth_from
         ws = ws_full if phase2 else 0.0
-        tg = {"ws": ws, "mid_m": None, "mid_j": None, "loc": loc_net, "w_rot": w_rot}
-        if ws:
-            tg["mid_m"], tg["mid_j"] = mid(x), mid(pj)
+        loc_t, w_t = loc_net, w_rot
         if phase2 and len(gap_nodes):
-            gi = torch.as_tensor(gap_nodes)
-            loc = _bl_mm(parent_rot(rot)[:, :, gi].transpose(0, 1), rot[:, :, gi])
-            tgt, use = _gap_targets(loc.permute(2, 3, 0, 1), dense[gap_nodes], cfg.gap_max_frames)
-            loc_t, w_t = loc_net.clone(), w_rot.clone()
-            sub, wsub = loc_t[:, :, gi].permute(2, 3, 0, 1), w_t[gi]
+            rp = rot[:, npar[gap_nodes]]
+            rp[:, npar[gap_nodes] < 0] = np.eye(3)
+            loc = torch.as_tensor(np.swapaxes(rp, -1, -2) @ rot[:, gap_nodes])  # (T, N, 3, 3)
+            tgt, use = _gap_targets(loc.permute(1, 0, 2, 3), dense[gap_nodes], cfg.gap_max_frames)
+            tgt, use = tgt.numpy().transpose(1, 0, 2, 3), use.numpy().T  # (T, N, ...)
+            loc_t, w_t = loc_net.copy(), w_rot.copy()
+            sub, wsub = loc_t[:, gap_nodes], w_t[:, gap_nodes]
             sub[use] = tgt[use]
             wsub[use] = 1.0 / cfg.sigma_rot_gap ** 2
-            loc_t[:, :, gi], w_t[gi] = sub.permute(2, 3, 0, 1), wsub
-            tg["loc"], tg["w_rot"] = loc_t, w_t
-        cost, d, r2, rr = cost_of(rot, pj, x, c, tg)
-        hist.append(float(cost.sum()))
-        # ---- per-node quadratic in z = (dp, dtheta): the per-segment sums of all markers in one product
-        wm = torch.where(v_obs, _gm_weight(r2, c), 0.0) * wd0  # (Mk, T)
-        f = wm * d
-        wt = wm
-        if ws:
-            wt = wm + w_sm
-            f = f + w_sm * (x - tg["mid_m"])
-        u = x - pj[:, nf.mk_node]
-        wu = wt * u
-        uf = torch.cross(u, f, dim=0)
-        feats = torch.stack([wt, wu[0], wu[1], wu[2]] + [wu[i] * u[j] for i in range(3) for j in range(3)]
-                            + [f[0], f[1], f[2], uf[0], uf[1], uf[2]], 1)  # (Mk, 19, T)
-        agg_b = (nf.asg_t @ feats.reshape(nmk, -1)).view(na, 19, t_len).transpose(0, 1)  # (19, Ja, T)
-        wj = w_jp + w_sm if ws else w_jp
-        fj = w_jp * (pj - p_net)
-        if ws:
-            fj = fj + w_sm * (pj - tg["mid_j"])
-        w_rot_i = tg["w_rot"]
-        hpp = _bl_diag(agg_b[0] + wj)
-        hpt = -_bl_skew(agg_b[1:4])
-        q_b = agg_b[4:13].reshape(3, 3, na, t_len)
-        htt = _bl_diag(q_b[0, 0] + q_b[1, 1] + q_b[2, 2]) - q_b
-        htt[:, :, 0] += _bl_diag(w_rot_i[0])
-        gp_all = agg_b[13:16] + fj
-        gt_all = agg_b[16:19].clone()
-        gt_all[:, 0] += w_rot_i[0] * rr[:, 0]
-        # ---- eliminate the tree from the leaves (closed-form 3x3 inverses)
-        store = []
-        for lev_t, q_t in levels:
-            h_pp, h_pt, h_tt = hpp[:, :, lev_t], hpt[:, :, lev_t], htt[:, :, lev_t]
-            h_tp = h_pt.transpose(0, 1)
-            v = pj[:, lev_t] - pj[:, q_t]  # (3, n, T)
-            sv = _bl_skew(v)
-            wr = w_rot_i[lev_t]
-            om = _bl_diag(wr)
-            hcc = h_tt + om
-            dg = torch.stack([hcc[0, 0], hcc[1, 1], hcc[2, 2]])
-            hcc = hcc + _bl_diagv(lam * (dg + 1e-9 * dg.sum(0) + 1e-12))
-            cj_p, cj_t = h_tp, -_bl_mm(h_tp, sv) - om  # the child-parent block [theta_c, (p_j, theta_j)]
-            hps = _bl_mm(h_pp, sv)
-            wrr = wr * rr[:, lev_t]
-            gcy = gt_all[:, lev_t] + wrr
-            gp = gp_all[:, lev_t]
-            k = _bl_inv3(hcc)
-            kh_p, kh_t = _bl_mm(k, cj_p), _bl_mm(k, cj_t)
-            kg = _bl_mv(k, gcy)
-            cj_pT, cj_tT = cj_p.transpose(0, 1), cj_t.transpose(0, 1)
-            hpp.index_add_(2, q_t, h_pp - _bl_mm(cj_pT, kh_p))
-            hpt.index_add_(2, q_t, -hps - _bl_mm(cj_pT, kh_t))
-            htt.index_add_(2, q_t, om - _bl_mm(sv, hps) - _bl_mm(cj_tT, kh_t))
-            gp_all.index_add_(1, q_t, gp - _bl_mv(cj_pT, kg))
-            gt_all.index_add_(1, q_t, torch.cross(v, gp, dim=0) - wrr - _bl_mv(cj_tT, kg))
-            store.append((lev_t, q_t, v, kh_p, kh_t, kg))
-        # ---- root: 6x6 by 3x3 Schur blocks, damped (Marquardt: scaled by the diagonal)
-        a11, a12, a22 = hpp[:, :, 0], hpt[:, :, 0], htt[:, :, 0]
-        d1 = torch.stack([a11[0, 0], a11[1, 1], a11[2, 2]])
-        d2 = torch.stack([a22[0, 0], a22[1, 1], a22[2, 2]])
-        tot = d1.sum(0) + d2.sum(0)
-        a11 = a11 + _bl_diagv(lam * (d1 + 1e-9 * tot + 1e-12))
-        a22 = a22 + _bl_diagv(lam * (d2 + 1e-9 * tot + 1e-12))
-        i22 = _bl_inv3(a22)
-        a21 = a12.transpose(0, 1)
-        s11 = a11 - _bl_mm(a12, _bl_mm(i22, a21))
-        r1, r2g = -gp_all[:, 0], -gt_all[:, 0]
-        z1 = _bl_mv(_bl_inv3(s11), r1 - _bl_mv(a12, _bl_mv(i22, r2g)))
-        z2 = _bl_mv(i22, r2g - _bl_mv(a21, z1))
-        zp = torch.empty(3, na, t_len, dtype=dt)
-        zt = torch.empty(3, na, t_len, dtype=dt)
-        zp[:, 0], zt[:, 0] = z1, z2
-        for lev_t, q_t, v, kh_p, kh_t, kg in reversed(store):
-            zj_p, zj_t = zp[:, q_t], zt[:, q_t]
-            zt[:, lev_t] = -(kg + _bl_mv(kh_p, zj_p) + _bl_mv(kh_t, zj_t))
-            zp[:, lev_t] = zj_p + torch.cross(zj_t, v, dim=0)
-        # ---- candidate step, accepted per frame where it lowers the cost
-        tr_c = tr + zp[:, 0]
-        rot_c = _bl_mm(_bl_expmap(zt), rot)
-        pj_c, x_c = nf.geometry(tr_c, rot_c)
-        cost_new = cost_of(rot_c, pj_c, x_c, c, tg)[0]
-        ok = torch.isfinite(cost_new) & (cost_new <= cost)
-        tr = torch.where(ok, tr_c, tr)
-        rot = torch.where(ok, rot_c, rot)
-        pj = torch.where(ok, pj_c, pj)
-        x = torch.where(ok, x_c, x)
-        lam = torch.where(ok, (lam / 3.0).clamp_min(1e-7), (lam * 6.0).clamp_max(1e6))
+            loc_t[:, gap_nodes], w_t[:, gap_nodes] = sub, wsub
+        mids = (mid(x), mid(pj)) if ws else (x, pj)
+        args = (x_obs, v_obs, p_net, loc_t, w_t, w_jp, w_sm if ws else no_sm) + mids
+        costs = pose_step.gn_step(tr, rot, pj, x, lam, *args, c, wd0, off_n, mo_n, mk_node, npar_a)
+        hist.append(float(costs.sum()))
     if iterations:
         final_c = cfg.robust_start * (cfg.robust_final / cfg.robust_start) ** min(1.0, iterations / n_anneal)
-        hist.append(float(cost_of(rot, pj, x, final_c, tg)[0].sum()))
+        hist.append(float(pose_step.frame_costs(rot, pj, x, *args, final_c, wd0, npar_a).sum()))
     info = {"iterations": iterations, "cost": hist, "seconds": time.perf_counter() - t0,
             "frames_damped": int((lam > 1.0).sum())}
-    return _Pose(tr.T.to(_DT).contiguous(), rot.permute(3, 2, 0, 1).to(_DT).contiguous()), info
+    return _Pose(torch.as_tensor(tr), torch.as_tensor(rot)), info
 
 
 def _bundle_calibrate(tree: _Tree, obs: np.ndarray, vis: np.ndarray, prior_joints: np.ndarray,
@@ -1309,8 +1114,7 @@ def _fit_take(observed, visible, parents, init_joints, init_rotations, calibrati
         iterations = cfg.warm_iterations
         run_cfg = replace(cfg, smooth_start=0.0)
     pose, info = _pose_fit(tree, obs, vis, p0, r0, calibration.offsets, calibration.marker_offsets, run_cfg,
-                           iterations=iterations, smooth=True, fps=fps, init=start,
-                           dtype=torch.float32 if cfg.fit_float32 else torch.float64)
+                           iterations=iterations, smooth=True, fps=fps, init=start)
     joints, rot = _complete_pose(tree, pose, r_raw, calibration.offsets)
     markers = marker_positions(joints, rot, calibration.marker_bones, calibration.marker_offsets)
     info["frames"] = len(obs)
