@@ -197,18 +197,6 @@ def test_rigid_max_gap_and_explicit_donors():
     np.testing.assert_allclose(out[~v], pos[~v], atol=1e-9)
 
 
-def test_best_rotations_match_svd_kabsch():
-    rng = np.random.default_rng(0)
-    h = rng.normal(size=(500, 3, 3))
-    rot = F._best_rotations(h.reshape(500, 9).T).T.reshape(500, 3, 3)
-    u, _, vt = np.linalg.svd(h)
-    d = np.sign(np.linalg.det(np.einsum("nji,nkj->nik", vt, u)))
-    vt[:, 2] *= d[:, None]
-    ref = np.einsum("nji,nkj->nik", vt, u)
-    np.testing.assert_allclose(rot, ref, atol=1e-9)
-    np.testing.assert_allclose(np.linalg.det(rot), 1.0, atol=1e-9)
-
-
 # ---------------------------------------------------------------------------------------------------------------
 # pattern
 

@@ -64,3 +64,26 @@ def test_small_batches(n):
     h = np.tile(np.eye(3).reshape(9, 1), (1, n))
     assert best_rotations(h).shape == (9, n)
     assert local_frames(np.zeros((n, 3, 3)) + np.eye(3), np.full(3, 1 / 3), np.eye(3) - 1 / 3)[1].shape == (n, 3, 3)
+
+
+@pytest.mark.parametrize("k", [3, 4])
+def test_rigid_moves_carry_the_target_with_its_donors(k):
+    from solver.capture.kabsch import rigid_moves
+
+    rng = np.random.default_rng(5)
+    body = rng.normal(scale=0.1, size=(5, 3))                 # target 0, donors 1..4 of one rigid body
+    rot = Rotation.random(20, random_state=6).as_matrix()
+    pos = np.einsum("tij,mj->tmi", rot, body) + rng.normal(size=(20, 1, 3))
+    frm, to = np.arange(10), np.arange(10, 20)
+    members = np.tile(np.array([1, 2, 3, 4])[:k], (10, 1))
+    weight = np.ones((10, k))
+    if k == 4:                                                # padding repeats a member with weight 0
+        weight[:5, 3] = 0.0
+        members[:5, 3] = 1
+    moved, spread = rigid_moves(pos, frm, to, members, weight, 0)
+    np.testing.assert_allclose(moved, pos[to, 0], atol=1e-12)
+    assert (spread > 0.005).all()
+    line = pos.copy()
+    line[:, 3] = 2 * line[:, 2] - line[:, 1]                  # donors on one line: no spread off it
+    _, flat = rigid_moves(line, frm, to, np.tile([1, 2, 3], (10, 1)), np.ones((10, 3)), 0)
+    assert (flat < 1e-3).all()                                # (closed form: ~1e-4 of rounding; the fill needs 5 mm)

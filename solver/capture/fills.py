@@ -32,12 +32,12 @@ import numpy as np
 from scipy.interpolate import CubicSpline
 
 from occlu.core.units import DEFAULT_FPS
-from solver.capture.donors import best_rotations as _best_rotations
 from solver.capture.donors import check_take as _check
 from solver.capture.donors import distance_stats as _distance_stats
 from solver.capture.donors import missing_runs as _runs
 from solver.capture.donors import output_like as _out
 from solver.capture.donors import rank_rigid_donors
+from solver.capture.kabsch import rigid_moves
 
 __all__ = ["Gap", "find_gaps", "gap_lengths", "max_gap_frames", "fill_linear", "fill_spline", "fill_rigid",
            "fill_pattern", "fill_regression", "rank_rigid_donors", "rank_pattern_donors", "fill", "FillResult",
@@ -176,55 +176,6 @@ def fill_spline(pos: np.ndarray, visible: np.ndarray, max_gap: float | None = No
 _LAST_RESORT = 1.0e3   # added to the score of donor sets that only fill frames no shortlisted set can
 
 
-def _second_spread(c: Sequence[np.ndarray]) -> np.ndarray:
-    """Square root of the middle eigenvalue of symmetric 3x3 covariances given as components (c00, c01, c02, c11,
-    c12, c22), in closed form: the RMS distance of a point set off its principal axis (small = near collinear)."""
-    c00, c01, c02, c11, c12, c22 = c
-    q = (c00 + c11 + c22) / 3.0
-    p1 = c01 ** 2 + c02 ** 2 + c12 ** 2
-    d0, d1, d2 = c00 - q, c11 - q, c22 - q
-    p = np.sqrt((d0 ** 2 + d1 ** 2 + d2 ** 2 + 2.0 * p1) / 6.0)
-    det = d0 * (d1 * d2 - c12 ** 2) - c01 * (c01 * d2 - c12 * c02) + c02 * (c01 * c12 - d1 * c02)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        r = np.clip(np.nan_to_num(det / (2.0 * p ** 3)), -1.0, 1.0)
-    phi = np.arccos(r) / 3.0
-    e1 = q + 2.0 * p * np.cos(phi)
-    e3 = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
-    return np.sqrt(np.maximum(np.where(p > 0, 3.0 * q - e1 - e3, q), 0.0))
-
-
-def _rigid_move(pos_t: np.ndarray, frm: np.ndarray, to: np.ndarray, members: np.ndarray, weight: np.ndarray,
-                target: int) -> tuple[np.ndarray, np.ndarray]:
-    """Move the target's position at frames ``frm`` by the rigid motion (least squares, Kabsch) of donor sets from
-    ``frm`` to ``to``. pos_t: positions as (3, T, M). members / weight: (N, k) donor columns and 0/1 weights
-    (padding has weight 0 and repeats a real member). Returns the moved positions (N, 3) and the donors' spread off
-    their principal axis at ``frm`` (N,)."""
-    mem = members.T                                                        # (k, N)
-    src = pos_t[:, frm[None, :], mem]                                      # (3, k, N)
-    dst = pos_t[:, to[None, :], mem]
-    w = (weight / weight.sum(axis=1, keepdims=True)).T                     # (k, N)
-    cs = (src * w).sum(axis=1)                                             # (3, N)
-    cd = (dst * w).sum(axis=1)
-    a = src - cs[:, None]
-    b = dst - cd[:, None]
-    wa = a * w
-    h = np.stack([(wa[i] * b[j]).sum(axis=0) for i in range(3) for j in range(3)])    # (9, N)
-    tri = (weight > 0).sum(axis=1) == 3                  # 3 donors span a plane only: h has rank 2 ...
-    if tri.any():                                        # ... add the triangle's unit normal as a virtual point
-        na = np.cross(src[:, 1, tri] - src[:, 0, tri], src[:, 2, tri] - src[:, 0, tri], axis=0)
-        nb = np.cross(dst[:, 1, tri] - dst[:, 0, tri], dst[:, 2, tri] - dst[:, 0, tri], axis=0)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            na /= np.sqrt((na ** 2).sum(axis=0))
-            nb /= np.sqrt((nb ** 2).sum(axis=0))
-        scale = (wa[:, :, tri] * a[:, :, tri]).sum(axis=(0, 1)) / 3.0
-        h[:, tri] += np.nan_to_num(scale * (na[:, None] * nb[None, :]).reshape(9, -1))
-    rot = _best_rotations(h).reshape(3, 3, -1)
-    rel = pos_t[:, frm, target] - cs
-    moved = (rot * rel[None]).sum(axis=1) + cd                             # (3, N)
-    cov = [(wa[i] * a[j]).sum(axis=0) for i, j in ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))]
-    return moved.T, _second_spread(cov)
-
-
 def _subsets(k: int, min_size: int, max_size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Every subset of ``k`` ranked candidates with ``min_size``..``max_size`` members: bit masks (S,), member
     indices (S, max_size) padded with the first member, and 0/1 weights (S, max_size)."""
@@ -287,18 +238,17 @@ def fill_rigid(pos: np.ndarray, visible: np.ndarray, candidates: int = 8, min_do
     stats = _distance_stats(pos, visible)
     if donors is None:
         donors = rank_rigid_donors(pos, visible, max_std, max_rel_std, min_covisible, candidates, stats)
-    pos_t = np.ascontiguousarray(pos.transpose(2, 0, 1))                              # (3, T, M)
     for j in np.unique(mk):
         cj = np.asarray(donors[j], dtype=np.int64)[:min(candidates, 62)]
         if cj.size < min_donors:
             continue
         sel = mk == j
-        _fill_rigid_marker(pos, pos_t, visible, out, int(j), cj, st[sel], sp[sel], min_donors, max_donors,
+        _fill_rigid_marker(pos, visible, out, int(j), cj, st[sel], sp[sel], min_donors, max_donors,
                            shortlist, min_spread, max_error, tuple(spans), stats[0], prior)
     return out
 
 
-def _fill_rigid_marker(pos: np.ndarray, pos_t: np.ndarray, visible: np.ndarray, out: np.ndarray, j: int,
+def _fill_rigid_marker(pos: np.ndarray, visible: np.ndarray, out: np.ndarray, j: int,
                        cj: np.ndarray, gs: np.ndarray, ge: np.ndarray, min_donors: int, max_donors: int,
                        shortlist: int, min_spread: float, max_error: float | None, spans: Sequence[float],
                        std: np.ndarray, prior: float) -> None:
@@ -354,7 +304,7 @@ def _fill_rigid_marker(pos: np.ndarray, pos_t: np.ndarray, visible: np.ndarray, 
         frm, to, who = np.concatenate(frm), np.concatenate(to), np.concatenate(who)
         if who.size:
             si = who % n_sets
-            moved, spread = _rigid_move(pos_t, frm, to, members[si], wts[si], j)
+            moved, spread = rigid_moves(pos, frm, to, members[si], wts[si], j)
             sq += np.bincount(who, ((moved - pos[to, j]) ** 2).sum(axis=1), minlength=sq.size)
             n += np.bincount(who, minlength=sq.size)
             bad |= np.bincount(who, spread < min_spread, minlength=sq.size) > 0
@@ -396,7 +346,7 @@ def _fill_rigid_marker(pos: np.ndarray, pos_t: np.ndarray, visible: np.ndarray, 
         k = np.flatnonzero(has_r)
         if k.size == 0:
             continue
-        moved, spread = _rigid_move(pos_t, r[k], rows[k], members[best[k]], wts[best[k]], j)
+        moved, spread = rigid_moves(pos, r[k], rows[k], members[best[k]], wts[best[k]], j)
         d_self = np.abs(rows[k] - r[k]).astype(np.float64)
         d_other = np.abs(other[k] - rows[k]).astype(np.float64)
         w = np.where(has_o[k], d_other / (d_self + d_other), 1.0)

@@ -13,7 +13,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-__all__ = ["best_rotations", "align_rotations", "local_frames"]
+__all__ = ["best_rotations", "align_rotations", "local_frames", "rigid_moves"]
 
 _NEWTON_STEPS = 12
 
@@ -186,3 +186,115 @@ def local_frames(p: np.ndarray, w: np.ndarray, ref: np.ndarray) -> tuple[np.ndar
     _local_frames(p, np.ascontiguousarray(w, dtype=np.float64), np.ascontiguousarray(ref, dtype=np.float64), c, r,
                   dev)
     return c, r, dev
+
+
+@nb.njit(cache=True, nogil=True)
+def _second_spread1(c00, c01, c02, c11, c12, c22):
+    """Square root of the middle eigenvalue of a symmetric 3x3 covariance, in closed form."""
+    q = (c00 + c11 + c22) / 3.0
+    p1 = c01 * c01 + c02 * c02 + c12 * c12
+    d0, d1, d2 = c00 - q, c11 - q, c22 - q
+    p = np.sqrt((d0 * d0 + d1 * d1 + d2 * d2 + 2.0 * p1) / 6.0)
+    if not p > 0:
+        return np.sqrt(max(q, 0.0))
+    det = d0 * (d1 * d2 - c12 * c12) - c01 * (c01 * d2 - c12 * c02) + c02 * (c01 * c12 - d1 * c02)
+    r = det / (2.0 * p ** 3)
+    if not np.isfinite(r):
+        r = 0.0 if np.isnan(r) else (1.0 if r > 0 else -1.0)
+    r = min(max(r, -1.0), 1.0)
+    phi = np.arccos(r) / 3.0
+    e1 = q + 2.0 * p * np.cos(phi)
+    e3 = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
+    return np.sqrt(max(3.0 * q - e1 - e3, 0.0))
+
+
+@nb.njit(cache=True, nogil=True)
+def _rigid_moves(pos, frm, to, members, weight, target, moved, spread):
+    n, k = members.shape
+    src = np.empty((k, 3))
+    dst = np.empty((k, 3))
+    h = np.empty(9)
+    r = np.empty(9)
+    s1 = np.empty(9)
+    s2 = np.empty(9)
+    na = np.empty(3)
+    nb_ = np.empty(3)
+    for e in range(n):
+        wsum = 0.0
+        used = 0
+        for q in range(k):
+            wsum += weight[e, q]
+            if weight[e, q] > 0:
+                used += 1
+        cs = np.zeros(3)
+        cd = np.zeros(3)
+        for q in range(k):
+            w = weight[e, q] / wsum
+            for i in range(3):
+                src[q, i] = pos[frm[e], members[e, q], i]
+                dst[q, i] = pos[to[e], members[e, q], i]
+                cs[i] += w * src[q, i]
+                cd[i] += w * dst[q, i]
+        h[:] = 0.0
+        c00 = c01 = c02 = c11 = c12 = c22 = 0.0
+        for q in range(k):
+            w = weight[e, q] / wsum
+            a0, a1, a2 = src[q, 0] - cs[0], src[q, 1] - cs[1], src[q, 2] - cs[2]
+            b0, b1, b2 = dst[q, 0] - cd[0], dst[q, 1] - cd[1], dst[q, 2] - cd[2]
+            h[0] += w * a0 * b0
+            h[1] += w * a0 * b1
+            h[2] += w * a0 * b2
+            h[3] += w * a1 * b0
+            h[4] += w * a1 * b1
+            h[5] += w * a1 * b2
+            h[6] += w * a2 * b0
+            h[7] += w * a2 * b1
+            h[8] += w * a2 * b2
+            c00 += w * a0 * a0
+            c01 += w * a0 * a1
+            c02 += w * a0 * a2
+            c11 += w * a1 * a1
+            c12 += w * a1 * a2
+            c22 += w * a2 * a2
+        if used == 3:
+            # 3 donors span a plane only: h has rank 2; the triangle's unit normal joins as a virtual point
+            ok = True
+            for side in range(2):
+                p = src if side == 0 else dst
+                u0, u1, u2 = p[1, 0] - p[0, 0], p[1, 1] - p[0, 1], p[1, 2] - p[0, 2]
+                v0, v1, v2 = p[2, 0] - p[0, 0], p[2, 1] - p[0, 1], p[2, 2] - p[0, 2]
+                nn = na if side == 0 else nb_
+                nn[0], nn[1], nn[2] = u1 * v2 - u2 * v1, u2 * v0 - u0 * v2, u0 * v1 - u1 * v0
+                ln = np.sqrt(nn[0] ** 2 + nn[1] ** 2 + nn[2] ** 2)
+                if ln > 0 and np.isfinite(ln):
+                    for i in range(3):
+                        nn[i] /= ln
+                else:
+                    ok = False
+            if ok:
+                scale = (c00 + c11 + c22) / 3.0
+                for i in range(3):
+                    for j in range(3):
+                        h[3 * i + j] += scale * na[i] * nb_[j]
+        _polar_one(h, r, s1, s2)
+        for i in range(3):
+            s = 0.0
+            for j in range(3):
+                s += r[3 * i + j] * (pos[frm[e], target, j] - cs[j])
+            moved[e, i] = s + cd[i]
+        spread[e] = _second_spread1(c00, c01, c02, c11, c12, c22)
+
+
+def rigid_moves(pos: np.ndarray, frm: np.ndarray, to: np.ndarray, members: np.ndarray, weight: np.ndarray,
+                target: int) -> tuple[np.ndarray, np.ndarray]:
+    """Move marker ``target`` of ``pos`` (T, M, 3) from frames ``frm`` (N,) by the rigid motion (weighted least
+    squares, Kabsch) of donor sets ``members`` (N, k) with weights ``weight`` (N, k) (padding: weight 0) from
+    ``frm`` to ``to``; a set of 3 donors adds its triangle's unit normal as a virtual point (3 points span a plane
+    only). Returns the moved positions (N, 3) and the donors' spread off their principal axis at ``frm`` (N,):
+    the square root of the middle eigenvalue of their weighted covariance (small = near collinear)."""
+    n = len(frm)
+    moved, spread = np.empty((n, 3)), np.empty(n)
+    _rigid_moves(np.ascontiguousarray(pos, dtype=np.float64), np.ascontiguousarray(frm, dtype=np.int64),
+                 np.ascontiguousarray(to, dtype=np.int64), np.ascontiguousarray(members, dtype=np.int64),
+                 np.ascontiguousarray(weight, dtype=np.float64), int(target), moved, spread)
+    return moved, spread

@@ -252,6 +252,7 @@ def fill_regression(pos: np.ndarray, visible: np.ndarray, context: int = 6, cand
     t = pos.shape[0]
     measured = np.where(visible[..., None], pos, np.nan)
     clean = measured.copy()
+    steady = _steady(measured, np.arange(pos.shape[1]))                  # each marker's test is its own
     stats = distance_stats(pos, visible)
     scale = None if time_scale is None else float(time_scale) * float(fps)
     if scale is not None and not scale > 0:
@@ -262,7 +263,7 @@ def fill_regression(pos: np.ndarray, visible: np.ndarray, context: int = 6, cand
         cj = np.asarray(donors[j], dtype=np.int64)[:min(candidates, 62)]
         if cj.size < min_context:
             continue
-        keep = _steady(measured, np.concatenate([[j], cj]))              # (T, 1 + K): measured, not jumped
+        keep = steady[:, np.concatenate([[j], cj])]                       # (T, 1 + K): measured, not jumped
         ctx = keep[:, 1:]
         target_ok = visible[:, j] & keep[:, 0]
         bits = _first_bits((ctx.astype(np.int64) << np.arange(cj.size)).sum(axis=1), context)

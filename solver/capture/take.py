@@ -31,6 +31,7 @@ import time
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from occlu.core.capture import Capture
 from occlu.core.errors import InputError
@@ -113,6 +114,17 @@ def solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None, 
                kinematic: bool = True, kinematic_config=None, static: Capture | None = None) -> TakeSolution:
     """Solve ``capture`` (see the module docstring). ``model``/``checkpoint``: the network (None: classical fills
     only); ``match``: its :class:`~solver.capture.matching.MarkerMatch` (None: the network is not used)."""
+    # one BLAS thread: the classical fills run in a thread beside the fit, and OpenBLAS's own threads would contend
+    # with the other branch for the cores (squat.c3d, whole solve: 5.4-6.0 s -> 4.7-5.4 s)
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _solve_take(capture, model=model, checkpoint=checkpoint, match=match, fill_method=fill_method,
+                           seed=seed, device=device, batch_size=batch_size, progress=progress, kinematic=kinematic,
+                           kinematic_config=kinematic_config, static=static)
+
+
+def _solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None, match=None,
+                fill_method: str = "auto", seed: int = 0, device=None, batch_size: int = 256, progress: bool = False,
+                kinematic: bool = True, kinematic_config=None, static: Capture | None = None) -> TakeSolution:
     from solver.capture.auto import (anchor_to_edges, blend, choose_per_gap, cv_holes, defer_to_skeleton,
                                      mask_unsupported, score_methods, stack_weights)
 
