@@ -11,6 +11,7 @@ import hashlib
 import threading
 from collections import OrderedDict
 
+import numba as nb
 import numpy as np
 
 from solver.capture import kabsch as _kabsch
@@ -25,7 +26,9 @@ _stats_lock = threading.Lock()
 
 
 def check_take(pos: np.ndarray, visible: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    pos = np.asarray(pos, dtype=np.float64)
+    """``pos`` as C-contiguous float64 (a reader's transposed view is copied once here, not in every kernel
+    call) and ``visible`` as bool, their shapes checked."""
+    pos = np.ascontiguousarray(pos, dtype=np.float64)
     visible = np.asarray(visible, dtype=bool)
     if pos.ndim != 3 or pos.shape[2] != 3:
         raise ValueError(f"pos must be (T, M, 3), got {pos.shape}")
@@ -56,21 +59,20 @@ def output_like(pos: np.ndarray, visible: np.ndarray) -> np.ndarray:
     return out
 
 
-def distance_stats(pos: np.ndarray, visible: np.ndarray, chunk: int = 256) -> tuple[np.ndarray, np.ndarray,
-                                                                                      np.ndarray]:
+def distance_stats(pos: np.ndarray, visible: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(M, M) pairwise distance std and mean over the frames where both markers are visible, and the number of
     those frames (std inf and mean NaN where never co-visible; the diagonal's std is inf). The arrays are read-only:
     the last few takes' results are kept and shared (keyed by the visible samples' content)."""
     t, m, _ = pos.shape
     p = np.where(visible[..., None], pos, 0.0)
-    key = (p.shape, chunk, hashlib.sha1(np.ascontiguousarray(p).view(np.uint8)).hexdigest(),
+    key = (p.shape, hashlib.sha1(np.ascontiguousarray(p).view(np.uint8)).hexdigest(),
            hashlib.sha1(np.ascontiguousarray(visible, dtype=bool).view(np.uint8)).hexdigest())
     with _stats_lock:
         hit = _stats_cache.get(key)
         if hit is not None:
             _stats_cache.move_to_end(key)
             return hit
-    out = _distance_stats(p, visible, chunk)
+    out = _distance_stats(p, visible)
     for a in out:
         a.setflags(write=False)
     with _stats_lock:
@@ -80,19 +82,38 @@ def distance_stats(pos: np.ndarray, visible: np.ndarray, chunk: int = 256) -> tu
     return out
 
 
-def _distance_stats(p: np.ndarray, visible: np.ndarray, chunk: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    t, m, _ = p.shape
-    v = visible.astype(np.float64)
-    s1 = np.zeros((m, m))
-    s2 = np.zeros((m, m))
-    for a in range(0, t, chunk):
-        pc, vc = p[a:a + chunk], v[a:a + chunk]
-        sq = (pc ** 2).sum(axis=-1)                                            # (C, M)
-        d2 = sq[:, :, None] + sq[:, None, :] - 2.0 * (pc @ pc.transpose(0, 2, 1))
-        d = np.sqrt(np.maximum(d2, 0.0)) * (vc[:, :, None] * vc[:, None, :])
-        s1 += d.sum(axis=0)
-        s2 += (d ** 2).sum(axis=0)
-    count = (v.T @ v).round().astype(np.int64)
+@nb.njit(cache=True, nogil=True)
+def _pair_sums(p, visible):
+    """Over the frames where both are visible: sums of the distance between markers i < j, of its square, and the
+    number of those frames (upper triangles of (M, M))."""
+    t, m = visible.shape
+    s1, s2 = np.zeros((m, m)), np.zeros((m, m))
+    count = np.zeros((m, m), dtype=np.int64)
+    idx = np.empty(m, dtype=np.int64)
+    for f in range(t):
+        k = 0
+        for i in range(m):
+            if visible[f, i]:
+                idx[k] = i
+                k += 1
+        for a in range(k):
+            i = idx[a]
+            for b in range(a + 1, k):
+                j = idx[b]
+                d = np.sqrt((p[f, i, 0] - p[f, j, 0]) ** 2 + (p[f, i, 1] - p[f, j, 1]) ** 2
+                            + (p[f, i, 2] - p[f, j, 2]) ** 2)
+                s1[i, j] += d
+                s2[i, j] += d * d
+                count[i, j] += 1
+    for i in range(m):
+        count[i, i] = visible[:, i].sum()
+    return s1, s2, count
+
+
+def _distance_stats(p: np.ndarray, visible: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    s1, s2, count = _pair_sums(np.ascontiguousarray(p), np.ascontiguousarray(visible))
+    s1, s2 = s1 + s1.T, s2 + s2.T
+    count = count + np.triu(count, 1).T
     with np.errstate(invalid="ignore", divide="ignore"):
         mean = s1 / count
         std = np.sqrt(np.maximum(s2 / count - mean ** 2, 0.0))
