@@ -691,16 +691,17 @@ def _bundle_calibrate(tree: _Tree, obs: np.ndarray, vis: np.ndarray, prior_joint
             if bool((info != 0).any()):
                 lam *= 10.0
                 continue
-            hinv = torch.cholesky_inverse(chol)
-            xs = hinv @ torch.cat([hfg, gf[..., None]], -1)
-            schur = hg - hfg.reshape(-1, n_g).T @ xs[..., :-1].reshape(-1, n_g)
-            rhs = -gg + hfg.reshape(-1, n_g).T @ xs[..., -1].reshape(-1)
+            # Schur complement with L^-1 [hfg gf] (one triangular solve; no inverse): hfg^T H^-1 hfg = Y^T Y
+            zs = torch.linalg.solve_triangular(chol, torch.cat([hfg, gf[..., None]], -1), upper=False)
+            ys = zs[..., :-1].reshape(-1, n_g)
+            schur = hg - ys.T @ ys
+            rhs = -gg + ys.T @ zs[..., -1].reshape(-1)
             try:
                 dg = torch.linalg.solve(schur, rhs)
             except RuntimeError:
                 lam *= 10.0
                 continue
-            df = -(xs[..., -1] + torch.einsum("tqi,i->tq", xs[..., :-1], dg))
+            df = -torch.cholesky_solve((gf + hfg @ dg)[..., None], chol)[..., 0]
             df = df.view(t_len, nb, 3)
             cand = _Pose(pose.tr + df[:, 0], _expmap(df[:, 1:]) @ pose.rot)
             of2 = off.clone()
