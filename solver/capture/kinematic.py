@@ -59,7 +59,10 @@ Units are the caller's (metres in this project); the ``sigma_*`` / ``robust_*`` 
 """
 from __future__ import annotations
 
+import hashlib
+import threading
 import time
+from collections import OrderedDict
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -922,8 +925,32 @@ def _take_inputs(observed, visible, parents, init_joints, init_rotations, cfg: K
     if p0.shape != (len(obs), len(par), 3) or r_in.shape != (len(obs), len(par), 3, 3):
         raise ValueError("init_joints / init_rotations must be (T, J, 3) / (T, J, 3, 3) matching observed and "
                          "parents")
+    return (obs, vis, par, p0) + _prior_rotations(r_in, cfg.prior_smooth_frames)
+
+
+_PRIOR_KEEP = 2   # takes whose prior rotations are kept (the calibration and both fits of a take share them)
+_prior_cache: OrderedDict = OrderedDict()
+_prior_lock = threading.Lock()
+
+
+def _prior_rotations(r_in: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray]:
+    """(orthonormalised, orthonormalised and smoothed over ``sigma`` frames) initial rotations, read-only; the last
+    few results are kept, keyed by content (computed once per take, not by the calibration and each fit)."""
+    key = (r_in.shape, float(sigma), hashlib.sha1(np.ascontiguousarray(r_in).view(np.uint8)).hexdigest())
+    with _prior_lock:
+        hit = _prior_cache.get(key)
+        if hit is not None:
+            _prior_cache.move_to_end(key)
+            return hit
     r_raw = _orthonormalise(r_in)
-    return obs, vis, par, p0, r_raw, _smooth_rotations(r_raw, cfg.prior_smooth_frames)
+    out = (r_raw, _smooth_rotations(r_raw, sigma))
+    for a in out:
+        a.setflags(write=False)
+    with _prior_lock:
+        _prior_cache[key] = out
+        while len(_prior_cache) > _PRIOR_KEEP:
+            _prior_cache.popitem(last=False)
+    return out
 
 
 def _calibrate(observed, visible, marker_bones, parents, init_joints, init_rotations, *, init_markers, static,
