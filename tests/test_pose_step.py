@@ -72,3 +72,82 @@ def test_priors_and_smoothness_enter_the_cost():
     mid_m, mid_j = x + 0.01, pj
     with_sm = P.frame_costs(rot, pj, x, x, v_obs, p_net, loc, w_rot, w_jp, w_sm, mid_m, mid_j, 0.1, 1e4, NPAR)
     np.testing.assert_allclose(with_sm - base, 0.5 * 4.0 * nm * 3 * 1e-4, rtol=1e-9)
+
+
+def test_bundle_normal_equations_match_numerical_jacobians():
+    """J^T W J and J^T W e of the calibration's bundle adjustment against finite differences of the skeleton."""
+    rng = np.random.default_rng(7)
+    parents = np.array([-1, 0, 1, 2, 1, 0])                    # joint 5: no markers, no marked child (passive)
+    bones = np.array([0, 0, 1, 2, 2, 3, 3, 4, 4, 4])
+    tree = K._Tree(parents, bones)                              # noqa: SLF001 (own module under test)
+    st = tree.dense_structure()
+    na, nm = len(tree.act), len(tree.mk)
+    npts, nb = nm + na, na + 1
+    t_len = 3
+    off = rng.normal(scale=0.2, size=(len(parents), 3))
+    mo = rng.normal(scale=0.05, size=(len(bones), 3))
+    rot = Rotation.random(t_len * na, random_state=8).as_matrix().reshape(t_len, na, 3, 3)
+    tr = rng.normal(size=(t_len, 3))
+    npar = tree.node_parent
+    off_n = np.where(np.arange(na)[:, None] > 0, off[tree.act], 0.0)
+
+    def points(tr_t, rot_t, off_n, mo_k):
+        pj, x = P.geometry(tr_t[None], rot_t[None], off_n, mo_k, tree.mk_node.astype(np.int64), npar)
+        return np.concatenate([x[0], pj[0]])                    # markers, then joints (the kernel's points)
+
+    wpt = rng.uniform(0.5, 2.0, size=(t_len, npts))
+    ept = rng.normal(size=(t_len, npts, 3))
+    gcol = np.full(nm, -1, dtype=np.int64)
+    seen = np.array([0, 1, 2, 4, 5, 6, 8, 9])                   # marker 3 and 7 unseen: no offset column
+    gcol[seen] = np.arange(seen.size)
+    w_rot = rng.uniform(0.1, 1.0, size=(t_len, na))
+    rr = rng.normal(size=(t_len, na, 3))
+    ptr = np.concatenate([[0], np.cumsum(np.bincount(st["pt"], minlength=npts))]).astype(np.int64)
+    allp = np.empty((t_len, na + nm, 3))
+    for t in range(t_len):
+        pts = points(tr[t], rot[t], off_n, mo[tree.mk])
+        allp[t] = np.concatenate([pts[nm:], pts[:nm]])
+    hff, gf, hfg, hgg, gg = P.bundle_normal_equations(
+        wpt, ept, allp, rot, w_rot, rr, npar.astype(np.int64), ptr, st["blk"].astype(np.int64),
+        st["to"].astype(np.int64), st["frm"].astype(np.int64), np.ascontiguousarray(st["inc"].numpy()), gcol,
+        tree.mk_node.astype(np.int64))
+    n_off = na - 1
+    n_g = 3 * (n_off + seen.size)
+    eps = 1e-6
+    hgg_ref, gg_ref = np.zeros((n_g, n_g)), np.zeros(n_g)
+    for t in range(t_len):
+        base = points(tr[t], rot[t], off_n, mo[tree.mk])
+        jf = np.zeros((npts, 3, 3 * nb))
+        jg = np.zeros((npts, 3, n_g))
+        for c in range(3 * nb):
+            tr2, rot2 = tr[t].copy(), rot[t].copy()
+            if c < 3:
+                tr2[c] += eps
+            else:
+                a, k = divmod(c - 3, 3)
+                rot2[a] = Rotation.from_rotvec(np.eye(3)[k] * eps).as_matrix() @ rot2[a]
+            jf[:, :, c] = (points(tr2, rot2, off_n, mo[tree.mk]) - base) / eps
+        for c in range(n_g):
+            off2, mo2 = off_n.copy(), mo[tree.mk].copy()
+            if c < 3 * n_off:
+                off2[1 + c // 3, c % 3] += eps
+            else:
+                mo2[seen[(c - 3 * n_off) // 3], (c - 3 * n_off) % 3] += eps
+            jg[:, :, c] = (points(tr[t], rot[t], off2, mo2) - base) / eps
+        w = wpt[t][:, None, None]
+        h_ref = np.einsum("pia,pib->ab", w * jf, jf)
+        g_ref = np.einsum("pia,pi->a", w * jf, ept[t])
+        for a in range(na):                                     # rotation priors: +I on a, -I on its parent
+            sel = np.zeros((3, 3 * nb))
+            sel[:, 3 * (1 + a):3 * (2 + a)] = np.eye(3)
+            if a > 0:
+                sel[:, 3 * (1 + npar[a]):3 * (2 + npar[a])] = -np.eye(3)
+            h_ref += w_rot[t, a] * sel.T @ sel
+            g_ref += w_rot[t, a] * sel.T @ rr[t, a]
+        np.testing.assert_allclose(hff[t], h_ref, atol=2e-5 * np.abs(h_ref).max())
+        np.testing.assert_allclose(gf[t], g_ref, atol=2e-5 * np.abs(g_ref).max())
+        np.testing.assert_allclose(hfg[t], np.einsum("pia,pib->ab", w * jf, jg), atol=2e-5 * np.abs(hfg[t]).max())
+        hgg_ref += np.einsum("pia,pib->ab", w * jg, jg)
+        gg_ref += np.einsum("pia,pi->a", w * jg, ept[t])
+    np.testing.assert_allclose(hgg, hgg_ref, atol=2e-5 * np.abs(hgg_ref).max())
+    np.testing.assert_allclose(gg, gg_ref, atol=2e-5 * np.abs(gg_ref).max())

@@ -597,10 +597,6 @@ def _bundle_calibrate(tree: _Tree, obs: np.ndarray, vis: np.ndarray, prior_joint
     w_jp[:, 0] = torch.maximum(w_jp[:, 0], torch.as_tensor(1.0 / cfg.sigma_root_prior ** 2, dtype=_DT))
     w_pm = torch.where(mo0_ok, 1.0 / cfg.sigma_marker_offset_prior ** 2, 0.0)
     wd0 = 1.0 / cfg.sigma_marker ** 2
-    eye3 = torch.eye(3, dtype=_DT)
-    inc = st["inc"]
-    pt_t, blk_t = torch.as_tensor(st["pt"]), torch.as_tensor(st["blk"])
-    to_t, frm_t = torch.as_tensor(st["to"]), torch.as_tensor(st["frm"])
     npar = tree.node_parent
     gmi = torch.as_tensor(g_m)
     n_anneal = max(1, int(round(cfg.robust_anneal * iterations)))
@@ -621,14 +617,14 @@ def _bundle_calibrate(tree: _Tree, obs: np.ndarray, vis: np.ndarray, prior_joint
         e = e + 0.5 * (w_pm * (dm * dm).sum(-1)).sum()
         return e, pj, x, d, r2, rr
 
-    # where each node's rotation-prior weight lands in the (nb, nb) block pattern, with its sign
-    nodes = np.arange(na)
-    kids = nodes[1:]
-    pr_rows = np.concatenate([1 + nodes, 1 + npar[kids], 1 + kids, 1 + npar[kids]])
-    pr_cols = np.concatenate([1 + nodes, 1 + npar[kids], 1 + npar[kids], 1 + kids])
-    pr_flat = torch.as_tensor(pr_rows * nb + pr_cols)
-    pr_src = torch.as_tensor(np.concatenate([nodes, kids, kids, kids]))
-    pr_sign = torch.as_tensor(np.concatenate([np.ones(na), np.ones(na - 1), -np.ones(2 * (na - 1))]), dtype=_DT)
+    # the Jacobians' block structure (pose_step.bundle_normal_equations)
+    ptr = np.concatenate([[0], np.cumsum(np.bincount(st["pt"], minlength=npts))]).astype(np.int64)
+    blk_i, to_i, frm_i = (np.ascontiguousarray(st[k], dtype=np.int64) for k in ("blk", "to", "frm"))
+    inc_np = np.ascontiguousarray(st["inc"].numpy())
+    gcol = np.full(nm, -1, dtype=np.int64)
+    gcol[g_m] = np.arange(n_gm)
+    npar_i = np.ascontiguousarray(npar, dtype=np.int64)
+    mk_node_i = np.ascontiguousarray(tree.mk_node, dtype=np.int64)
     lam = cfg.damping
     hist = []
     for it in range(iterations):
@@ -639,49 +635,9 @@ def _bundle_calibrate(tree: _Tree, obs: np.ndarray, vis: np.ndarray, prior_joint
         wpt = torch.cat([torch.where(v_obs, _gm_weight(r2, c), 0.0) * wd0, w_jp], 1)  # (T, P)
         ept = torch.cat([d, pj - p_net], 1)  # (T, P, 3)
         allp = torch.cat([pj, x], 1)
-        lev = allp[:, to_t] - allp[:, frm_t]  # (T, E, 3)
-        jf = torch.zeros(t_len, npts * nb, 3, 3, dtype=_DT)
-        jf[:, torch.arange(npts) * nb] = eye3
-        jf[:, pt_t * nb + blk_t] = -_skew(lev)
-        jf = jf.view(t_len, npts, nb, 3, 3).permute(0, 1, 3, 2, 4).reshape(t_len, npts, 3, 3 * nb)
-        wjf = wpt[..., None, None] * jf
-        wjf2 = wjf.reshape(t_len, 3 * npts, 3 * nb)
-        hff = wjf2.transpose(1, 2) @ jf.reshape(t_len, 3 * npts, 3 * nb)
-        gf = (wjf2.transpose(1, 2) @ ept.reshape(t_len, 3 * npts, 1))[..., 0]
-        # rotation priors on the frame blocks: residual rr_a, Jacobian +I (a) and -I (parent)
-        wmat = torch.zeros(t_len, nb * nb, dtype=_DT)
-        wmat.index_add_(1, pr_flat, w_rot[:, pr_src] * pr_sign)
-        hff = hff + (wmat.view(t_len, nb, 1, nb, 1) * eye3[None, None, :, None, :]).reshape(t_len, 3 * nb, 3 * nb)
-        wrr = w_rot[..., None] * rr
-        gv = gf.view(t_len, nb, 3)
-        gv.index_add_(1, torch.as_tensor(1 + np.arange(na)), wrr)
-        gv.index_add_(1, torch.as_tensor(1 + npar[1:]), -wrr[:, 1:])
-        # Jacobians w.r.t. the globals: R_parent(k) for offsets on the point's path, R_b for its own offset
-        rot_par = pose.rot[:, torch.as_tensor(npar[1:])]  # (T, n_off, 3, 3)
-        a_k = (wjf.reshape(t_len, npts, 9 * nb).transpose(1, 2) @ inc).view(t_len, 3, 3 * nb, n_off)
-        hfg_off = a_k.permute(0, 3, 2, 1).contiguous() @ rot_par  # (T, n_off, 3nb, 3)
-        hfg_off = hfg_off.permute(0, 2, 1, 3).reshape(t_len, 3 * nb, 3 * n_off)
-        rb = pose.rot[:, torch.as_tensor(tree.mk_node[g_m])]  # (T, n_gm, 3, 3)
-        hfg_m = wjf[:, gmi].transpose(-1, -2).contiguous() @ rb  # (T, n_gm, 3nb, 3)
-        hfg_m = hfg_m.permute(0, 2, 1, 3).reshape(t_len, 3 * nb, 3 * n_gm)
-        hfg = torch.cat([hfg_off, hfg_m], -1)
-        wkl = torch.einsum("tp,pk,pl->tkl", wpt, inc, inc)
-        rr_kl = torch.einsum("tkai,tlaj->tklij", rot_par, rot_par)
-        h_oo = torch.einsum("tkl,tklij->kilj", wkl, rr_kl).reshape(3 * n_off, 3 * n_off)
-        wm_g = wpt[:, gmi]  # (T, n_gm)
-        wkm = wm_g[:, None, :] * inc[gmi].T[None]  # (T, n_off, n_gm)
-        rkm = torch.einsum("tkai,tmaj->tkmij", rot_par, rb)
-        h_om = torch.einsum("tkm,tkmij->kimj", wkm, rkm).reshape(3 * n_off, 3 * n_gm)
-        h_mm = torch.diag_embed(wm_g.sum(0).repeat_interleave(3))
-        hgg = torch.zeros(n_g, n_g, dtype=_DT)
-        hgg[:3 * n_off, :3 * n_off] = h_oo
-        hgg[:3 * n_off, 3 * n_off:] = h_om
-        hgg[3 * n_off:, :3 * n_off] = h_om.T
-        hgg[3 * n_off:, 3 * n_off:] = h_mm
-        wpe = wpt[..., None] * ept
-        g_off = torch.einsum("tkai,tpa,pk->ki", rot_par, wpe, inc).reshape(-1)
-        g_mo = torch.einsum("tmai,tma->mi", rb, wpe[:, gmi]).reshape(-1)
-        gg = torch.cat([g_off, g_mo])
+        hff, gf, hfg, hgg, gg = (torch.from_numpy(a) for a in pose_step.bundle_normal_equations(
+            *(np.ascontiguousarray(a.numpy()) for a in (wpt, ept, allp, pose.rot, w_rot, rr)), npar_i, ptr, blk_i,
+            to_i, frm_i, inc_np, gcol, mk_node_i))
         # priors on the globals
         pr_diag = torch.cat([w_po.repeat_interleave(3), w_pm.repeat_interleave(3)])
         hgg = hgg + torch.diag(pr_diag)

@@ -417,3 +417,132 @@ def _step_frames(lo, hi, tr, rot, pj, x, lam, x_obs, v_obs, p_net, loc, w_rot, w
             lam[t] = max(lt / 3.0, 1e-7)
         else:
             lam[t] = min(lt * 6.0, 1e6)
+
+
+@nb.njit(cache=True, nogil=True)
+def bundle_normal_equations(wpt, ept, allp, rot, w_rot, rr, npar, ptr, blk, lev_to, lev_from, inc, gcol, mk_node):
+    """The Gauss-Newton normal equations of the calibration's bundle adjustment (poses of a few frames and the
+    subject's offsets together), from the Jacobians' block structure instead of dense products.
+
+    Points: the fit's markers (Mk) then the active joints (Ja), with isotropic weights ``wpt`` (T, P) and residuals
+    ``ept`` (T, P, 3). Frame parameters (3 * nb, nb = Ja + 1): the root translation, then a world-frame rotation
+    increment per node; point p depends on node a's increment through -skew(lever) with the lever from
+    ``allp[lev_from]`` to ``allp[lev_to]`` (``allp`` (T, Ja + Mk, 3): joints then markers) for its pairs
+    ``ptr[p]:ptr[p + 1]`` of (block ``blk``, lever). Globals: each non-root node's bone offset (through its parent's
+    rotation, for the points whose path ``inc`` (P, Ja - 1) holds it), then the offsets of the markers with a column
+    ``gcol`` (Mk,) >= 0 (through their node's rotation). The rotation priors (weights ``w_rot`` (T, Ja), residuals
+    ``rr`` (T, Ja, 3): +I on a node's block, -I on its parent's) join the frame blocks.
+
+    Returns hff (T, 3nb, 3nb), gf (T, 3nb), hfg (T, 3nb, n_g), hgg (n_g, n_g) and gg (n_g,), the globals' prior
+    terms not included.
+    """
+    t_len, n_pts = wpt.shape
+    na = rot.shape[1]
+    nm = mk_node.shape[0]
+    nb3 = 3 * (na + 1)
+    n_off = na - 1
+    n_gm = 0
+    for i in range(nm):
+        if gcol[i] >= 0:
+            n_gm += 1
+    n_g = 3 * (n_off + n_gm)
+    hff = np.zeros((t_len, nb3, nb3))
+    gf = np.zeros((t_len, nb3))
+    hfg = np.zeros((t_len, nb3, n_g))
+    hgg = np.zeros((n_g, n_g))
+    gg = np.zeros(n_g)
+    sk = np.zeros((na + 1, 3, 3))                # -skew(lever) of each of a point's pairs
+    we = np.empty(3)
+    offs = np.empty(na, dtype=np.int64)
+    for t in range(t_len):
+        h, g, c = hff[t], gf[t], hfg[t]
+        for p in range(n_pts):
+            w = wpt[t, p]
+            if w == 0.0:
+                continue
+            for i in range(3):
+                we[i] = w * ept[t, p, i]
+            a0, a1 = ptr[p], ptr[p + 1]
+            for q in range(a0, a1):
+                l0 = allp[t, lev_to[q], 0] - allp[t, lev_from[q], 0]
+                l1 = allp[t, lev_to[q], 1] - allp[t, lev_from[q], 1]
+                l2 = allp[t, lev_to[q], 2] - allp[t, lev_from[q], 2]
+                s = sk[q - a0]                       # J block = -skew(l)
+                s[0, 0], s[0, 1], s[0, 2] = 0.0, l2, -l1
+                s[1, 0], s[1, 1], s[1, 2] = -l2, 0.0, l0
+                s[2, 0], s[2, 1], s[2, 2] = l1, -l0, 0.0
+            # frame x frame: J = [I | S_q ...]; J^T w J
+            for i in range(3):
+                h[i, i] += w
+                g[i] += we[i]
+            for q in range(a0, a1):
+                bq = 3 * blk[q]
+                s = sk[q - a0]
+                for i in range(3):
+                    for j in range(3):
+                        h[i, bq + j] += w * s[i, j]          # I^T w S
+                        h[bq + j, i] += w * s[i, j]
+                    # S^T w e
+                for j in range(3):
+                    g[bq + j] += s[0, j] * we[0] + s[1, j] * we[1] + s[2, j] * we[2]
+                for r in range(a0, a1):
+                    br = 3 * blk[r]
+                    u = sk[r - a0]
+                    for i in range(3):
+                        for j in range(3):
+                            h[bq + i, br + j] += w * (s[0, i] * u[0, j] + s[1, i] * u[1, j] + s[2, i] * u[2, j])
+            # frame x globals and globals x globals: bone offsets on the path (through the parent's rotation),
+            # the marker's own offset (through its node's rotation)
+            n_on = 0
+            for k in range(n_off):
+                if inc[p, k] != 0.0:
+                    offs[n_on] = k
+                    n_on += 1
+            for z in range(n_on + 1):
+                if z < n_on:
+                    col = 3 * offs[z]
+                    rg = rot[t, npar[offs[z] + 1]]
+                elif p < nm and gcol[p] >= 0:
+                    col = 3 * n_off + 3 * gcol[p]
+                    rg = rot[t, mk_node[p]]
+                else:
+                    continue
+                for i in range(3):
+                    for j in range(3):
+                        c[i, col + j] += w * rg[i, j]                 # I^T w R
+                for q in range(a0, a1):
+                    bq = 3 * blk[q]
+                    s = sk[q - a0]
+                    for i in range(3):
+                        for j in range(3):
+                            c[bq + i, col + j] += w * (s[0, i] * rg[0, j] + s[1, i] * rg[1, j] + s[2, i] * rg[2, j])
+                for j in range(3):
+                    gg[col + j] += rg[0, j] * we[0] + rg[1, j] * we[1] + rg[2, j] * we[2]
+                for z2 in range(n_on + 1):
+                    if z2 < n_on:
+                        col2 = 3 * offs[z2]
+                        rg2 = rot[t, npar[offs[z2] + 1]]
+                    elif p < nm and gcol[p] >= 0:
+                        col2 = 3 * n_off + 3 * gcol[p]
+                        rg2 = rot[t, mk_node[p]]
+                    else:
+                        continue
+                    for i in range(3):
+                        for j in range(3):
+                            hgg[col + i, col2 + j] += w * (rg[0, i] * rg2[0, j] + rg[1, i] * rg2[1, j]
+                                                           + rg[2, i] * rg2[2, j])
+        # rotation priors: residual rr_a with Jacobian +I on a's block and -I on its parent's
+        for a in range(na):
+            wr = w_rot[t, a]
+            ba = 3 * (1 + a)
+            for i in range(3):
+                h[ba + i, ba + i] += wr
+                g[ba + i] += wr * rr[t, a, i]
+            if a > 0:
+                bp = 3 * (1 + npar[a])
+                for i in range(3):
+                    h[bp + i, bp + i] += wr
+                    h[ba + i, bp + i] -= wr
+                    h[bp + i, ba + i] -= wr
+                    g[bp + i] -= wr * rr[t, a, i]
+    return hff, gf, hfg, hgg, gg
