@@ -228,8 +228,11 @@ def main(argv=None):
             spec = {"config": config, "out": out, "workers": w, "dask": None if dask == "profile" else dask,
                     "profile": args.profile if dask == "profile" else 0}
             load0 = os.getloadavg()[0]
+            # the baseline row runs in its own folder: the workers' fork server is a `python -c` process, whose
+            # sys.path starts with the current folder (and Python 3.11 does not pass it the parent's sys.path), so
+            # from the repository it imported this tree's package instead of the baseline's
             r = subprocess.run([sys.executable, script, "--row", json.dumps(spec)], capture_output=True, text=True,
-                               env=env)
+                               env=env, cwd=str(code_dir) if code_dir is not None else None)
             if r.returncode != 0:
                 sys.exit(f"row {name} failed:\n{r.stderr[-3000:]}")
             if dask == "profile":

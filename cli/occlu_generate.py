@@ -44,9 +44,9 @@ def _parse_kv(values: tuple[str, ...]) -> dict:
 @click.option("--occlusion", type=click.Choice(["raytrace", "random", "both"]), default="both", show_default=True,
               help="raytrace: cameras only; random: Holden-style only (the paper's CMU); both: CMU-Occlu.")
 @click.option("--occluder", type=click.Choice(["low", "full"]), default="low", show_default=True,
-              help="The body mesh the visibility rays are traced against: the bank's low-res mesh (10x fewer "
-                   "triangles; 99.5 % identical flags on the CMU takes) or the full one. Markers always sit on the "
-                   "full mesh.")
+              help="The body mesh the visibility rays are traced against: the bank's low-res mesh with the full "
+                   "mesh's feet, decimated (9x fewer triangles; 99.6 % identical flags on the CMU takes) or the "
+                   "full one. Markers always sit on the full mesh.")
 @click.option("--layout-mode", type=click.Choice(["random", "all"]), default="random", show_default=True,
               help="random: each sequence draws one layout; all: every sequence with every layout.")
 @click.option("--random-heading/--no-random-heading", default=True, show_default=True)

@@ -301,14 +301,14 @@ class Sample:
             body, yaw = draw_subject(self.res, r)
             target = prepare_target(self.res, motion, a, b, body, yaw, sid)
             placed = place_layout(self.res, body, r)
-            occ = self.res.occluder(body)
+            occ, inflate = self.res.occluder(body)
             rec = _Recorder()
             G = target.global_transforms()
             if config.arm_abduction_deg:
                 from occlu.motion.ops import abduct_arms
 
                 G = abduct_arms(G, _canonical_names(body), body.skeleton.parents, config.arm_abduction_deg)
-            simulate(self.res, body, target, G, placed, rec, occluder=occ)
+            simulate(self.res, body, target, G, placed, rec, occluder=occ, inflate=inflate)
             mesh = occ or body
             self.posed.append(Posed(sid, np.concatenate(rec.markers), np.concatenate(rec.normals),
                                     np.concatenate(rec.verts), np.asarray(mesh.rest_vertices), np.asarray(mesh.faces),

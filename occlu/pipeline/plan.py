@@ -41,7 +41,8 @@ class GenerateConfig:
     seed: int = 0
     backend: str = "numba"
     occlusion: str = "both"
-    occluder: str = "low"  # trace against the bank's low-res mesh ("full": the full one; docs/generate.md, "Speed")
+    occluder: str = "low"  # trace against the bank's low-res mesh with the full mesh's feet ("full": the full one;
+    #                        docs/generate.md, "Speed")
     layout_mode: str = "random"
     random_heading: bool = True  # rotate each sequence about the up axis by a random angle
     centre: bool = True  # move each sequence's mean root position to the volume centre

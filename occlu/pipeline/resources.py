@@ -49,6 +49,7 @@ class Resources:
         self.corruption = CorruptionConfig.from_dict(config.corruption, "--corruption")
         self._tracers: dict[tuple, object] = {}
         self._buffer = np.empty((0, 0, 3), np.float32)
+        self._occluders: dict = {}   # bank body name -> (hybrid occluder, push-out mask)
         self.motions: dict[str, object] = {}  # source -> Motion already read while planning (one process only)
 
     def vertex_buffer(self, frames: int, vertices: int) -> np.ndarray:
@@ -59,16 +60,21 @@ class Resources:
         return self._buffer[:frames]
 
     def occluder(self, body):
-        """The mesh that visibility rays are traced against for ``body``: with ``occluder='low'`` the bank's
-        low-resolution mesh of the same bank body (same skeleton, its own skin weights); None when the full
-        mesh is to be used (``'full'``, or a body without a low-res mesh: SMPL, pose blend shapes)."""
+        """The mesh that visibility rays are traced against for ``body`` and which of its vertices are pushed out
+        (None: all): with ``occluder='low'`` the bank's low-resolution mesh of the same bank body (same
+        skeleton, its own skin weights) with the full mesh's feet, decimated (:func:`occlu.body.lod.hybrid_occluder`:
+        the low mesh has no toes); (None, None) when the full mesh is to be used (``'full'``, or a body without a
+        low-res mesh: SMPL, pose blend shapes). Built once per body."""
         from occlu.body.bank import list_bodies, load_body
+        from occlu.body.lod import hybrid_occluder
 
         if self.config.occluder != "low" or body.posedirs is not None or body.source != "anny-bank":
-            return None
+            return None, None
         if body.name not in list_bodies():
-            return None
-        return load_body(body.name, lowres=True)
+            return None, None
+        if body.name not in self._occluders:
+            self._occluders[body.name] = hybrid_occluder(body, load_body(body.name, lowres=True))
+        return self._occluders[body.name]
 
     def body(self, rng: np.random.Generator):
         """The body of one sequence, drawn from ``rng``: from the user's SMPL model (random betas), one of the

@@ -110,12 +110,13 @@ def marker_patch(placed, body):
 
 
 def simulate(res: Resources, body, target, global_transforms: np.ndarray, placed, vis=None, progress=None,
-             tick: Stopwatch | None = None, occluder=None) -> tuple[np.ndarray, np.ndarray]:
+             tick: Stopwatch | None = None, occluder=None, inflate=None) -> tuple[np.ndarray, np.ndarray]:
     """``(markers (T, M, 3) float32, camera counts (T, M) uint8)``: the body posed by ``target``, the markers
     placed on it and (with a tracer ``vis``; counts stay 0 without one) the cameras that see each, ``CHUNK``
     frames at a time. ``occluder``: a body on the same skeleton whose mesh ``vis`` traces against instead of
-    ``body``'s (pushed out by :data:`occlu.pipeline.resources.LOWRES_INFLATE_M`). ``tick`` times the skin /
-    markers / visibility parts."""
+    ``body``'s, its vertices pushed out by :data:`occlu.pipeline.resources.LOWRES_INFLATE_M` times ``inflate``
+    (V,) (default 1 for all; :func:`occlu.body.lod.hybrid_occluder`). ``tick`` times the skin / markers /
+    visibility parts."""
     from occlu.body.posing import pose_vertices
     from occlu.markers.layout import place_markers
 
@@ -124,7 +125,7 @@ def simulate(res: Resources, body, target, global_transforms: np.ndarray, placed
     markers = np.empty((t, m, 3), np.float32)
     counts = np.zeros((t, m), np.uint8)
     if occluder is not None and vis is not None:
-        _simulate_lod(res, body, occluder, global_transforms, placed, vis, markers, counts, progress, tick)
+        _simulate_lod(res, body, occluder, inflate, global_transforms, placed, vis, markers, counts, progress, tick)
         return markers, counts
     for lo in range(0, t, CHUNK):
         hi = min(t, lo + CHUNK)
@@ -152,7 +153,8 @@ def skin_normals(placed, markers: np.ndarray, vertices: np.ndarray, faces: np.nd
     return np.where(n > 1e-7, d / np.maximum(n, 1e-12), 0.0).astype(np.float32)
 
 
-def _simulate_lod(res: Resources, body, occluder, global_transforms, placed, vis, markers, counts, progress, tick):
+def _simulate_lod(res: Resources, body, occluder, inflate, global_transforms, placed, vis, markers, counts, progress,
+                  tick):
     from occlu.body.normals import vertex_normals
     from occlu.body.skinning import lbs, skinning_matrices
     from occlu.markers.layout import place_markers
@@ -168,7 +170,8 @@ def _simulate_lod(res: Resources, body, occluder, global_transforms, placed, vis
         occ = lbs(occluder.rest_vertices, occluder.skin_indices, occluder.skin_weights, mats,
                   out=res.vertex_buffer(hi - lo, occluder.num_vertices))
         if LOWRES_INFLATE_M:
-            occ += np.float32(LOWRES_INFLATE_M) * vertex_normals(occ, occluder.faces)
+            push = vertex_normals(occ, occluder.faces) * np.float32(LOWRES_INFLATE_M)
+            occ += push if inflate is None else push * inflate[:, None]
         tick("skin")
         markers[lo:hi] = place_markers(on_patch, patch, patch_faces)
         tick("markers")
@@ -242,10 +245,10 @@ def run_sequence(res: Resources, motion, seq_id: str, start: int, stop: int, lay
     placed = place_layout(res, body, rng)
     tick("markers")
     rig = res.rigs[layout_name]
-    occluder = res.occluder(body) if c.occlusion != "random" else None
+    occluder, inflate = res.occluder(body) if c.occlusion != "random" else (None, None)
     vis = res.visibility(occluder or body, layout_name) if c.occlusion != "random" else None
     tick("visibility")
-    markers, counts = simulate(res, body, target, globals_, placed, vis, progress, tick, occluder)
+    markers, counts = simulate(res, body, target, globals_, placed, vis, progress, tick, occluder, inflate)
     seen, observed, visible, shifted = observe(res, markers, counts if vis is not None else None,
                                                rig.min_cameras, rng, target.fps, placed.names)
     rec, stats = make_record(seq_id, seed, motion, layout_name, body, yaw, target, globals_, placed, markers,

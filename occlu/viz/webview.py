@@ -180,8 +180,8 @@ def _skinning(low, rot: np.ndarray, joints: np.ndarray) -> np.ndarray | None:
 
 def recompute_camera_flags(rig, cfg: dict, name: str, mats: np.ndarray, clean: np.ndarray, seed: int | None = None):
     """Which cameras see each marker, ``(counts (T, M), seen (T, M, C), in_view (T, M, C))``, traced as the
-    generator did (occlu/pipeline/sequence.py, read only): against the low-res occluder pushed out along its normals
-    (``--occluder low``, the default) or the full mesh (``full``, and files written before the option), with the
+    generator did (occlu/pipeline/sequence.py, read only): against the low-res occluder with the full mesh's feet,
+    its low part pushed out along its normals (``--occluder low``, the default) or the full mesh (``full``, and files written before the option), with the
     file's ``--backend``, ``--merge-px`` and ``--sim-params`` (the physical model, whose angle test needs the skin
     normals at the markers: :func:`_marker_normals`, from the sequence's ``seed``). ``mats``: the skinning matrices
     (T, J, 3|4, 4)."""
@@ -202,7 +202,11 @@ def recompute_camera_flags(rig, cfg: dict, name: str, mats: np.ndarray, clean: n
                 cam.min_marker_px = float(sim.min_marker_px)
     merge_px = cfg.get("merge_px") if cfg.get("merge_px") is not None else getattr(sim, "merge_px", None)
     low = cfg.get("occluder", "full") == "low"
-    mesh = load_body(name, lowres=low)
+    mesh, inflate = load_body(name), None
+    if low:  # the generator's low-res occluder: the low mesh with the full mesh's feet (occlu.body.lod)
+        from occlu.body.lod import hybrid_occluder
+
+        mesh, inflate = hybrid_occluder(mesh, load_body(name, lowres=True))
     tracer = make_visibility(cfg.get("backend") or "numba", rig, mesh.rest_vertices, mesh.faces,
                              model=None if sim is None else sim.marker)
     full = placed = None
@@ -216,7 +220,7 @@ def recompute_camera_flags(rig, cfg: dict, name: str, mats: np.ndarray, clean: n
         hi = min(t_count, lo + FLAG_CHUNK)
         verts = lbs(mesh.rest_vertices, mesh.skin_indices, mesh.skin_weights, mats[lo:hi])
         if low and LOWRES_INFLATE_M:
-            verts += np.float32(LOWRES_INFLATE_M) * vertex_normals(verts, mesh.faces)
+            verts += np.float32(LOWRES_INFLATE_M) * vertex_normals(verts, mesh.faces) * inflate[:, None]
         normals = None if full is None else _marker_normals(full, mats[lo:hi], clean[lo:hi], placed)
         counts[lo:hi], seen[lo:hi] = tracer(clean[lo:hi], verts, per_camera=True, merge_px=merge_px, normals=normals)
     return counts, seen, in_view(rig, clean)
