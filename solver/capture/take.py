@@ -27,6 +27,7 @@ markers the file lacks (filled from the fitted skeleton, else the network).
 """
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import dataclass, field, replace
 
@@ -100,13 +101,20 @@ class TakeSolution:
 
 def marker_bones(names: list[str]) -> dict[str, str]:
     """``{marker name: bone}`` for every landmark of the packaged marker layouts (the bone each one rides on)."""
+    out = _layout_bones()
+    return {n: out[n.upper()] for n in names if n.upper() in out}
+
+
+@functools.lru_cache(maxsize=1)
+def _layout_bones() -> dict[str, str]:
+    """``{upper-case landmark name: bone}`` over the packaged marker layouts (read once per process)."""
     from occlu.markers.layout import list_marker_layouts, load_layout
 
     out: dict[str, str] = {}
     for layout in list_marker_layouts():
         for rule in load_layout(layout).rules:
             out.setdefault(rule.name.upper(), rule.bone)
-    return {n: out[n.upper()] for n in names if n.upper() in out}
+    return out
 
 
 def solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None, match=None, fill_method: str = "auto",
