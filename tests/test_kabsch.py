@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from solver.capture.kabsch import align_rotations, best_rotations, local_frames
+from solver.capture.kabsch import best_rotations, local_frames
 
 
 def svd_kabsch(h: np.ndarray) -> np.ndarray:
@@ -39,7 +39,7 @@ def test_best_rotations_nan_where_h_is_not_finite():
     np.testing.assert_allclose(r[:, [0, 2]], h[:, [0, 2]], atol=1e-12)
 
 
-def test_align_and_local_frames_recover_a_known_motion():
+def test_local_frames_recover_a_known_motion():
     rng = np.random.default_rng(3)
     ref = rng.normal(size=(6, 3))
     w = rng.random(6) + 0.1
@@ -56,7 +56,6 @@ def test_align_and_local_frames_recover_a_known_motion():
     np.testing.assert_allclose(r, svd_kabsch(h), atol=1e-9)
     np.testing.assert_allclose(r, rot, atol=1e-2)
     np.testing.assert_allclose(dev, np.einsum("nij,nkj->nki", r, x) - ref, atol=1e-12)
-    np.testing.assert_allclose(align_rotations(x, ref, w), r, atol=1e-12)
 
 
 @pytest.mark.parametrize("n", [0, 1])

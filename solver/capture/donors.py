@@ -1,5 +1,5 @@
 """What the donor-based gap fills share: checked marker arrays, the runs of missing samples, pairwise distance
-statistics, rigid-donor ranking and batched Kabsch rotations.
+statistics and rigid-donor ranking (the batched Kabsch kernels are :mod:`solver.capture.kabsch`).
 
 The rigid fill (:mod:`solver.capture.fills`) and the local-frame regression fill (:mod:`solver.capture.regression`)
 both carry a missing marker with donor markers whose distance to it stays nearly constant over the take; this module
@@ -14,9 +14,8 @@ from collections import OrderedDict
 import numba as nb
 import numpy as np
 
-from solver.capture import kabsch as _kabsch
 
-__all__ = ["check_take", "missing_runs", "output_like", "distance_stats", "rank_rigid_donors", "best_rotations"]
+__all__ = ["check_take", "missing_runs", "output_like", "distance_stats", "rank_rigid_donors"]
 
 #: distance_stats results kept for takes already seen (the rigid and the regression fill both rank donors on the same
 #: take, and solve_take fills the take and the take with cross-validation holes): keyed by the take's content
@@ -143,9 +142,3 @@ def rank_rigid_donors(pos: np.ndarray, visible: np.ndarray, max_std: float = 0.0
         c = np.flatnonzero(ok)
         ranked.append(c[np.argsort(std[j, c], kind="stable")][:max_candidates])
     return ranked
-
-
-def best_rotations(h: np.ndarray) -> np.ndarray:
-    """Rotations R maximising trace(R h) for cross-covariances h = sum_k a_k b_k^T given as (9, N) row-major
-    components (Kabsch); returns R as (9, N) row-major components. See :mod:`solver.capture.kabsch` (numba)."""
-    return _kabsch.best_rotations(h)

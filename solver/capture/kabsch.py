@@ -13,7 +13,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-__all__ = ["best_rotations", "align_rotations", "local_frames", "rigid_moves"]
+__all__ = ["best_rotations", "local_frames", "rigid_moves"]
 
 _NEWTON_STEPS = 12
 
@@ -114,35 +114,6 @@ def best_rotations(h: np.ndarray) -> np.ndarray:
     h = np.ascontiguousarray(h, dtype=np.float64)
     out = np.empty_like(h)
     _best_rotations(h, out)
-    return out
-
-
-@nb.njit(cache=True, nogil=True)
-def _align(x, ref, w, out):
-    n, k = x.shape[0], x.shape[1]
-    h = np.empty(9)
-    r = np.empty(9)
-    s1 = np.empty(9)
-    s2 = np.empty(9)
-    for t in range(n):
-        h[:] = 0.0
-        for q in range(k):
-            for i in range(3):
-                a = x[t, q, i] * w[q]
-                for j in range(3):
-                    h[3 * i + j] += a * ref[q, j]
-        _polar_one(h, r, s1, s2)
-        for i in range(3):
-            for j in range(3):
-                out[t, i, j] = r[3 * i + j]
-
-
-def align_rotations(x: np.ndarray, ref: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """Rotations (N, 3, 3) that best carry the centred point sets ``x`` (N, K, 3) onto the centred ``ref`` (K, 3),
-    weighted least squares with weights ``w`` (K,), no reflection."""
-    x = np.ascontiguousarray(x, dtype=np.float64)
-    out = np.empty((x.shape[0], 3, 3))
-    _align(x, np.ascontiguousarray(ref, dtype=np.float64), np.ascontiguousarray(w, dtype=np.float64), out)
     return out
 
 
