@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 
+import numba as nb
 import numpy as np
 
 
@@ -137,19 +138,35 @@ def forward_kinematics(parents: np.ndarray, offsets: np.ndarray, rotations: np.n
     rotations = np.asarray(rotations, dtype=np.float64)
     t, j = rotations.shape[:2]
     local_r = np.matmul(rest_rotations, rotations) if rest_rotations is not None else rotations
+    local_r = np.ascontiguousarray(np.broadcast_to(local_r, (t, j, 3, 3)), dtype=np.float64)
+    if local_translations is not None:
+        offs = np.ascontiguousarray(local_translations, dtype=np.float64).reshape(t, j, 3)
+    else:
+        offs = np.ascontiguousarray(np.broadcast_to(np.asarray(offsets, np.float64), (t, j, 3)))
     out = np.zeros((t, j, 4, 4))
-    out[..., 3, 3] = 1.0
-    for k in range(j):
-        p = parents[k]
-        if local_translations is not None:
-            off = local_translations[:, k]
-        else:
-            off = np.broadcast_to(offsets[k], (t, 3))
-        if p < 0:  # the single root (index 0): its world position is the root translation
-            out[:, k, :3, :3] = local_r[:, k]
-            out[:, k, :3, 3] = root_translation
-        else:
-            gp = out[:, p]
-            out[:, k, :3, :3] = gp[:, :3, :3] @ local_r[:, k]
-            out[:, k, :3, 3] = np.einsum("tij,tj->ti", gp[:, :3, :3], off) + gp[:, :3, 3]
+    _fk(np.ascontiguousarray(parents, dtype=np.int64), local_r, offs,
+        np.ascontiguousarray(np.broadcast_to(np.asarray(root_translation, np.float64), (t, 3))), out)
     return out
+
+
+@nb.njit(cache=True, nogil=True)
+def _fk(parents, local_r, offs, root, out):
+    """:func:`forward_kinematics` per frame and joint (parents before children; the root's position is ``root``)."""
+    t_len, j = local_r.shape[0], local_r.shape[1]
+    for t in range(t_len):
+        for k in range(j):
+            p = parents[k]
+            o = out[t, k]
+            o[3, 3] = 1.0
+            if p < 0:  # the single root (index 0): its world position is the root translation
+                for a in range(3):
+                    for b in range(3):
+                        o[a, b] = local_r[t, k, a, b]
+                    o[a, 3] = root[t, a]
+            else:
+                g = out[t, p]
+                for a in range(3):
+                    for b in range(3):
+                        o[a, b] = g[a, 0] * local_r[t, k, 0, b] + g[a, 1] * local_r[t, k, 1, b] \
+                            + g[a, 2] * local_r[t, k, 2, b]
+                    o[a, 3] = g[a, 0] * offs[t, k, 0] + g[a, 1] * offs[t, k, 1] + g[a, 2] * offs[t, k, 2] + g[a, 3]
