@@ -41,7 +41,7 @@ def main():
     ap.add_argument("--bvh", default=str(DEFAULT_BVH))
     ap.add_argument("--frames", type=int, default=1200)
     ap.add_argument("--embree-frames", type=int, default=200)
-    ap.add_argument("--leaf", type=int, default=8)
+    ap.add_argument("--leaf", type=int, default=4)
     ap.add_argument("--render", default=None)
     ap.add_argument("--lost", action="store_true")
     a = ap.parse_args()

@@ -229,3 +229,50 @@ def test_numba_matches_embree_on_real_body_walk(shared_data):
         grazing += 1
     print(f"numba vs embree: {fa.size} marker-camera pairs, {grazing} grazing rays differ")
     assert grazing <= fa.size * 1e-3
+
+
+def _brute_hits(o, d, tmax, verts, faces):
+    """Möller–Trumbore against every triangle (numpy, float64): does segment o + t d, 0 < t < tmax, hit any?"""
+    a, b, c = (verts[faces[:, k]].astype(np.float64) for k in range(3))
+    e1, e2 = b - a, c - a
+    p = np.cross(d[:, None], e2[None])
+    det = (e1[None] * p).sum(-1)
+    ok = np.abs(det) > 1e-14
+    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+    s = o[:, None] - a[None]
+    u = (s * p).sum(-1) * inv
+    q = np.cross(s, e1[None])
+    v = (d[:, None] * q).sum(-1) * inv
+    t = (e2[None] * q).sum(-1) * inv
+    hit = ok & (u >= 0) & (u <= 1) & (v >= 0) & (u + v <= 1) & (t > 0) & (t < tmax[:, None])
+    return hit.any(1)
+
+
+@pytest.mark.parametrize("leaf", [1, 4, 8])
+def test_sah_bvh_structure_and_any_hit_equal_brute_force(leaf):
+    from occlu.visibility.numba_bvh import build_bvh, segment_hits
+
+    v0, f, vt, _ = deforming_scene()
+    b = build_bvh(v0, f, leaf)
+    # every triangle in exactly one leaf, leaves no larger than asked, children numbered as documented
+    assert sorted(b.order.tolist()) == list(range(len(f)))
+    np.testing.assert_array_equal(b.faces, f[b.order])
+    leaves = b.count > 0
+    assert b.count[leaves].max() <= leaf and b.count.sum() == len(f)
+    inner = np.flatnonzero(~leaves)
+    assert (b.right[inner] > inner + 1).all() and (b.right[leaves] == -1).all()
+    rng = np.random.default_rng(3)
+    for frame in (0, 17):  # the rest pose the tree was built on, and a deformed frame (refit)
+        verts = np.ascontiguousarray(vt[frame], np.float32)
+        bounds = b.bounds(verts)
+        kids = np.stack([inner + 1, b.right[inner]], 1)
+        assert (bounds[kids, :3] >= bounds[inner, None, :3]).all() and (bounds[kids, 3:] <= bounds[inner, None, 3:]).all()
+        o = rng.uniform([-0.8, -0.5, 0.0], [0.8, 0.8, 1.6], (3000, 3))
+        d = rng.normal(size=(3000, 3))
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        tmax = rng.uniform(0.05, 2.0, 3000)
+        got = np.zeros(3000, np.uint8)
+        segment_hits(o, d, tmax, bounds, b.right, b.start, b.count, b.faces, verts, got)
+        want = _brute_hits(o, d, tmax, verts, b.faces)
+        assert 0.1 < want.mean() < 0.9
+        np.testing.assert_array_equal(got.astype(bool), want)

@@ -29,7 +29,7 @@ import numpy as np
 from occlu.cameras.rig import Rig
 
 DEFAULT_START_OFFSET = 0.002  # metres from the marker towards the camera before the segment starts
-DEFAULT_LEAF_SIZE = 8  # triangles per BVH leaf (backends without a BVH ignore it)
+DEFAULT_LEAF_SIZE = 4  # triangles per BVH leaf (backends without a BVH ignore it)
 
 
 def in_view(rig: Rig, markers: np.ndarray) -> np.ndarray:
