@@ -2,7 +2,7 @@
 whole batch in one forward pass (how solve ran before 2026-12-17), fp32 in chunks of 32 / 64 / 128 / 256 frames one
 after another with every torch thread on each pass (how solve ran until the afternoon of 2026-12-17), the same
 chunks side by side, one per thread with one torch thread each (solve's CPU default: ``CPU_CHUNK`` = 128 frames, ``cpu_workers()``
-threads), and the transformer blocks in bf16 (``torch.autocast`` around the attention/MLP stacks; the SVD/Procrustes
+threads), and the transformer blocks in bf16 (``solve(..., precision="bf16")``: ``torch.autocast`` around the attention/MLP stacks; the SVD/Procrustes
 alignment and the 6D rotation head stay fp32, where bf16 is not implemented on the CPU).
 
     .venv/bin/python benchmarks/inference_dtype.py [--frames 4096] [--batch 2048] [--repeat 3] [--threads N]
@@ -28,23 +28,18 @@ import torch
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from solver import model as solver_model  # noqa: E402
 from solver.capture.solve import default_model_path  # noqa: E402
 from solver.checkpoint import load_checkpoint  # noqa: E402
+from solver.infer import cpu_flags as infer_cpu_flags  # noqa: E402
 from solver.infer import solve  # noqa: E402
 
 
 def cpu_flags() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("flags"):
-                    fl = set(line.split(":", 1)[1].split())
-                    want = [x for x in ("avx2", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile") if x in fl]
-                    return " ".join(want) or "none of avx2/avx512/amx"
-    except OSError:
-        pass
-    return "unknown"
+    fl = infer_cpu_flags()
+    if not fl:
+        return "unknown"
+    want = [x for x in ("avx2", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile") if x in fl]
+    return " ".join(want) or "none of avx2/avx512/amx"
 
 
 def cpu_model() -> str:
@@ -75,37 +70,29 @@ def main(argv=None) -> int:
     vis = rng.random((a.frames, m)) > 0.1
     obs[~vis] = np.nan
 
-    plain = solver_model.Stack.forward
-
-    def bf16_forward(self, x, mask=None):
-        with torch.autocast("cpu", dtype=torch.bfloat16):
-            y = plain(self, x, mask)
-        return y.float()
-
     from solver.infer import cpu_chunk, cpu_workers
 
     default, workers = cpu_chunk(), cpu_workers()
     threads = torch.get_num_threads()
-    variants = [(f"fp32, {a.batch} frames a pass (before 2026-12-17)", plain, a.batch, 1)]
+    variants = [(f"fp32, {a.batch} frames a pass (before 2026-12-17)", "fp32", a.batch, 1)]
     for c in (32, 64, 128, 256):
         variants.append((f"fp32, {c} frames a pass, {threads} torch threads each" +
-                         (" (solve before, at 2 threads)" if c == 128 * threads else ""), plain, c, 1))
+                         (" (solve before, at 2 threads)" if c == 128 * threads else ""), "fp32", c, 1))
     if workers > 1:
         for c in (64, 128, 256):
             variants.append((f"fp32, {c} frames a pass, {workers} side by side" +
-                             (" (solve's default)" if c == default else ""), plain, c, workers))
+                             (" (solve's default)" if c == default else ""), "fp32", c, workers))
     if not a.no_bf16:
-        variants.append((f"bf16 blocks (autocast), {default} a pass", bf16_forward, default, None))
+        variants.append((f"bf16 blocks (solve's precision='bf16'), {default} a pass, {workers} side by side", "bf16",
+                         default, None))
     best = {name: (np.inf, np.inf) for name, *_ in variants}
     outs = {}
     for _ in range(a.repeat):  # interleaved rounds
-        for name, fwd, chunk, nw in variants:
-            solver_model.Stack.forward = fwd
+        for name, precision, chunk, nw in variants:
             t0, c0 = time.perf_counter(), time.process_time()
-            outs[name] = solve(model, obs, vis, batch_size=a.batch, chunk=chunk, workers=nw)
+            outs[name] = solve(model, obs, vis, batch_size=a.batch, chunk=chunk, workers=nw, precision=precision)
             w, c = time.perf_counter() - t0, time.process_time() - c0
             best[name] = (min(best[name][0], w), min(best[name][1], c))
-    solver_model.Stack.forward = plain
     results = {name: (best[name][0], best[name][1], outs[name]) for name, *_ in variants}
 
     print(f"CPU: {cpu_model()}; flags: {cpu_flags()}; torch {torch.__version__}, kernels "

@@ -25,6 +25,13 @@ COMMANDS = {
 DEFAULT_COMMAND = "solve"
 
 
+#: the network's number format (solver.infer.PRECISIONS), for eval and solve
+PRECISION_OPTION = click.option(
+    "--precision", type=click.Choice(["fp32", "bf16", "auto"]), default="fp32", show_default=True,
+    help="The network's number format: bf16 runs its transformer blocks in bfloat16 (faster only where the CPU has "
+         "native bf16 units, AVX512_BF16 or AMX, or on a GPU); auto = bf16 where it is native, else fp32.")
+
+
 @click.group(cls=LazyGroup, commands=COMMANDS, default=DEFAULT_COMMAND)
 @click.version_option(package_name="cmu-occlu")
 def main():
@@ -131,10 +138,11 @@ def train_plot_cmd(metrics, out):
                    "(calibration, kinematic fit, auto fills), as `mocap-solve INPUT` solves a real take.")
 @click.option("--batch-size", default=2048, show_default=True)
 @click.option("--device", default=None, help="cpu, cuda ... (default: CUDA when available).")
+@PRECISION_OPTION
 @force_option
 @quiet_option
 @user_errors
-def eval_cmd(data, model_path, json_path, mode, batch_size, device, force, quiet):
+def eval_cmd(data, model_path, json_path, mode, batch_size, device, precision, force, quiet):
     """Evaluate a checkpoint on DATA: JPE, JOE, occluded/shifted marker errors, by occlusion severity."""
     from solver.capture.solve import default_model_path
     from solver.checkpoint import load_checkpoint
@@ -147,7 +155,8 @@ def eval_cmd(data, model_path, json_path, mode, batch_size, device, force, quiet
     model_path = model_path or str(default_model_path())
     model, ck = load_checkpoint(model_path, dev)
     check_compatible(ck, data)
-    result = evaluate(model, data, batch_size=batch_size, device=dev, progress=not quiet, mode=mode, checkpoint=ck)
+    result = evaluate(model, data, batch_size=batch_size, device=dev, progress=not quiet, mode=mode, checkpoint=ck,
+                      precision=precision)
     result["model"] = os.path.abspath(model_path)
     click.echo(format_table(result))
     if json_path:
@@ -193,12 +202,13 @@ def _exists(path):
               help="With --out-dir: a bad take is reported and skipped, or stops the run.")
 @click.option("--batch-size", default=256, show_default=True)
 @click.option("--device", default=None, help="cpu, cuda ... (default: CUDA when available).")
+@PRECISION_OPTION
 @force_option
 @quiet_option
 @user_errors
 def solve_cmd(paths, out_dir, also, model_path, fill, static, filled, npz_path, summary_path, marker_map, up,
               sequence, fps, smooth, smooth_sigma, no_kinematic, bvh_units, seed, workers, on_error, batch_size,
-              device, force, quiet):
+              device, precision, force, quiet):
     """Solve captures (C3D, SFU txt, TRC, OpenMoCap npz, HDF5): a calibrated skeleton to OUTPUT.bvh and gaps
     filled per gap by the best of kinematic, rigid-body, spline, pattern and linear fills."""
     from occlu.core.errors import InputError
@@ -208,7 +218,8 @@ def solve_cmd(paths, out_dir, also, model_path, fill, static, filled, npz_path, 
 
     options = SolveOptions(model_path=model_path, marker_map=marker_map, fill=fill, static=static, up=up, fps=fps,
                            sequence=sequence, smooth=smooth, smooth_sigma_s=smooth_sigma, bvh_units=bvh_units,
-                           batch_size=batch_size, device=device, seed=seed, kinematic=not no_kinematic,
+                           batch_size=batch_size, device=device, precision=precision, seed=seed,
+                           kinematic=not no_kinematic,
                            progress=not quiet)
     for path in (marker_map, static):
         if path:

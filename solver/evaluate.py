@@ -21,7 +21,7 @@ from occlu.core.units import DEFAULT_FPS
 from occlu.formats.hdf5 import open_file
 
 from .data import read_frames, read_info
-from .infer import solve
+from .infer import block_precision, pick_device, resolve_precision, solve
 from .model import OpenMoCapSolver
 from .rotations import geodesic_angle
 
@@ -100,7 +100,7 @@ def constrained_joints(joint_names, marker_names) -> list[str]:
     return [n for n in joint_names if n in bones]
 
 
-def _capture_solver(model, checkpoint: dict, fps: float, device, batch_size: int, marker_names):
+def _capture_solver(model, checkpoint: dict, fps: float, device, batch_size: int, marker_names, precision=None):
     """Per-sequence solve through the capture-level pipeline (network, calibration, kinematic fit, auto fills):
     what `mocap-solve INPUT` does to a real take."""
     from occlu.core.capture import Capture
@@ -111,7 +111,8 @@ def _capture_solver(model, checkpoint: dict, fps: float, device, batch_size: int
         pos = np.where(visible[..., None], observed, np.nan).astype(np.float64)
         cap = Capture(marker_names=list(marker_names), positions=pos, visible=visible, fps=fps, source="")
         match = match_markers(cap, checkpoint["marker_names"])
-        sol = solve_take(cap, model=model, checkpoint=checkpoint, match=match, device=device, batch_size=batch_size)
+        sol = solve_take(cap, model=model, checkpoint=checkpoint, match=match, device=device, batch_size=batch_size,
+                         precision=precision)
         order = np.asarray(match.column)
         markers = np.full(observed.shape, np.nan)
         have = order >= 0
@@ -122,11 +123,13 @@ def _capture_solver(model, checkpoint: dict, fps: float, device, batch_size: int
 
 
 def evaluate(model: OpenMoCapSolver, path, batch_size: int = 2048, device=None, progress: bool = True,
-             sequences: list[int] | None = None, mode: str = "frame", checkpoint: dict | None = None) -> dict:
+             sequences: list[int] | None = None, mode: str = "frame", checkpoint: dict | None = None,
+             precision: str = "fp32") -> dict:
     """Run ``model`` over the sequences of ``path`` (all by default) and return the metrics dict (JSON-ready):
     ``frames``, ``sequences``, the METRICS, ``by_severity`` {"over_5pct": {... "sequences": n}, ...} and
     ``per_sequence``. mode: ``frame`` = the network alone, frame by frame; ``capture`` = each sequence through the
-    capture-level solve (needs ``checkpoint``), measured samples kept, gaps filled as `mocap-solve` fills them."""
+    capture-level solve (needs ``checkpoint``), measured samples kept, gaps filled as `mocap-solve` fills them.
+    ``precision``: the network's number format (:data:`solver.infer.PRECISIONS`); the result records the one used."""
     if mode not in ("frame", "capture"):
         raise ValueError("mode must be 'frame' or 'capture'")
     info = read_info(path)
@@ -137,7 +140,9 @@ def evaluate(model: OpenMoCapSolver, path, batch_size: int = 2048, device=None, 
     total = _Sums(idx)
     by_sums = {f"over_{t}pct": _Sums(idx) for t in SEVERITY_THRESHOLDS}
     by_count = {k: 0 for k in by_sums}
-    with open_file(str(path)) as f:
+    dev = next(model.parameters()).device if device is None else pick_device(device)
+    precision = resolve_precision(precision, dev)
+    with block_precision(model, precision), open_file(str(path)) as f:
         for i in tqdm(ids, disable=not progress, desc="eval", unit="seq"):
             a, b = info.ranges([i])[0]
             if b <= a:
@@ -145,7 +150,7 @@ def evaluate(model: OpenMoCapSolver, path, batch_size: int = 2048, device=None, 
             fr = read_frames(f, a, b)
             if mode == "capture":
                 fps = float(info.sequences["fps"][i]) if "fps" in info.sequences else DEFAULT_FPS
-                run = _capture_solver(model, checkpoint, fps, device, batch_size, info.marker_names)
+                run = _capture_solver(model, checkpoint, fps, device, batch_size, info.marker_names, precision)
                 pj, pr, pm = run(fr["observed"], fr["visible"])
             else:
                 pj, pr, pm = solve(model, fr["observed"], fr["visible"], batch_size=batch_size, device=device)
@@ -172,6 +177,7 @@ def evaluate(model: OpenMoCapSolver, path, batch_size: int = 2048, device=None, 
     result["constrained_joints"] = cj
     result["joe_constrained_deg"] = total.mean("joe_chosen", total.frames * len(idx)) if idx else None
     result["mode"] = mode
+    result["precision"] = precision
     by = {}
     for key, sums in by_sums.items():
         if by_count[key]:

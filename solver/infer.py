@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import threading
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
 
 import numpy as np
 import torch
@@ -18,6 +19,60 @@ from .threads import torch_threads
 CPU_CHUNK = 128
 #: serialises the CPU passes that run chunks side by side: they set torch's intra-op threads to 1 while they run
 _PARALLEL = threading.Lock()
+
+
+#: number formats of :func:`solve`: "fp32", or "bf16" for the transformer blocks (torch.autocast; the robust
+#: centroid, the SVD/Procrustes alignment and the 6D rotation head stay fp32). bf16 pays on a CPU with native bf16
+#: units (AVX512_BF16, AMX) and on GPUs; elsewhere torch emulates it, several times slower (docs/model_card.md,
+#: "Number format on this CPU"). "auto": bf16 where :func:`native_bf16` says the CPU has them, on CUDA when the
+#: GPU supports it, else fp32.
+PRECISIONS = ("fp32", "bf16", "auto")
+
+
+def cpu_flags() -> set[str]:
+    """The CPU's feature flags as the kernel reports them (/proc/cpuinfo; empty where it cannot be read)."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("flags"):
+                    return set(line.split(":", 1)[1].split())
+    except OSError:
+        pass
+    return set()
+
+
+def native_bf16() -> bool:
+    """Whether this CPU computes bf16 natively (AVX512_BF16 or AMX-BF16)."""
+    return bool(cpu_flags() & {"avx512_bf16", "amx_bf16"})
+
+
+def resolve_precision(precision: str, device: torch.device) -> str:
+    """"fp32" or "bf16" for ``precision`` (one of :data:`PRECISIONS`) on ``device``."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+    if precision != "auto":
+        return precision
+    if device.type == "cuda":
+        return "bf16" if torch.cuda.is_bf16_supported() else "fp32"
+    return "bf16" if device.type == "cpu" and native_bf16() else "fp32"
+
+
+@contextmanager
+def block_precision(model: OpenMoCapSolver, precision: str | None):
+    """Run ``model``'s transformer stacks in ``precision`` ("fp32" or "bf16") inside the block (None: as they
+    are)."""
+    if precision is None:
+        yield
+        return
+    stacks = [m for m in (getattr(model, "pos_net", None), getattr(model, "rot_net", None)) if m is not None]
+    before = [s.compute_dtype for s in stacks]
+    for s in stacks:
+        s.compute_dtype = torch.bfloat16 if precision == "bf16" else None
+    try:
+        yield
+    finally:
+        for s, d in zip(stacks, before):
+            s.compute_dtype = d
 
 
 def cpu_chunk() -> int:
@@ -39,7 +94,7 @@ def pick_device(device: str | None = None) -> torch.device:
 
 def solve(model: OpenMoCapSolver, observed: np.ndarray, visible: np.ndarray | None = None, batch_size: int = 2048,
           device: str | torch.device | None = None, progress: bool = False, chunk: int | None = None,
-          workers: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+          workers: int | None = None, precision: str | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """observed (T, M, 3) metres, Z-up, NaN where missing; visible (T, M) bool (default: finite points).
 
     Returns ``joints`` (T, J, 3), ``joint_rotations`` (T, J, 3, 3) global, ``markers`` (T, M, 3) completed and
@@ -49,7 +104,8 @@ def solve(model: OpenMoCapSolver, observed: np.ndarray, visible: np.ndarray | No
     :func:`cpu_workers`, torch's thread count), torch's own thread count restored afterwards: the network's
     operators are too small for torch to spread one of them over two cores well, and whole chunks side by side do
     (docs/model_card.md, "Speed of solve"). Every chunk's numbers are the one-thread pass's, bit for bit, whatever
-    ``workers`` is. On a GPU chunks run one after another.
+    ``workers`` is. On a GPU chunks run one after another. ``precision``: one of :data:`PRECISIONS`, or None (default) to
+    leave the model as it is (fp32 unless the caller wraps the call in :func:`block_precision`).
     """
     observed = np.asarray(observed, dtype=np.float32)
     if observed.ndim != 3 or observed.shape[1:] != (model.n_markers, 3):
@@ -81,7 +137,7 @@ def solve(model: OpenMoCapSolver, observed: np.ndarray, visible: np.ndarray | No
         return min(step, t - s)
 
     try:
-        with tqdm(total=t, disable=not progress, desc="solve", unit="frame") as bar:
+        with block_precision(model, None if precision is None else resolve_precision(precision, dev)), tqdm(total=t, disable=not progress, desc="solve", unit="frame") as bar:
             if n_workers <= 1:
                 for s in starts:
                     bar.update(run(s))

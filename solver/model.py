@@ -93,12 +93,24 @@ class Block(nn.Module):
 
 
 class Stack(nn.Module):
+    """Transformer blocks and a final layer norm. ``compute_dtype`` (not saved; default None = the weights'
+    dtype): run the blocks under :func:`torch.autocast` in this dtype (``torch.bfloat16``), returning float32;
+    set by :func:`solver.infer.solve` for ``precision="bf16"``."""
+
     def __init__(self, layers: int, d: int, heads: int, ff: int, dropout: float = 0.0):
         super().__init__()
         self.blocks = nn.ModuleList(Block(d, heads, ff, dropout) for _ in range(layers))
         self.norm = nn.LayerNorm(d)
+        self.compute_dtype: torch.dtype | None = None
 
     def forward(self, x, mask=None):
+        if self.compute_dtype is not None:
+            with torch.autocast(x.device.type, dtype=self.compute_dtype):
+                y = self._run(x, mask)
+            return y.float()
+        return self._run(x, mask)
+
+    def _run(self, x, mask):
         for blk in self.blocks:
             x = blk(x, mask)
         return self.norm(x)

@@ -29,3 +29,12 @@ def test_eval_capture_mode_with_the_packaged_model(tmp_path):
     assert js["capture"]["mode"] == "capture" and js["frame"]["mode"] == "frame"
     # the capture-level solve keeps measured samples: clean visible markers come back exactly
     assert js["capture"]["visible_marker_error_cm"] < 1e-6
+    # the network's number format: recorded, and bf16 blocks change the metrics only by their rounding
+    out = tmp_path / "bf16.json"
+    r = CliRunner().invoke(solve_cli.main, ["eval", str(data), "--precision", "bf16", "--json", str(out), "--quiet"])
+    assert r.exit_code == 0, r.output
+    bf = json.loads(out.read_text())
+    assert js["frame"]["precision"] == "fp32" and bf["precision"] == "bf16"
+    assert abs(bf["jpe_cm"] - js["frame"]["jpe_cm"]) < 0.1 and bf["jpe_cm"] != js["frame"]["jpe_cm"]
+    r = CliRunner().invoke(solve_cli.main, ["eval", str(data), "--precision", "fp8", "--quiet"])
+    assert r.exit_code == 2 and "fp8" in r.output

@@ -85,3 +85,33 @@ def test_a_failing_chunk_restores_threads_and_mode(monkeypatch):
     finally:
         torch.set_num_threads(1)
     assert model.training
+
+
+@pytest.mark.skipif(not DEFAULT_MODEL.exists(), reason="no packaged model")
+def test_bf16_blocks_run_in_bf16_close_to_fp32_and_leave_the_model_as_it_was():
+    model, _ = load_checkpoint(DEFAULT_MODEL)
+    obs, vis = _inputs(model, 64)
+    ref = solve(model, obs, vis)
+    seen = []  # the dtype the first block's attention input projection computes in
+    hook = model.pos_net.blocks[0].qkv.register_forward_hook(lambda mod, inp, out: seen.append(out.dtype))
+    bf = solve(model, obs, vis, precision="bf16")
+    assert seen and set(seen) == {torch.bfloat16}  # the blocks ran in bf16 ...
+    assert all(a.dtype == np.float32 for a in bf)  # ... and the outputs are float32 as always
+    assert model.pos_net.compute_dtype is None  # restored
+    seen.clear()
+    again = solve(model, obs, vis)  # the next call is fp32 again, bit for bit
+    assert set(seen) == {torch.float32}
+    hook.remove()
+    for a, b in zip(again, ref):
+        np.testing.assert_array_equal(a, b)
+    # bf16 rounds the blocks' numbers (8-bit mantissa): close to fp32, not equal
+    dj = np.linalg.norm(bf[0] - ref[0], axis=-1)
+    assert 0 < dj.mean() < 0.01  # metres
+
+
+def test_precision_choice():
+    cpu = torch.device("cpu")
+    assert infer.resolve_precision("fp32", cpu) == "fp32" and infer.resolve_precision("bf16", cpu) == "bf16"
+    assert infer.resolve_precision("auto", cpu) == ("bf16" if infer.native_bf16() else "fp32")
+    with pytest.raises(ValueError, match="precision must be one of fp32, bf16, auto"):
+        infer.resolve_precision("fp8", cpu)

@@ -49,8 +49,9 @@ class Solved:
 
 def solve_capture(model, checkpoint: dict, capture: Capture, match: MarkerMatch, *, device=None,
                   batch_size: int = 256, progress: bool = False, smooth: bool = False,
-                  smooth_sigma_s: float = SMOOTH_SIGMA_S) -> Solved:
-    """Run the solver over every frame of ``capture`` (a progress bar over frames when ``progress``)."""
+                  smooth_sigma_s: float = SMOOTH_SIGMA_S, precision: str | None = None) -> Solved:
+    """Run the solver over every frame of ``capture`` (a progress bar over frames when ``progress``);
+    ``precision``: the network's number format (:func:`solver.infer.solve`)."""
     from tqdm import tqdm
 
     from solver.capture.animation import rest_joint_positions
@@ -68,7 +69,7 @@ def solve_capture(model, checkpoint: dict, capture: Capture, match: MarkerMatch,
         for s in range(0, t, batch_size):
             e = min(t, s + batch_size)
             joints[s:e], rots[s:e], markers[s:e] = solve(model, obs[s:e], vis[s:e], batch_size=batch_size,
-                                                         device=device)
+                                                         device=device, precision=precision)
             bar.update(e - s)
     joints_d, rots_d = joints.astype(np.float64), rots.astype(np.float64)
     if smooth:

@@ -119,20 +119,23 @@ def _layout_bones() -> dict[str, str]:
 
 def solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None, match=None, fill_method: str = "auto",
                seed: int = 0, device=None, batch_size: int = 256, progress: bool = False,
-               kinematic: bool = True, kinematic_config=None, static: Capture | None = None) -> TakeSolution:
+               kinematic: bool = True, kinematic_config=None, static: Capture | None = None,
+               precision: str | None = None) -> TakeSolution:
     """Solve ``capture`` (see the module docstring). ``model``/``checkpoint``: the network (None: classical fills
-    only); ``match``: its :class:`~solver.capture.matching.MarkerMatch` (None: the network is not used)."""
+    only); ``match``: its :class:`~solver.capture.matching.MarkerMatch` (None: the network is not used);
+    ``precision``: the network's number format (:func:`solver.infer.solve`; None: the model as it is, fp32)."""
     # one BLAS thread: the classical fills run in a thread beside the fit, and OpenBLAS's own threads would contend
     # with the other branch for the cores (squat.c3d, whole solve: 5.4-6.0 s -> 4.7-5.4 s)
     with threadpool_limits(limits=1, user_api="blas"):
         return _solve_take(capture, model=model, checkpoint=checkpoint, match=match, fill_method=fill_method,
                            seed=seed, device=device, batch_size=batch_size, progress=progress, kinematic=kinematic,
-                           kinematic_config=kinematic_config, static=static)
+                           kinematic_config=kinematic_config, static=static, precision=precision)
 
 
 def _solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None, match=None,
                 fill_method: str = "auto", seed: int = 0, device=None, batch_size: int = 256, progress: bool = False,
-                kinematic: bool = True, kinematic_config=None, static: Capture | None = None) -> TakeSolution:
+                kinematic: bool = True, kinematic_config=None, static: Capture | None = None,
+                precision: str | None = None) -> TakeSolution:
     from solver.capture.auto import (anchor_to_edges, blend, choose_per_gap, cv_holes, defer_to_skeleton,
                                      mask_unsupported, score_methods, stack_weights)
 
@@ -174,7 +177,7 @@ def _solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None,
         keep = strided_frames(t, network_stride(capture.fps))
         cap_cv = replace(capture, positions=pos_cv[keep], visible=vis_cv[keep])
         solved = solve_capture(model, checkpoint, cap_cv, match, device=device, batch_size=batch_size,
-                               progress=progress)
+                               progress=progress, precision=precision)
         timings["network_s"] = time.perf_counter() - s0
         net_m, joints, rots = interpolate_frames(keep, t, solved.markers, solved.joints, solved.joint_rotations)
         for i, c in enumerate(match.column):
@@ -226,7 +229,7 @@ def _solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None,
             bones = marker_bone_indices(marker_bones(names), names, joint_names)
             obs, v = _widen(pos_cv, n), _widen_mask(vis_cv, n)
             trial = _static_trial(static, capture, names, model if use_net else None, checkpoint, device,
-                                  batch_size) if static is not None else None
+                                  batch_size, precision) if static is not None else None
             cfg = kinematic_config or KinematicConfig()
             inner = replace(cfg, threads=None)  # set once here: the two fits below may run side by side
             with torch_threads(cfg.threads):
@@ -391,7 +394,8 @@ def _classical_fills(fill_method: str, pos, vis, pos_cv, vis_cv, hidden, n: int,
     return cand_real, cand_cv, time.perf_counter() - s0
 
 
-def _static_trial(static: Capture, capture: Capture, names: list[str], model, checkpoint, device, batch_size):
+def _static_trial(static: Capture, capture: Capture, names: list[str], model, checkpoint, device, batch_size,
+                  precision=None):
     """The static (calibration) trial in the motion trial's column order, with the network's pose for it (without
     a network, ``model`` None: the first pose from its labels, :func:`solver.capture.initpose.initial_pose`)."""
     from solver.capture.kinematic import StaticTrial
@@ -423,7 +427,8 @@ def _static_trial(static: Capture, capture: Capture, names: list[str], model, ch
                              "layouts know for a skeleton")
         return StaticTrial(obs, vis, init.joints, init.rotations)
     s_match = match_markers(static, checkpoint["marker_names"])
-    s_solved = solve_capture(model, checkpoint, static, s_match, device=device, batch_size=batch_size)
+    s_solved = solve_capture(model, checkpoint, static, s_match, device=device, batch_size=batch_size,
+                             precision=precision)
     return StaticTrial(obs, vis, s_solved.joints, s_solved.joint_rotations)
 
 
