@@ -13,6 +13,8 @@ of ``--rounds`` interleaved rounds. Variants:
 * ``1 process x N threads, micro-batches side by side``: ``OMP_NUM_THREADS=N mocap-solve train ... --batch-size
   B`` (how training runs by default: the batch as N micro-batches, one thread each with one torch thread);
 * ``1 process x N threads, one pass``: the same with ``--micro-batches 1`` (how training ran before);
+* ``... bf16``: the default with ``--precision bf16`` (the transformer blocks autocast to bfloat16; pays only
+  where the CPU has native bf16 units);
 * ``1 process x 1 thread``: the same with one thread;
 * ``torchrun N ranks x 1 thread``: ``torchrun --standalone --nproc_per_node N --no-python mocap-solve train ...
   --batch-size B/N`` with ``OMP_NUM_THREADS=1`` (the same global batch; gradients averaged by DDP, the loss
@@ -20,7 +22,7 @@ of ``--rounds`` interleaved rounds. Variants:
 
 A second table times the optimiser step alone in this process (forward, backward and AdamW on a random batch of
 ``--batch`` frames, the default model, no data loading), one pass with ``--cores`` torch threads against the batch as
-``--cores`` micro-batches side by side (``solver.train.side_by_side_backward``), best of 3 interleaved rounds of 5
+``--cores`` micro-batches side by side (``solver.train.side_by_side_backward``), and those in bf16, best of 3 interleaved rounds of 5
 steps: what the micro-batches gain where data loading is not on the same cores.
 
 Prints Markdown tables; run it by hand, on an otherwise idle machine, and quote it in docs/solver.md.
@@ -44,11 +46,13 @@ def _run(variant: str, data: Path, steps: int, batch: int, cores: int, workdir: 
     common = [str(data), "--out", str(out), "--max-steps", str(steps), "--log-every", "10", "--seed", "0",
               "--workers", "1"]
     env = dict(os.environ)
-    if variant in ("side-by-side", "many-threads"):
+    if variant in ("side-by-side", "many-threads", "side-by-side-bf16"):
         env["OMP_NUM_THREADS"] = str(cores)
         cmd = [str(BIN / "mocap-solve"), "train", *common, "--batch-size", str(batch)]
         if variant == "many-threads":
             cmd += ["--micro-batches", "1"]
+        if variant == "side-by-side-bf16":
+            cmd += ["--precision", "bf16"]
     elif variant == "one-thread":
         env["OMP_NUM_THREADS"] = "1"
         cmd = [str(BIN / "mocap-solve"), "train", *common, "--batch-size", str(batch)]
@@ -73,6 +77,7 @@ def step_only(batch: int, cores: int, rounds: int = 3, steps: int = 5) -> dict[s
     import torch
 
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from solver.infer import set_block_precision
     from solver.model import OpenMoCapSolver, SolverConfig, solver_loss
     from solver.train import TrainConfig, side_by_side_backward
 
@@ -100,9 +105,16 @@ def step_only(batch: int, cores: int, rounds: int = 3, steps: int = 5) -> dict[s
         side_by_side_backward(model, data, pool, cores, model.scale, cfg)
         opt.step()
 
+    def side_by_side_bf16():
+        set_block_precision(model, "bf16")
+        try:
+            side_by_side()
+        finally:
+            set_block_precision(model, "fp32")
+
     best = {}
     for _ in range(rounds):
-        for name, f in (("one pass", one_pass), ("side by side", side_by_side)):
+        for name, f in (("one pass", one_pass), ("side by side", side_by_side), ("side by side, bf16", side_by_side_bf16)):
             f()
             t0 = time.perf_counter()
             for _ in range(steps):
@@ -126,6 +138,8 @@ def main(argv=None) -> int:
         ap.error(f"--batch {a.batch} does not split over {a.cores} ranks")
     names = {"many-threads": f"1 process x {a.cores} threads, batch {a.batch} in one pass (before)",
              "side-by-side": f"1 process x {a.cores} threads, batch {a.batch} as {a.cores} micro-batches side by side",
+             "side-by-side-bf16": f"1 process x {a.cores} threads, {a.cores} micro-batches side by side, "
+                                  "transformer blocks in bf16 (--precision bf16)",
              "one-thread": f"1 process x 1 thread, batch {a.batch}",
              "ranks": f"torchrun {a.cores} ranks x 1 thread, batch {a.batch // a.cores} each"}
     best = {k: 0.0 for k in names}
@@ -151,7 +165,8 @@ def main(argv=None) -> int:
     print("| variant | frames/s | vs one pass |")
     print("|---|---:|---:|")
     for name, fps in alone.items():
-        label = "one pass" if name == "one pass" else f"{a.cores} micro-batches side by side"
+        label = {"one pass": "one pass", "side by side": f"{a.cores} micro-batches side by side"}.get(
+            name, f"{a.cores} micro-batches side by side, bf16 blocks")
         print(f"| {label} | {fps:,.0f} | {fps / alone['one pass']:.2f}x |")
     return 0
 

@@ -73,12 +73,15 @@ def main():
 @click.option("--micro-batches", type=click.IntRange(min=1), default=None,
               help="On a CPU: each batch as N micro-batches side by side, one torch thread each (default: torch's "
                    "thread count; 1: one pass with every thread). One process only, not under torchrun.")
+@click.option("--precision", type=click.Choice(["fp32", "bf16"]), default="fp32", show_default=True,
+              help="The transformer blocks' number format while training (weights, optimiser and losses stay fp32); "
+                   "on these 2-core CPUs with native bf16 a training step in bf16 measured slower than fp32.")
 @force_option
 @quiet_option
 @user_errors
 def train_cmd(data, out, val, val_fraction, epochs, batch_size, lr, weight_decay, seed, workers, device, resume,
               d_model, heads, pos_layers, rot_layers, no_chain, no_decouple, no_augment, no_shuffle, max_steps, init,
-              subject_aug, subject_params, log_every, micro_batches, force, quiet):
+              subject_aug, subject_params, log_every, micro_batches, precision, force, quiet):
     """Train the solver on DATA (an HDF5 dataset from `cmu-occlu generate`) and write a checkpoint.
 
     Metrics go beside it (OUT.metrics.csv, OUT.metrics.png at the end, OUT.tb/ when tensorboard is installed);
@@ -104,7 +107,7 @@ def train_cmd(data, out, val, val_fraction, epochs, batch_size, lr, weight_decay
                       augment=not no_augment, shuffle=not no_shuffle, max_steps=max_steps, model=mcfg, init=init,
                       subject_augment=SubjectAugment.from_settings(subject_params)
                       if subject_aug or subject_params else None, log_every=log_every,
-                      micro_batches=micro_batches)
+                      micro_batches=micro_batches, precision=precision)
     res = train(cfg, progress=not quiet)
     if res["rank"] != 0:  # under torchrun rank 0 reports
         return

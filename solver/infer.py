@@ -57,6 +57,16 @@ def resolve_precision(precision: str, device: torch.device) -> str:
     return "bf16" if device.type == "cpu" and native_bf16() else "fp32"
 
 
+def set_block_precision(model: OpenMoCapSolver, precision: str) -> None:
+    """Run ``model``'s transformer stacks in ``precision`` ("fp32" or "bf16") from now on."""
+    for s in _stacks(model):
+        s.compute_dtype = torch.bfloat16 if precision == "bf16" else None
+
+
+def _stacks(model: OpenMoCapSolver) -> list:
+    return [m for m in (getattr(model, "pos_net", None), getattr(model, "rot_net", None)) if m is not None]
+
+
 @contextmanager
 def block_precision(model: OpenMoCapSolver, precision: str | None):
     """Run ``model``'s transformer stacks in ``precision`` ("fp32" or "bf16") inside the block (None: as they
@@ -64,10 +74,9 @@ def block_precision(model: OpenMoCapSolver, precision: str | None):
     if precision is None:
         yield
         return
-    stacks = [m for m in (getattr(model, "pos_net", None), getattr(model, "rot_net", None)) if m is not None]
+    stacks = _stacks(model)
     before = [s.compute_dtype for s in stacks]
-    for s in stacks:
-        s.compute_dtype = torch.bfloat16 if precision == "bf16" else None
+    set_block_precision(model, precision)
     try:
         yield
     finally:

@@ -75,6 +75,10 @@ class TrainConfig:
     #: torch's thread count; 1: one pass with every torch thread). One process only: under torchrun each rank
     #: runs its batch in one pass
     micro_batches: int | None = None
+    #: the transformer blocks' number format while training (solver.infer.PRECISIONS: "bf16" autocasts them to
+    #: bfloat16, the weights, optimiser and losses stay fp32; "auto": bf16 where the CPU has native bf16 units or
+    #: on a bf16-capable GPU). The checkpoint's weights are fp32 either way
+    precision: str = "fp32"
 
 
 def dataset_statistics(path, ranges, ref_idx: list[int], parents, rng: np.random.Generator,
@@ -261,6 +265,10 @@ def _train(cfg: TrainConfig, progress: bool, dist: Dist, device: torch.device) -
         rest_offsets = st["rest_offsets"]
         stats = {"scale_m": st["scale"], "frames_sampled": st["frames"]}
     model.to(device).train()
+    from .infer import resolve_precision, set_block_precision
+
+    precision = resolve_precision(cfg.precision, device)
+    set_block_precision(model, precision)
     net = model
     if dist.enabled:  # gradients averaged over the ranks; the buffers (scale, reference shape) are constants
         import inspect
@@ -330,6 +338,7 @@ def _train(cfg: TrainConfig, progress: bool, dist: Dist, device: torch.device) -
 
     parts = micro_batch_count(cfg, device, dist)
     train_cfg["micro_batches_used"] = parts
+    train_cfg["precision_used"] = precision
     # (shut down after the loop; on an error its idle threads end when it is collected)
     pool = ThreadPoolExecutor(parts, thread_name_prefix="train") if parts > 1 else None
     bar = tqdm(total=total, initial=min(step, total), disable=not progress, desc="train", unit="step",

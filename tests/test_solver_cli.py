@@ -40,6 +40,22 @@ def test_train_eval_resume_end_to_end(tmp_path):
     assert m["by_severity"]["over_5pct"]["sequences"] <= m["sequences"]
 
 
+def test_train_in_bf16_records_it_and_keeps_fp32_weights(tmp_path):
+    data = tmp_path / "train.h5"
+    solver_synth.write_h5(data, n_seq=4, frames=40, seed=1)
+    out = tmp_path / "bf16.pt"
+    args = ["train", str(data), "--out", str(out), "--max-steps", "3", "--d-model", "32", "--pos-layers", "1",
+            "--rot-layers", "1", "--batch-size", "32", "--workers", "0", "--quiet"]
+    res = CliRunner().invoke(solve_cli.main, args + ["--precision", "bf16"])
+    assert res.exit_code == 0, res.output
+    ck = read_checkpoint(out)
+    tc = ck["training"]["train_config"]
+    assert tc["precision_used"] == "bf16" and tc["precision"] == "bf16"
+    assert all(v.dtype == torch.float32 for v in ck["state_dict"].values() if v.is_floating_point())
+    res = CliRunner().invoke(solve_cli.main, args + ["--precision", "auto", "--force"])
+    assert res.exit_code == 2 and "auto" in res.output
+
+
 def test_eval_without_model_uses_the_packaged_one(tmp_path, monkeypatch):
     import solver.capture.solve as solve_module
 
