@@ -151,3 +151,33 @@ def test_bundle_normal_equations_match_numerical_jacobians():
         gg_ref += np.einsum("pia,pi->a", w * jg, ept[t])
     np.testing.assert_allclose(hgg, hgg_ref, atol=2e-5 * np.abs(hgg_ref).max())
     np.testing.assert_allclose(gg, gg_ref, atol=2e-5 * np.abs(gg_ref).max())
+
+
+def test_gap_targets_slerp_local_rotations_across_undetermined_runs():
+    from scipy.spatial.transform import Slerp
+
+    _, _, _, _, rot, _ = _problem(t_len=40, seed=3)
+    nodes = np.array([0, 3, 5], dtype=np.int64)
+    dense = np.ones((3, 40), dtype=bool)
+    dense[0, 5:12] = False     # an interior run of 7 frames
+    dense[1, :4] = False       # the take's start: held at the first dense frame
+    dense[1, 20:36] = False    # an interior run of 16, longer than max_len below
+    dense[2, 30:] = False      # the take's end: held at the last dense frame
+    tgt, use = P.gap_targets(rot, NPAR, nodes, dense, 10)
+    assert tgt.shape == (40, 3, 3, 3) and use.shape == (40, 3)
+    for k, nd in enumerate(nodes):
+        q = NPAR[nd]
+        loc = rot[:, nd] if q < 0 else np.swapaxes(rot[:, q], -1, -2) @ rot[:, nd]
+        want_use = ~dense[k].copy()
+        if k == 1:
+            want_use[20:36] = False  # 16 frames > max_len
+        np.testing.assert_array_equal(use[:, k], want_use)
+        np.testing.assert_allclose(tgt[dense[k], k], loc[dense[k]], atol=1e-12)
+    # interior run: the slerp between the frames either side
+    key = Rotation.from_matrix(np.stack([rot[4, 0], rot[12, 0]]))
+    want = Slerp([4, 12], key)(np.arange(5, 12)).as_matrix()
+    np.testing.assert_allclose(tgt[5:12, 0], want, atol=1e-9)
+    loc3 = np.swapaxes(rot[:, 2], -1, -2) @ rot[:, 3]
+    np.testing.assert_allclose(tgt[:4, 1], np.broadcast_to(loc3[4], (4, 3, 3)), atol=1e-12)
+    loc5 = np.swapaxes(rot[:, 4], -1, -2) @ rot[:, 5]
+    np.testing.assert_allclose(tgt[30:, 2], np.broadcast_to(loc5[29], (10, 3, 3)), atol=1e-12)

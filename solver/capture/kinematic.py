@@ -417,27 +417,6 @@ def _fk_active(tree: _Tree, pose: _Pose, offsets: torch.Tensor) -> torch.Tensor:
     return torch.stack(pos, 1)
 
 
-def _gap_targets(loc: torch.Tensor, dense: np.ndarray, max_len: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Local rotations (N, T, 3, 3) interpolated (slerp) over runs of non-``dense`` (N, T) frames from the dense
-    frames either side (held at the take's ends). Returns (targets, usable (N, T) bool: frames in a gap of at most
-    ``max_len`` frames with a dense frame on at least one side)."""
-    n, t_len = dense.shape
-    ar = np.arange(t_len)[None, :]
-    prev = np.maximum.accumulate(np.where(dense, ar, -1), axis=1)
-    nxt = np.minimum.accumulate(np.where(dense, ar, t_len)[:, ::-1], axis=1)[:, ::-1]
-    has_p, has_n = prev >= 0, nxt < t_len
-    span = np.where(has_p & has_n, nxt - prev, np.where(has_p, ar - prev, nxt - ar))
-    usable = ~dense & (has_p | has_n) & (span <= max_len)
-    pi = np.where(has_p, prev, np.where(has_n, nxt, 0))
-    ni = np.where(has_n, nxt, pi)
-    s = np.where(has_p & has_n, (ar - pi) / np.maximum(ni - pi, 1), 0.0)
-    row = np.arange(n)[:, None].repeat(t_len, 1)
-    la = loc[torch.as_tensor(row), torch.as_tensor(pi)]
-    lb = loc[torch.as_tensor(row), torch.as_tensor(ni)]
-    w = _logmap(la.transpose(-1, -2) @ lb) * torch.as_tensor(s, dtype=loc.dtype)[..., None]
-    return la @ _expmap(w), torch.as_tensor(usable)
-
-
 def _priors(tree: _Tree, v_obs: torch.Tensor, prior_joints: np.ndarray, prior_rot: np.ndarray,
             cfg: KinematicConfig):
     """Network prior of the active joints: positions (T, Ja, 3), local rotations (T, Ja, 3, 3) (root: global),
@@ -507,6 +486,7 @@ def _pose_fit(tree: _Tree, obs: np.ndarray, vis: np.ndarray, prior_joints: np.nd
     dense = support >= np.minimum(2, nominal)[:, None]
     gap_fill = smooth and cfg.sigma_rot_gap > 0 and t_len > 2
     gap_nodes = np.flatnonzero((nominal >= 2) & ~dense.all(1)) if gap_fill else np.zeros(0, np.int64)
+    dense_gap = np.ascontiguousarray(dense[gap_nodes])
     ws_full = 0.0
     if smooth and t_len > 2 and cfg.sigma_smooth > 0:
         sig = cfg.sigma_smooth * (cfg.smooth_fps / max(fps, 1e-6)) ** 2
@@ -542,11 +522,7 @@ def _pose_fit(tree: _Tree, obs: np.ndarray, vis: np.ndarray, prior_joints: np.nd
         ws = ws_full if phase2 else 0.0
         loc_t, w_t = loc_net, w_rot
         if phase2 and len(gap_nodes):
-            rp = rot[:, npar[gap_nodes]]
-            rp[:, npar[gap_nodes] < 0] = np.eye(3)
-            loc = torch.as_tensor(np.swapaxes(rp, -1, -2) @ rot[:, gap_nodes])  # (T, N, 3, 3)
-            tgt, use = _gap_targets(loc.permute(1, 0, 2, 3), dense[gap_nodes], cfg.gap_max_frames)
-            tgt, use = tgt.numpy().transpose(1, 0, 2, 3), use.numpy().T  # (T, N, ...)
+            tgt, use = pose_step.gap_targets(rot, npar_a, gap_nodes, dense_gap, cfg.gap_max_frames)  # (T, N, ...)
             loc_t, w_t = loc_net.copy(), w_rot.copy()
             sub, wsub = loc_t[:, gap_nodes], w_t[:, gap_nodes]
             sub[use] = tgt[use]

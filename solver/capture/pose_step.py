@@ -19,7 +19,7 @@ import math
 import numba as nb
 import numpy as np
 
-__all__ = ["geometry", "frame_costs", "gn_step"]
+__all__ = ["geometry", "frame_costs", "gn_step", "gap_targets"]
 
 
 @nb.njit(cache=True, nogil=True)
@@ -115,6 +115,68 @@ def _expmap(w, out):
     out[2, 0] = -a * y + b * x * z
     out[1, 2] = -a * x + b * y * z
     out[2, 1] = a * x + b * y * z
+
+
+@nb.njit(cache=True, nogil=True)
+def gap_targets(rot, npar, nodes, dense, max_len):
+    """Local-rotation targets over the frames where a node's rotation is under-determined.
+
+    ``rot`` (T, Ja, 3, 3) global rotations; for each node ``nodes[k]`` its local rotation (in its parent's frame;
+    the root's is global) is interpolated (slerp) over runs of non-``dense[k]`` (K, T) frames from the dense frames
+    either side, held at the take's ends. Returns (targets (T, K, 3, 3), usable (T, K) bool: a frame in a run of at
+    most ``max_len`` frames with a dense frame on at least one side). At other frames the target is the local
+    rotation of the nearest dense frame (or frame 0's), and ``usable`` is False."""
+    t_len = rot.shape[0]
+    nk = nodes.shape[0]
+    out = np.empty((t_len, nk, 3, 3))
+    use = np.zeros((t_len, nk), dtype=np.bool_)
+    prev = np.empty(t_len, dtype=np.int64)
+    nxt = np.empty(t_len, dtype=np.int64)
+    la = np.empty((3, 3))
+    lb = np.empty((3, 3))
+    rel = np.empty((3, 3))
+    ex = np.empty((3, 3))
+    w = np.empty(3)
+    eye = np.eye(3)
+    for k in range(nk):
+        nd = nodes[k]
+        q = npar[nd]
+        p = -1
+        for t in range(t_len):
+            if dense[k, t]:
+                p = t
+            prev[t] = p
+        p = t_len
+        for t in range(t_len - 1, -1, -1):
+            if dense[k, t]:
+                p = t
+            nxt[t] = p
+        for t in range(t_len):
+            has_p, has_n = prev[t] >= 0, nxt[t] < t_len
+            if has_p and has_n:
+                span = nxt[t] - prev[t]
+            elif has_p:
+                span = t - prev[t]
+            else:
+                span = nxt[t] - t
+            use[t, k] = (not dense[k, t]) and (has_p or has_n) and span <= max_len
+            pi = prev[t] if has_p else (nxt[t] if has_n else 0)
+            ni = nxt[t] if has_n else pi
+            # local rotations at pi and ni: R_parent^T R (the root's parent frame is the identity)
+            _mtm(rot[pi, q] if q >= 0 else eye, rot[pi, nd], la)
+            if has_p and has_n and not dense[k, t]:
+                _mtm(rot[ni, q] if q >= 0 else eye, rot[ni, nd], lb)
+                sfrac = (t - pi) / max(ni - pi, 1)
+                _mtm(la, lb, rel)
+                _logmap(rel, w)
+                w[0] *= sfrac
+                w[1] *= sfrac
+                w[2] *= sfrac
+                _expmap(w, ex)
+                _mm(la, ex, out[t, k])
+            else:
+                out[t, k, :, :] = la
+    return out, use
 
 
 @nb.njit(cache=True, nogil=True)
