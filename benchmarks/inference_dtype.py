@@ -1,9 +1,10 @@
 """Inference speed of the shipped solver through ``solver.infer.solve``, side by side in one run: fp32 with the
 whole batch in one forward pass (how solve ran before 2026-12-17), fp32 in chunks of 32 / 64 / 128 / 256 frames one
 after another with every torch thread on each pass (how solve ran until the afternoon of 2026-12-17), the same
-chunks side by side, one per thread with one torch thread each (solve's CPU default: ``CPU_CHUNK`` = 128 frames, ``cpu_workers()``
-threads), and the transformer blocks in bf16 (``solve(..., precision="bf16")``: ``torch.autocast`` around the attention/MLP stacks; the SVD/Procrustes
-alignment and the 6D rotation head stay fp32, where bf16 is not implemented on the CPU).
+chunks side by side, one per thread with one torch thread each (solve's CPU default: ``CPU_CHUNK`` = 128 frames,
+``cpu_workers()`` threads), and the transformer blocks in bf16 (``solve(..., precision="bf16")``: ``torch.autocast``
+around the attention/MLP stacks; the SVD/Procrustes alignment and the 6D rotation head stay fp32, where bf16 is not
+implemented on the CPU).
 
     .venv/bin/python benchmarks/inference_dtype.py [--frames 4096] [--batch 2048] [--repeat 3] [--threads N]
 

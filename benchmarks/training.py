@@ -22,8 +22,8 @@ of ``--rounds`` interleaved rounds. Variants:
 
 A second table times the optimiser step alone in this process (forward, backward and AdamW on a random batch of
 ``--batch`` frames, the default model, no data loading), one pass with ``--cores`` torch threads against the batch as
-``--cores`` micro-batches side by side (``solver.train.side_by_side_backward``), and those in bf16, best of 3 interleaved rounds of 5
-steps: what the micro-batches gain where data loading is not on the same cores.
+``--cores`` micro-batches side by side (``solver.train.side_by_side_backward``), and those in bf16, best of 3
+interleaved rounds of 5 steps: what the micro-batches gain where data loading is not on the same cores.
 
 Prints Markdown tables; run it by hand, on an otherwise idle machine, and quote it in docs/solver.md.
 """
@@ -114,7 +114,8 @@ def step_only(batch: int, cores: int, rounds: int = 3, steps: int = 5) -> dict[s
 
     best = {}
     for _ in range(rounds):
-        for name, f in (("one pass", one_pass), ("side by side", side_by_side), ("side by side, bf16", side_by_side_bf16)):
+        for name, f in (("one pass", one_pass), ("side by side", side_by_side),
+                        ("side by side, bf16", side_by_side_bf16)):
             f()
             t0 = time.perf_counter()
             for _ in range(steps):

@@ -113,8 +113,8 @@ def solve(model: OpenMoCapSolver, observed: np.ndarray, visible: np.ndarray | No
     :func:`cpu_workers`, torch's thread count), torch's own thread count restored afterwards: the network's
     operators are too small for torch to spread one of them over two cores well, and whole chunks side by side do
     (docs/model_card.md, "Speed of solve"). Every chunk's numbers are the one-thread pass's, bit for bit, whatever
-    ``workers`` is. On a GPU chunks run one after another. ``precision``: one of :data:`PRECISIONS`, or None (default) to
-    leave the model as it is (fp32 unless the caller wraps the call in :func:`block_precision`).
+    ``workers`` is. On a GPU chunks run one after another. ``precision``: one of :data:`PRECISIONS`, or None
+    (default) to leave the model as it is (fp32 unless the caller wraps the call in :func:`block_precision`).
     """
     observed = np.asarray(observed, dtype=np.float32)
     if observed.ndim != 3 or observed.shape[1:] != (model.n_markers, 3):
@@ -146,7 +146,8 @@ def solve(model: OpenMoCapSolver, observed: np.ndarray, visible: np.ndarray | No
         return min(step, t - s)
 
     try:
-        with block_precision(model, None if precision is None else resolve_precision(precision, dev)), tqdm(total=t, disable=not progress, desc="solve", unit="frame") as bar:
+        fmt = None if precision is None else resolve_precision(precision, dev)
+        with block_precision(model, fmt), tqdm(total=t, disable=not progress, desc="solve", unit="frame") as bar:
             if n_workers <= 1:
                 for s in starts:
                     bar.update(run(s))
