@@ -12,7 +12,7 @@ setup: $(STAMP)
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet torch==2.13.0
-	$(BIN)/python -m pip install --quiet -e '.[test,dask]' 'distributed==2026.11.0'
+	$(BIN)/python -m pip install --quiet -e '.[test,dask,tensorboard,view]' 'distributed==2026.11.0'
 	touch $@
 
 # the main job on the embedded default: built-in motions, embedded bodies, rig8 -> HDF5 + summary; a rendered frame;
