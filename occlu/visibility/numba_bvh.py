@@ -60,9 +60,9 @@ def _box_area(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
 def build_bvh(vertices: np.ndarray, faces: np.ndarray, leaf_size: int = 4) -> BVH:
     """BVH over the triangles of one (rest) mesh, split by the surface-area heuristic: each node's triangles,
     sorted by centroid along each axis in turn, are cut where (box area x triangles) of the two sides is least,
-    until a node holds at most ``leaf_size`` triangles. On the body occluder (rig8, 56 markers) the traced rays
-    ran 1.27x (leaf 8) to 1.40x (leaf 4) faster than with the earlier median split of the longest axis; the
-    answers do not depend on the tree's shape."""
+    until a node holds at most ``leaf_size`` triangles. On the low-resolution body occluder (rig8, 56 markers)
+    the traced rays ran 1.4-1.6x faster with leaves of 4 than with the earlier median split of the longest axis
+    and leaves of 8 (docs/generate.md); the answers do not depend on the tree's shape."""
     vertices = np.asarray(vertices, np.float64)
     faces = np.asarray(faces, np.int64)
     nf = faces.shape[0]
