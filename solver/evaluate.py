@@ -21,7 +21,7 @@ from occlu.core.units import DEFAULT_FPS
 from occlu.formats.hdf5 import open_file
 
 from .data import read_frames, read_info
-from .infer import block_precision, pick_device, resolve_precision, solve
+from .infer import pick_device, resolve_precision, solve
 from .model import OpenMoCapSolver
 from .rotations import geodesic_angle
 
@@ -142,7 +142,7 @@ def evaluate(model: OpenMoCapSolver, path, batch_size: int = 2048, device=None, 
     by_count = {k: 0 for k in by_sums}
     dev = next(model.parameters()).device if device is None else pick_device(device)
     precision = resolve_precision(precision, dev)
-    with block_precision(model, precision), open_file(str(path)) as f:
+    with open_file(str(path)) as f:
         for i in tqdm(ids, disable=not progress, desc="eval", unit="seq"):
             a, b = info.ranges([i])[0]
             if b <= a:
@@ -153,7 +153,8 @@ def evaluate(model: OpenMoCapSolver, path, batch_size: int = 2048, device=None, 
                 run = _capture_solver(model, checkpoint, fps, device, batch_size, info.marker_names, precision)
                 pj, pr, pm = run(fr["observed"], fr["visible"])
             else:
-                pj, pr, pm = solve(model, fr["observed"], fr["visible"], batch_size=batch_size, device=device)
+                pj, pr, pm = solve(model, fr["observed"], fr["visible"], batch_size=batch_size, device=device,
+                                   precision=precision)
             del fr["observed"]
             m = _frame_metrics(pj, pr, pm, fr)
             del pj, pr, pm, fr

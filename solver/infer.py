@@ -4,6 +4,7 @@ from __future__ import annotations
 import threading
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
+from functools import lru_cache
 
 import numpy as np
 import torch
@@ -29,16 +30,18 @@ _PARALLEL = threading.Lock()
 PRECISIONS = ("fp32", "bf16", "auto")
 
 
-def cpu_flags() -> set[str]:
-    """The CPU's feature flags as the kernel reports them (/proc/cpuinfo; empty where it cannot be read)."""
+@lru_cache(maxsize=1)
+def cpu_flags() -> frozenset[str]:
+    """The CPU's feature flags as the kernel reports them (/proc/cpuinfo, read once; empty where it cannot be
+    read)."""
     try:
         with open("/proc/cpuinfo") as f:
             for line in f:
                 if line.startswith("flags"):
-                    return set(line.split(":", 1)[1].split())
+                    return frozenset(line.split(":", 1)[1].split())
     except OSError:
         pass
-    return set()
+    return frozenset()
 
 
 def native_bf16() -> bool:
