@@ -88,6 +88,8 @@ BEST_MIN_COVERAGE = 0.95
 WITHIN = 1.10
 #: seed of solve_take's own cross-validation holes (set from --seed by main)
 SEED = 0
+#: solve_take's body-shape prior (set from --shape-prior by main)
+SHAPE_PRIOR = False
 
 
 class NotApplicable(Exception):
@@ -128,7 +130,7 @@ def _take_method(fill_method: str, needs_skeleton: bool) -> Method:
         match = network_match(holed)
         sol = solve_take(holed, model=model if match is not None else None,
                          checkpoint=ck if match is not None else None, match=match, fill_method=fill_method,
-                         seed=SEED)
+                         seed=SEED, shape_prior=SHAPE_PRIOR)
         if needs_skeleton and sol.skeleton_source != "kinematic":
             raise NotApplicable("no skeleton: the capture's labels neither match the network's marker set nor "
                                 "name enough marker-layout landmarks")
@@ -260,9 +262,11 @@ def main(argv=None) -> int:
     ap.add_argument("--time-auto", nargs="*", type=Path, default=None, metavar="F",
                     help="only time the whole auto solve of these captures as read (frames/s, loading excluded)")
     ap.add_argument("--repeat", type=int, default=1, help="--time-auto: solves per capture in one process")
+    ap.add_argument("--shape-prior", action="store_true",
+                    help="auto and kinematic calibrate with the body-bank shape prior (mocap-solve --shape-prior)")
     a = ap.parse_args(argv)
-    global SEED
-    SEED = a.seed
+    global SEED, SHAPE_PRIOR
+    SEED, SHAPE_PRIOR = a.seed, a.shape_prior
     if a.time_auto:
         return _print_time_auto(a.time_auto, a.seed, max(1, a.repeat))
     names = a.methods or list(METHODS)

@@ -32,6 +32,14 @@ PRECISION_OPTION = click.option(
          "native bf16 units, AVX512_BF16 or AMX, or on a GPU); auto = bf16 where it is native, else fp32.")
 
 
+#: the subject calibration's body-shape prior, for eval --mode capture and solve
+SHAPE_PRIOR_OPTION = click.option(
+    "--shape-prior", is_flag=True,
+    help="Calibrate the subject with the body bank's shape prior: joint centres and bone frames where bodies of "
+         "that shape have them, for markers placed as the packaged layouts place them (synthetic takes: JPE 2.0 -> "
+         "0.9 cm). Off by default: real placements differ, and there the skeleton fits the markers less well.")
+
+
 @click.group(cls=LazyGroup, commands=COMMANDS, default=DEFAULT_COMMAND)
 @click.version_option(package_name="cmu-occlu")
 def main():
@@ -142,11 +150,13 @@ def train_plot_cmd(metrics, out):
 @click.option("--batch-size", default=2048, show_default=True)
 @click.option("--device", default=None, help="cpu, cuda ... (default: CUDA when available).")
 @PRECISION_OPTION
+@SHAPE_PRIOR_OPTION
 @force_option
 @quiet_option
 @user_errors
-def eval_cmd(data, model_path, json_path, mode, batch_size, device, precision, force, quiet):
+def eval_cmd(data, model_path, json_path, mode, batch_size, device, precision, shape_prior, force, quiet):
     """Evaluate a checkpoint on DATA: JPE, JOE, occluded/shifted marker errors, by occlusion severity."""
+    from occlu.core.errors import InputError
     from solver.capture.solve import default_model_path
     from solver.checkpoint import load_checkpoint
     from solver.evaluate import check_compatible, evaluate, format_table
@@ -158,8 +168,11 @@ def eval_cmd(data, model_path, json_path, mode, batch_size, device, precision, f
     model_path = model_path or str(default_model_path())
     model, ck = load_checkpoint(model_path, dev)
     check_compatible(ck, data)
+    if shape_prior and mode != "capture":
+        raise InputError(None, "--shape-prior", "the shape prior is part of the capture-level solve: use it with "
+                                                "--mode capture")
     result = evaluate(model, data, batch_size=batch_size, device=dev, progress=not quiet, mode=mode, checkpoint=ck,
-                      precision=precision)
+                      precision=precision, shape_prior=shape_prior)
     result["model"] = os.path.abspath(model_path)
     click.echo(format_table(result))
     if json_path:
@@ -206,12 +219,13 @@ def _exists(path):
 @click.option("--batch-size", default=256, show_default=True)
 @click.option("--device", default=None, help="cpu, cuda ... (default: CUDA when available).")
 @PRECISION_OPTION
+@SHAPE_PRIOR_OPTION
 @force_option
 @quiet_option
 @user_errors
 def solve_cmd(paths, out_dir, also, model_path, fill, static, filled, npz_path, summary_path, marker_map, up,
               sequence, fps, smooth, smooth_sigma, no_kinematic, bvh_units, seed, workers, on_error, batch_size,
-              device, precision, force, quiet):
+              device, precision, shape_prior, force, quiet):
     """Solve captures (C3D, SFU txt, TRC, OpenMoCap npz, HDF5): a calibrated skeleton to OUTPUT.bvh and gaps
     filled per gap by the best of kinematic, rigid-body, spline, pattern and linear fills."""
     from occlu.core.errors import InputError
@@ -222,7 +236,7 @@ def solve_cmd(paths, out_dir, also, model_path, fill, static, filled, npz_path, 
     options = SolveOptions(model_path=model_path, marker_map=marker_map, fill=fill, static=static, up=up, fps=fps,
                            sequence=sequence, smooth=smooth, smooth_sigma_s=smooth_sigma, bvh_units=bvh_units,
                            batch_size=batch_size, device=device, precision=precision, seed=seed,
-                           kinematic=not no_kinematic,
+                           kinematic=not no_kinematic, shape_prior=shape_prior,
                            progress=not quiet)
     for path in (marker_map, static):
         if path:

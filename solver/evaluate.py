@@ -100,7 +100,8 @@ def constrained_joints(joint_names, marker_names) -> list[str]:
     return [n for n in joint_names if n in bones]
 
 
-def _capture_solver(model, checkpoint: dict, fps: float, device, batch_size: int, marker_names, precision=None):
+def _capture_solver(model, checkpoint: dict, fps: float, device, batch_size: int, marker_names, precision=None,
+                    shape_prior: bool = False):
     """Per-sequence solve through the capture-level pipeline (network, calibration, kinematic fit, auto fills):
     what `mocap-solve INPUT` does to a real take."""
     from occlu.core.capture import Capture
@@ -112,7 +113,7 @@ def _capture_solver(model, checkpoint: dict, fps: float, device, batch_size: int
         cap = Capture(marker_names=list(marker_names), positions=pos, visible=visible, fps=fps, source="")
         match = match_markers(cap, checkpoint["marker_names"])
         sol = solve_take(cap, model=model, checkpoint=checkpoint, match=match, device=device, batch_size=batch_size,
-                         precision=precision)
+                         precision=precision, shape_prior=shape_prior)
         order = np.asarray(match.column)
         markers = np.full(observed.shape, np.nan)
         have = order >= 0
@@ -124,12 +125,13 @@ def _capture_solver(model, checkpoint: dict, fps: float, device, batch_size: int
 
 def evaluate(model: OpenMoCapSolver, path, batch_size: int = 2048, device=None, progress: bool = True,
              sequences: list[int] | None = None, mode: str = "frame", checkpoint: dict | None = None,
-             precision: str = "fp32") -> dict:
+             precision: str = "fp32", shape_prior: bool = False) -> dict:
     """Run ``model`` over the sequences of ``path`` (all by default) and return the metrics dict (JSON-ready):
     ``frames``, ``sequences``, the METRICS, ``by_severity`` {"over_5pct": {... "sequences": n}, ...} and
     ``per_sequence``. mode: ``frame`` = the network alone, frame by frame; ``capture`` = each sequence through the
     capture-level solve (needs ``checkpoint``), measured samples kept, gaps filled as `mocap-solve` fills them.
-    ``precision``: the network's number format (:data:`solver.infer.PRECISIONS`); the result records the one used."""
+    ``precision``: the network's number format (:data:`solver.infer.PRECISIONS`); the result records the one used.
+    ``shape_prior`` (capture mode): calibrate with the body-bank shape prior (:mod:`solver.capture.shape_prior`)."""
     if mode not in ("frame", "capture"):
         raise ValueError("mode must be 'frame' or 'capture'")
     info = read_info(path)
@@ -150,7 +152,8 @@ def evaluate(model: OpenMoCapSolver, path, batch_size: int = 2048, device=None, 
             fr = read_frames(f, a, b)
             if mode == "capture":
                 fps = float(info.sequences["fps"][i]) if "fps" in info.sequences else DEFAULT_FPS
-                run = _capture_solver(model, checkpoint, fps, device, batch_size, info.marker_names, precision)
+                run = _capture_solver(model, checkpoint, fps, device, batch_size, info.marker_names, precision,
+                                      shape_prior)
                 pj, pr, pm = run(fr["observed"], fr["visible"])
             else:
                 pj, pr, pm = solve(model, fr["observed"], fr["visible"], batch_size=batch_size, device=device,
@@ -179,6 +182,8 @@ def evaluate(model: OpenMoCapSolver, path, batch_size: int = 2048, device=None, 
     result["joe_constrained_deg"] = total.mean("joe_chosen", total.frames * len(idx)) if idx else None
     result["mode"] = mode
     result["precision"] = precision
+    if mode == "capture":
+        result["shape_prior"] = bool(shape_prior)
     by = {}
     for key, sums in by_sums.items():
         if by_count[key]:

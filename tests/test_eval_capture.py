@@ -38,3 +38,16 @@ def test_eval_capture_mode_with_the_packaged_model(tmp_path):
     assert abs(bf["jpe_cm"] - js["frame"]["jpe_cm"]) < 0.1 and bf["jpe_cm"] != js["frame"]["jpe_cm"]
     r = CliRunner().invoke(solve_cli.main, ["eval", str(data), "--precision", "fp8", "--quiet"])
     assert r.exit_code == 2 and "fp8" in r.output
+    # the body-shape prior: recorded; on generated takes (markers placed as the layouts place them, on bank bodies)
+    # it puts the joints where the bodies have them (here 1.53 -> 0.78 cm, constrained JOE 11.2 -> 7.8 degrees)
+    out = tmp_path / "shape.json"
+    r = CliRunner().invoke(solve_cli.main, ["eval", str(data), "--mode", "capture", "--shape-prior", "--json",
+                                            str(out), "--quiet"])
+    assert r.exit_code == 0, r.output
+    sp = json.loads(out.read_text())
+    assert sp["shape_prior"] is True and js["capture"]["shape_prior"] is False
+    assert sp["jpe_cm"] < 0.75 * js["capture"]["jpe_cm"], (sp["jpe_cm"], js["capture"]["jpe_cm"])
+    assert sp["joe_constrained_deg"] < js["capture"]["joe_constrained_deg"]
+    assert sp["visible_marker_error_cm"] < 1e-6  # measured samples still kept
+    r = CliRunner().invoke(solve_cli.main, ["eval", str(data), "--shape-prior", "--quiet"])
+    assert r.exit_code == 2 and "--mode capture" in r.output

@@ -151,6 +151,22 @@ def test_c3d_in_bvh_npz_filled(tmp_path, c3d_in, model_path):
     np.testing.assert_allclose(b[:3].transpose(2, 1, 0)[fin], z["markers"][fin] * 1000.0, atol=1e-2)
 
 
+def test_shape_prior_is_said_in_the_summary_and_keeps_measured_samples(tmp_path, c3d_in, model_path):
+    out, summary, filled = tmp_path / "sp.bvh", tmp_path / "sp.json", tmp_path / "sp.c3d"
+    r = run([c3d_in, out, "--model", model_path, "--shape-prior", "--summary", summary, "--filled", filled, "-q"])
+    assert r.exit_code == 0, r.output
+    assert "calibration: body-shape prior from the bank, layout production56" in r.output
+    s = json.loads(summary.read_text())
+    assert s["shape_prior"]["layout"] == "production56" and s["shape_prior"]["landmarks"] >= 50
+    a, b = ezc3d.c3d(str(c3d_in))["data"]["points"], ezc3d.c3d(str(filled))["data"]["points"]
+    measured = np.isfinite(a[:3]).all(0)
+    np.testing.assert_array_equal(b[:3, :54][:, measured], a[:3][:, measured])  # bit-exact
+    assert read_bvh(out).num_frames == 60
+    # without the flag the summary has no such line
+    r = run([c3d_in, tmp_path / "plain.bvh", "--model", model_path, "-q"])
+    assert r.exit_code == 0 and "body-shape prior" not in r.output
+
+
 def test_y_up_input_npz_in_input_axes(tmp_path, model_path):
     pts = _capture_points(t=20)
     gaps = np.zeros(pts.shape[:2], bool)

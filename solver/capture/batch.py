@@ -35,6 +35,7 @@ class SolveOptions:
     batch_size: int = 256  # frames per network batch: on 2 CPU cores 256 ran 1.3x faster than 1024 (cache)
     device: str | None = None
     precision: str = "fp32"  # the network's number format (solver.infer.PRECISIONS)
+    shape_prior: bool = False  # calibrate with the body-bank shape prior (solver.capture.shape_prior)
     seed: int = 0
     kinematic: bool = True
     progress: bool = False
@@ -109,7 +110,8 @@ def solve_file(path, options: SolveOptions, *, warn=None, need_skeleton: bool = 
         static = load_take(options.static, SolveOptions(up=options.up, fps=options.fps))
     sol = solve_take(cap, model=model, checkpoint=ck, match=match, fill_method=options.fill, seed=options.seed,
                      device=dev, batch_size=options.batch_size, progress=options.progress,
-                     kinematic=options.kinematic, static=static, precision=options.precision)
+                     kinematic=options.kinematic, static=static, precision=options.precision,
+                     shape_prior=options.shape_prior)
     if options.smooth and sol.joints is not None:
         sigma = (options.smooth_sigma_s if options.smooth_sigma_s is not None else SMOOTH_SIGMA_S) * cap.fps
         sol.rotations = smooth_rotations(sol.rotations, sigma)

@@ -26,7 +26,10 @@ Pipeline (:func:`solve_kinematic` = :func:`calibrate` + :func:`fit_take`)
    poses *and* offsets together (a small bundle adjustment: the frames' blocks are eliminated onto the offsets by a
    Schur complement). Plain alternation converges slowly along the joint-centre / marker-offset trade-off, the
    joint refinement does not. Joints without markers keep the network's bone vectors (tight prior), and the root's
-   place among the pelvis markers (which markers alone leave free) is tied to the network's root.
+   place among the pelvis markers (which markers alone leave free) is tied to the network's root. With a body-shape
+   prior (``shape``, :mod:`solver.capture.shape_prior`) the bone and marker offsets it covers are pulled to the body
+   bank's joint Gaussian instead of one by one to the network's values (a Student-t per row in the joint
+   refinement), and joints without markers take its mean given the calibrated rest.
 2. :func:`fit_take` — all frames at once: damped Gauss-Newton (Levenberg-Marquardt with a per-frame damping and
    per-frame step acceptance) over root translation + world-frame rotation increments of every joint that carries
    markers or has marked descendants, bone offsets fixed. Each frame's normal equations are solved exactly in O(J)
@@ -70,6 +73,7 @@ import scipy.sparse as sp
 import torch
 
 from solver.capture import pose_step
+from solver.capture import shape_prior as shape_prior_mod
 from solver.threads import torch_threads
 
 __all__ = [
@@ -120,6 +124,15 @@ class KinematicConfig:
     prior_smooth_frames: float = 2.0  #: Gaussian sigma (frames) of the temporal smoothing of the network's
     #: rotations before they serve as initialisation and prior (a per-frame network jitters)
     sigma_marker_offset_prior: float = 0.1  #: marker offsets vs their initial value
+    #: the caller (solver.capture.take) calibrates with the body-bank shape prior (solver.capture.shape_prior)
+    #: where the skeleton is the bank's: it replaces the two pulls above on the offsets it covers. Off by
+    #: default: it puts the joints where the bank's bodies have them (synthetic takes: JPE 2.0 -> 0.9 cm), but real
+    #: captures place markers differently from the packaged layouts, and there it fits their markers less well
+    #: (docs/mocap_solve.md, "The body-shape prior")
+    shape_prior: bool = False
+    shape_floor: float = 0.005  #: m, isotropic spread added to every landmark's offset in the shape prior
+    shape_bone_floor: float = 0.002  #: m, the same for bone offsets
+    shape_nu: float = 3.0  #: degrees of freedom of the shape prior's Student-t reweighting per row (0: Gaussian)
     outlier_mm: float = 30.0  #: residual_stats: a visible sample further than this (mm) counts as an outlier
     bridge_max: float = 0.05  #: gap_markers: a gap-edge residual larger than this is not carried into the gap
     bridge_decay_frames: float = 120.0  #: gap_markers: a one-sided (take-edge) residual fades with this time
@@ -542,7 +555,7 @@ def _pose_fit(tree: _Tree, obs: np.ndarray, vis: np.ndarray, prior_joints: np.nd
 
 def _bundle_calibrate(tree: _Tree, obs: np.ndarray, vis: np.ndarray, prior_joints: np.ndarray,
                       prior_rot: np.ndarray, pose: _Pose, offsets: np.ndarray, marker_offsets: np.ndarray,
-                      off0: np.ndarray, mo0: np.ndarray, cfg: KinematicConfig, iterations: int):
+                      off0: np.ndarray, mo0: np.ndarray, cfg: KinematicConfig, iterations: int, shape=None):
     """Levenberg-Marquardt over the calibration frames' poses *and* the bone / marker offsets together (a small
     bundle adjustment): per-frame blocks (root translation + rotation increments, dense) are eliminated by a
     Schur complement onto the global offsets. Returns (pose, offsets, marker_offsets, cost history)."""
@@ -575,6 +588,24 @@ def _bundle_calibrate(tree: _Tree, obs: np.ndarray, vis: np.ndarray, prior_joint
     wd0 = 1.0 / cfg.sigma_marker ** 2
     npar = tree.node_parent
     gmi = torch.as_tensor(g_m)
+    s_cols = None
+    if shape is not None:
+        # the body-shape prior replaces the independent pulls on the offsets it covers (one dense block)
+        s_rows, s_cols = _shape_rows(shape, tree.act[1:], mk[g_m])
+        if len(s_cols):
+            s_mu, s_prec = (torch.as_tensor(a, dtype=_DT) for a in shape.block(s_rows))
+            po_cols = s_cols[s_cols < 3 * n_off] // 3
+            pm_cols = (s_cols[s_cols >= 3 * n_off] - 3 * n_off) // 3
+            w_po = w_po.clone()
+            w_po[torch.as_tensor(np.unique(po_cols))] = 0.0
+            w_pm = w_pm.clone()
+            w_pm[torch.as_tensor(np.unique(pm_cols))] = 0.0
+            s_cols = torch.as_tensor(s_cols)
+        else:
+            s_cols = None
+
+    def globals_of(of: torch.Tensor, mof: torch.Tensor) -> torch.Tensor:
+        return torch.cat([of[act_t[1:]].reshape(-1), mof[gmi].reshape(-1)])
     n_anneal = max(1, int(round(cfg.robust_anneal * iterations)))
 
     def cost_of(ps: _Pose, of: torch.Tensor, mof: torch.Tensor, c: float):
@@ -591,6 +622,9 @@ def _bundle_calibrate(tree: _Tree, obs: np.ndarray, vis: np.ndarray, prior_joint
         e = e + 0.5 * (w_po[:, None] * do * do).sum()
         dm = mof[gmi] - mo0_t
         e = e + 0.5 * (w_pm * (dm * dm).sum(-1)).sum()
+        if s_cols is not None:
+            dz = globals_of(of, mof)[s_cols] - s_mu
+            e = e + 0.5 * dz @ (s_prec @ dz)
         return e, pj, x, d, r2, rr
 
     # the Jacobians' block structure (pose_step.bundle_normal_equations)
@@ -611,6 +645,13 @@ def _bundle_calibrate(tree: _Tree, obs: np.ndarray, vis: np.ndarray, prior_joint
         wpt = torch.cat([torch.where(v_obs, _gm_weight(r2, c), 0.0) * wd0, w_jp], 1)  # (T, P)
         ept = torch.cat([d, pj - p_net], 1)  # (T, P, 3)
         allp = torch.cat([pj, x], 1)
+        if s_cols is not None and cfg.shape_nu > 0:
+            # Student-t prior: rows whose value the rest of the subject's shape does not predict lose their pull
+            dz = (globals_of(off, mo)[s_cols] - s_mu).numpy()
+            s_prec = torch.as_tensor(shape.block(s_rows, shape_prior_mod.robust_inflation(s_prec.numpy(), dz,
+                                                                                          cfg.shape_nu))[1],
+                                     dtype=_DT)
+            cost = cost_of(pose, off, mo, c)[0]
         hff, gf, hfg, hgg, gg = (torch.from_numpy(a) for a in pose_step.bundle_normal_equations(
             *(np.ascontiguousarray(a.numpy()) for a in (wpt, ept, allp, pose.rot, w_rot, rr)), npar_i, ptr, blk_i,
             to_i, frm_i, inc_np, gcol, mk_node_i))
@@ -619,6 +660,9 @@ def _bundle_calibrate(tree: _Tree, obs: np.ndarray, vis: np.ndarray, prior_joint
         hgg = hgg + torch.diag(pr_diag)
         gg = gg + torch.cat([(w_po[:, None] * (off[act_t[1:]] - off0_t)).reshape(-1),
                              (w_pm[:, None] * (mo[gmi] - mo0_t)).reshape(-1)])
+        if s_cols is not None:
+            hgg[s_cols[:, None], s_cols[None, :]] += s_prec
+            gg[s_cols] += s_prec @ (globals_of(off, mo)[s_cols] - s_mu)
         for _ in range(6):  # damping loop: retry with more damping until the cost goes down
             hf = hff + lam * torch.diag_embed(hff.diagonal(dim1=-2, dim2=-1) + 1e-9)
             hg = hgg + lam * torch.diag(hgg.diagonal() + 1e-9)
@@ -716,7 +760,23 @@ def _marker_offsets_closed_form(obs, vis, joints, rot, bones, robust: bool = Tru
     return out
 
 
-def _linear_calibration(tree: _Tree, obs, vis, rot, weights, off0, mo0, cfg: KinematicConfig
+def _shape_rows(shape, joints, markers) -> tuple[np.ndarray, np.ndarray]:
+    """The shape prior's rows (joints, then markers that have a prior) and their columns among the globals
+    ordered (3 per joint in ``joints``, then 3 per marker in ``markers``)."""
+    rows, cols = [], []
+    for k, j in enumerate(joints):
+        if shape.has[int(j)]:
+            rows.append(int(j))
+            cols.extend(3 * k + np.arange(3))
+    base = 3 * len(joints)
+    for k, m in enumerate(markers):
+        if shape.has[shape.n_joints + int(m)]:
+            rows.append(shape.n_joints + int(m))
+            cols.extend(base + 3 * k + np.arange(3))
+    return np.array(rows, np.int64), np.array(cols, np.int64)
+
+
+def _linear_calibration(tree: _Tree, obs, vis, rot, weights, off0, mo0, cfg: KinematicConfig, shape=None
                         ) -> tuple[np.ndarray | None, np.ndarray, np.ndarray]:
     """Given rotations (T, J, 3, 3): weighted least squares of (root translations, offsets of active non-root
     joints, marker offsets) with Tikhonov priors to (off0, mo0). Returns (translations, offsets, marker_offsets);
@@ -782,8 +842,18 @@ def _linear_calibration(tree: _Tree, obs, vis, rot, weights, off0, mo0, cfg: Kin
     prior[base_m:] = np.maximum(pm * np.repeat(np.isfinite(mo0[mk]).all(-1), 3), 1e-6)  # ridge: unseen markers
     target[base_m:] = mo_t.ravel()
     prior[:3 * t_len] = 1e-9  # translations: free (keeps frames without markers regular)
+    if shape is not None:
+        # the body-shape prior replaces the independent pulls on the offsets it covers (one dense block)
+        rows, cols = _shape_rows(shape, act_nr, mk)
+        cols = cols + 3 * t_len
+        prior[cols] = 0.0
+        target[cols] = 0.0
     a[np.diag_indices(n_col)] += prior
     rhs = rhs + prior * target
+    if shape is not None and len(cols):
+        mu, prec = shape.block(rows)
+        a[np.ix_(cols, cols)] += prec
+        rhs[cols] += prec @ mu
     # the translations' block is diagonal (each frame's translation sees its samples with an identity):
     # eliminate it, solve the small system of the offsets, back-substitute
     nt = 3 * t_len
@@ -826,7 +896,7 @@ def _calib_frames(vis: np.ndarray, n: int) -> np.ndarray:
 
 def calibrate(observed, visible, marker_bones, parents, init_joints, init_rotations, *, init_markers=None,
               static: StaticTrial | None = None, config: KinematicConfig | None = None,
-              frames=None) -> Calibration:
+              frames=None, shape=None) -> Calibration:
     """Subject calibration: bone offsets (J, 3) and marker offsets (M, 3) from the take (and ``static``).
 
     observed (T, M, 3) NaN where missing; visible (T, M); marker_bones (M,) joint index per marker, -1 = unknown:
@@ -844,7 +914,7 @@ def calibrate(observed, visible, marker_bones, parents, init_joints, init_rotati
     cfg = config or KinematicConfig()
     with torch_threads(cfg.threads):
         return _calibrate(observed, visible, marker_bones, parents, init_joints, init_rotations,
-                          init_markers=init_markers, static=static, cfg=cfg, frames=frames)
+                          init_markers=init_markers, static=static, cfg=cfg, frames=frames, shape=shape)
 
 
 def _take_inputs(observed, visible, parents, init_joints, init_rotations, cfg: KinematicConfig):
@@ -886,7 +956,7 @@ def _prior_rotations(r_in: np.ndarray, sigma: float) -> tuple[np.ndarray, np.nda
 
 
 def _calibrate(observed, visible, marker_bones, parents, init_joints, init_rotations, *, init_markers, static,
-               cfg: KinematicConfig, frames, assign: bool = True) -> Calibration:
+               cfg: KinematicConfig, frames, assign: bool = True, shape=None) -> Calibration:
     t0 = time.perf_counter()
     obs, vis, par, p0, r_raw, r0 = _take_inputs(observed, visible, parents, init_joints, init_rotations, cfg)
     bones = np.asarray(marker_bones, dtype=np.int64).copy()
@@ -904,7 +974,7 @@ def _calibrate(observed, visible, marker_bones, parents, init_joints, init_rotat
         known = (bones >= 0) & vis.any(0)
         if known.any():
             first = _calibrate(obs, vis, bones, par, p0, np.asarray(init_rotations, dtype=np.float64), init_markers=None, static=None, cfg=cfg, frames=fr,
-                               assign=False)
+                               assign=False, shape=shape)
             # candidates: the bones the known markers ride (their frames are fitted; the others follow the network)
             bones, _ = assign_bones_by_rigidity(obs[fr], vis[fr], first.info["frame_joints"],
                                                 first.info["frame_rotations"], bones,
@@ -945,7 +1015,7 @@ def _calibrate(observed, visible, marker_bones, parents, init_joints, init_rotat
         res = np.where(c_vis & np.isfinite(res), res, np.nan)
         rounds.append(_nanmean(res))
         w = np.where(c_vis, _gm_weight(torch.as_tensor(np.nan_to_num(res) ** 2), cfg.robust_final).numpy(), 0.0)
-        tr, off, mo_new = _linear_calibration(tree, c_obs, c_vis, rot, w * wd0, off0, mo0, cfg)
+        tr, off, mo_new = _linear_calibration(tree, c_obs, c_vis, rot, w * wd0, off0, mo0, cfg, shape=shape)
         mo = np.where(np.isfinite(mo_new), mo_new, mo)
         # the next round starts from this round's rotations and the calibration's translations
         if tr is not None:
@@ -956,7 +1026,7 @@ def _calibrate(observed, visible, marker_bones, parents, init_joints, init_rotat
             pose, _ = _pose_fit(tree, c_obs, c_vis, c_p, c_r, off, mo, cfg, iterations=cfg.calib_iterations,
                                 smooth=False, fps=1.0)
         pose, off, mo, joint_hist = _bundle_calibrate(tree, c_obs, c_vis, c_p, c_r, pose, off, mo, off0, mo0, cfg,
-                                                      cfg.calib_joint_iterations)
+                                                      cfg.calib_joint_iterations, shape=shape)
         joints, rot = _complete_pose(tree, pose, c_r, off)
         pred = marker_positions(joints, rot, bones, mo)
         res = np.linalg.norm(pred - c_obs, axis=-1)
@@ -969,8 +1039,16 @@ def _calibrate(observed, visible, marker_bones, parents, init_joints, init_rotat
             jt, rt = joints[: len(fr)], rot[: len(fr)]
             mo[never] = _marker_offsets_closed_form(xm, np.isfinite(xm).all(-1), jt, rt,
                                                     np.where(never, bones, -1))[never]
-    # passive joints keep the network's bone vectors
+    # passive joints keep the network's bone vectors, or with a shape prior take its mean given the calibration
+    # (the network's vectors are in the network's bone frames, which the shape prior has moved)
     off[tree.passive] = off0[tree.passive]
+    if shape is not None and len(tree.passive):
+        known_j = [int(j) for j in tree.act[1:] if shape.has[int(j)]]
+        known_m = [int(m) for m in tree.mk if shape.has[shape.n_joints + int(m)] and np.isfinite(mo[m]).all()]
+        wanted = [int(j) for j in tree.passive if shape.has[int(j)]]
+        if wanted:
+            off[wanted] = shape.conditional_mean(known_j + [shape.n_joints + m for m in known_m],
+                                                 np.concatenate([off[known_j], mo[known_m]]), wanted)
     off[0] = 0.0
     mo[bones < 0] = np.nan
     if joints is None:

@@ -120,10 +120,16 @@ def _layout_bones() -> dict[str, str]:
 def solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None, match=None, fill_method: str = "auto",
                seed: int = 0, device=None, batch_size: int = 256, progress: bool = False,
                kinematic: bool = True, kinematic_config=None, static: Capture | None = None,
-               precision: str | None = None) -> TakeSolution:
+               precision: str | None = None, shape_prior: bool | None = None) -> TakeSolution:
     """Solve ``capture`` (see the module docstring). ``model``/``checkpoint``: the network (None: classical fills
     only); ``match``: its :class:`~solver.capture.matching.MarkerMatch` (None: the network is not used);
-    ``precision``: the network's number format (:func:`solver.infer.solve`; None: the model as it is, fp32)."""
+    ``precision``: the network's number format (:func:`solver.infer.solve`; None: the model as it is, fp32);
+    ``shape_prior``: calibrate with the body-bank shape prior (:mod:`solver.capture.shape_prior`; None: as
+    ``kinematic_config`` says, off by default)."""
+    if shape_prior is not None:
+        from solver.capture.kinematic import KinematicConfig
+
+        kinematic_config = replace(kinematic_config or KinematicConfig(), shape_prior=bool(shape_prior))
     # one BLAS thread: the classical fills run in a thread beside the fit, and OpenBLAS's own threads would contend
     # with the other branch for the cores (squat.c3d, whole solve: 5.4-6.0 s -> 4.7-5.4 s)
     with threadpool_limits(limits=1, user_api="blas"):
@@ -216,6 +222,7 @@ def _solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None,
 
     # kinematic fit
     fit = fit_real = None  # the fit to the holed take (CV scores) and to every measured sample (output)
+    shape_info = None  # the body-shape prior's layout and landmarks, where the calibration used it
     info_masked = None
     seen = int((vis_cv.sum(0) > 0).sum())
     if (use_net or init is not None) and want_fit:
@@ -232,9 +239,19 @@ def _solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None,
                                   batch_size, precision) if static is not None else None
             cfg = kinematic_config or KinematicConfig()
             inner = replace(cfg, threads=None)  # set once here: the two fits below may run side by side
+            shape = None
+            if cfg.shape_prior:
+                from solver.capture.shape_prior import gaussian
+
+                shape = gaussian(joint_names, names, bones, floor=cfg.shape_floor, bone_floor=cfg.shape_bone_floor,
+                                 layout_names=names[:n_file])
+                if shape is None:
+                    warns.append("the shape prior was not used: the skeleton is not the body bank's")
+                else:
+                    shape_info = {"layout": shape.layout, "landmarks": int(shape.has[shape.n_joints:].sum())}
             with torch_threads(cfg.threads):
                 cal = calibrate(obs, v, bones, parents, joints, rots, init_markers=net_markers if use_net else None,
-                                static=trial, config=inner)
+                                static=trial, config=inner, shape=shape)
                 if hidden.any():
                     # the fit to the holed take scores the CV holes; the real gaps and the output skeleton come
                     # from a second fit, to every measured sample, with the same calibration (on the hold-out
@@ -324,7 +341,8 @@ def _solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None,
         sol.predicted = fit_real.markers
         sol.info["calibration"] = {"seconds": fit.info.get("calibration_seconds"),
                                    "fit_seconds": fit.info.get("fit_seconds"),
-                                   "refit_seconds": fit_real.info.get("fit_seconds") if fit_real is not fit else 0.0}
+                                   "refit_seconds": fit_real.info.get("fit_seconds") if fit_real is not fit else 0.0,
+                                   "shape_prior": shape_info}
     elif use_net:
         sol.joints, sol.rotations, sol.skeleton_source = joints, rots, "network"
         sol.predicted = net_markers
@@ -467,7 +485,8 @@ def summarise_take(sol: TakeSolution) -> dict:
            "filled_by": by_method, "skeleton": sol.skeleton_source or "none", "network_prior": bool(sol.info.get(
                "network")), "fill": sol.info.get("fill"), "warnings": list(sol.warnings),
            "gaps": sol.gap_table(), "seconds": sol.info.get("timings", {}).get("total_s"),
-           "network_markers_matched": sol.info.get("matched")}
+           "network_markers_matched": sol.info.get("matched"),
+           "shape_prior": (sol.info.get("calibration") or {}).get("shape_prior")}
     if sol.scores is not None:
         out["cv_error_mm"] = sol.scores.mean_mm()
     out.update(res)
@@ -485,6 +504,9 @@ def format_take_summary(s: dict, max_rows: int = 60) -> str:
     lines.append(f"skeleton: {s['skeleton']}; network prior: "
                  + (f"used (markers matched: {matched[0]} of {matched[1]})" if s["network_prior"] and matched
                     else "not used") + f"; fill: {s['fill']}")
+    if s.get("shape_prior"):
+        lines.append(f"calibration: body-shape prior from the bank, layout {s['shape_prior']['layout']} "
+                     f"({s['shape_prior']['landmarks']} landmarks)")
     if "residual_mm_mean" in s:
         lines.append(f"residual, skeleton vs measured markers: mean {s['residual_mm_mean']:.1f} mm, median "
                      f"{s['residual_mm_median']:.1f} mm, 95 % {s['residual_mm_p95']:.1f} mm")
