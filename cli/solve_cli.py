@@ -37,7 +37,7 @@ SHAPE_PRIOR_OPTION = click.option(
     "--shape-prior", is_flag=True,
     help="Calibrate the subject with the body bank's shape prior: joint centres and bone frames where bodies of "
          "that shape have them, for markers placed as the packaged layouts place them (synthetic takes: JPE 2.0 -> "
-         "0.9 cm). Off by default: real placements differ, and there the skeleton fits the markers less well.")
+         "1.0 cm). Off by default: real placements differ, and there the skeleton fits the markers less well.")
 
 
 @click.group(cls=LazyGroup, commands=COMMANDS, default=DEFAULT_COMMAND)
@@ -165,12 +165,12 @@ def eval_cmd(data, model_path, json_path, mode, batch_size, device, precision, s
     _exists(data)
     refuse_overwrite(force, json_path, option="--json")
     dev = pick_device(device)
-    model_path = model_path or str(default_model_path())
-    model, ck = load_checkpoint(model_path, dev)
-    check_compatible(ck, data)
     if shape_prior and mode != "capture":
         raise InputError(None, "--shape-prior", "the shape prior is part of the capture-level solve: use it with "
                                                 "--mode capture")
+    model_path = model_path or str(default_model_path())
+    model, ck = load_checkpoint(model_path, dev)
+    check_compatible(ck, data)
     result = evaluate(model, data, batch_size=batch_size, device=dev, progress=not quiet, mode=mode, checkpoint=ck,
                       precision=precision, shape_prior=shape_prior)
     result["model"] = os.path.abspath(model_path)

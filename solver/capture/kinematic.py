@@ -126,7 +126,7 @@ class KinematicConfig:
     sigma_marker_offset_prior: float = 0.1  #: marker offsets vs their initial value
     #: the caller (solver.capture.take) calibrates with the body-bank shape prior (solver.capture.shape_prior)
     #: where the skeleton is the bank's: it replaces the two pulls above on the offsets it covers. Off by
-    #: default: it puts the joints where the bank's bodies have them (synthetic takes: JPE 2.0 -> 0.9 cm), but real
+    #: default: it puts the joints where the bank's bodies have them (synthetic takes: JPE 2.0 -> 1.0 cm), but real
     #: captures place markers differently from the packaged layouts, and there it fits their markers less well
     #: (docs/mocap_solve.md, "The body-shape prior")
     shape_prior: bool = False

@@ -505,8 +505,10 @@ def format_take_summary(s: dict, max_rows: int = 60) -> str:
                  + (f"used (markers matched: {matched[0]} of {matched[1]})" if s["network_prior"] and matched
                     else "not used") + f"; fill: {s['fill']}")
     if s.get("shape_prior"):
-        lines.append(f"calibration: body-shape prior from the bank, layout {s['shape_prior']['layout']} "
-                     f"({s['shape_prior']['landmarks']} landmarks)")
+        sp = s["shape_prior"]
+        lines.append("calibration: body-shape prior from the bank, " + (
+            f"layout {sp['layout']} ({sp['landmarks']} landmarks)" if sp["landmarks"] else
+            "bone lengths only (no packaged layout names these labels)"))
     if "residual_mm_mean" in s:
         lines.append(f"residual, skeleton vs measured markers: mean {s['residual_mm_mean']:.1f} mm, median "
                      f"{s['residual_mm_median']:.1f} mm, 95 % {s['residual_mm_p95']:.1f} mm")
