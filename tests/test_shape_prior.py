@@ -136,3 +136,21 @@ def test_a_shape_prior_fixes_what_the_take_leaves_to_the_initialisation():
         errs[name + "_mo"] = np.linalg.norm(cal.marker_offsets - take["mo"], axis=-1).mean() * 1000
     assert errs["none"] > 15.0, errs  # without a prior the bias stays
     assert errs["prior"] < 3.0 and errs["prior_mo"] < errs["none_mo"] / 3, errs
+
+
+def test_student_t_releases_the_row_the_rest_of_the_shape_does_not_predict():
+    rng = np.random.default_rng(3)
+    g, base = _toy_gaussian(rng)
+    rows = [1, 2, 3]
+    mu, prec = g.block(rows)
+    z = (1.1 * base[1:]).reshape(-1)          # a 1.1x subject: every row agrees with the others
+    agree = SP.robust_inflation(prec, z - mu)
+    assert np.allclose(agree, 1.0, atol=0.5), agree
+    z_off = z.copy()
+    z_off[3:6] += [0.05, 0.0, 0.0]              # the first landmark carried 5 cm elsewhere
+    infl = SP.robust_inflation(prec, z_off - mu)
+    assert infl[1] > 50 and infl[1] > 10 * max(infl[0], infl[2]), infl
+    # the inflated prior lets that row go: its variance grows several times, the others' hardly
+    _, prec2 = g.block(rows, infl)
+    grow = (np.diag(np.linalg.inv(prec2)) / np.diag(np.linalg.inv(prec))).reshape(3, 3).mean(1)
+    assert grow[1] > 4 and grow[0] < 1.5 and grow[2] < 1.5, grow
