@@ -89,7 +89,7 @@ WITHIN = 1.10
 #: seed of solve_take's own cross-validation holes (set from --seed by main)
 SEED = 0
 #: solve_take's body-shape prior (set from --shape-prior by main)
-SHAPE_PRIOR = False
+SHAPE_PRIOR = "off"
 
 
 class NotApplicable(Exception):
@@ -241,7 +241,7 @@ def time_auto(path: Path, seed: int = 0) -> dict:
     t0 = time.perf_counter()
     match = network_match(cap)
     sol = solve_take(cap, model=model if match is not None else None, checkpoint=ck if match is not None else None,
-                     match=match, fill_method="auto", seed=seed)
+                     match=match, fill_method="auto", seed=seed, shape_prior=SHAPE_PRIOR)
     dt = time.perf_counter() - t0
     return {"frames": cap.n_frames, "markers": cap.n_markers, "seconds": dt, "fps": cap.n_frames / dt,
             "network": match is not None, "timings": dict(sol.info.get("timings", {}))}
@@ -262,8 +262,9 @@ def main(argv=None) -> int:
     ap.add_argument("--time-auto", nargs="*", type=Path, default=None, metavar="F",
                     help="only time the whole auto solve of these captures as read (frames/s, loading excluded)")
     ap.add_argument("--repeat", type=int, default=1, help="--time-auto: solves per capture in one process")
-    ap.add_argument("--shape-prior", action="store_true",
-                    help="auto and kinematic calibrate with the body-bank shape prior (mocap-solve --shape-prior)")
+    ap.add_argument("--shape-prior", nargs="?", const="on", default="off", choices=("off", "on", "auto"),
+                    help="auto and kinematic calibrate with the body-bank shape prior (mocap-solve --shape-prior; "
+                         "bare: on)")
     a = ap.parse_args(argv)
     global SEED, SHAPE_PRIOR
     SEED, SHAPE_PRIOR = a.seed, a.shape_prior

@@ -101,7 +101,7 @@ def constrained_joints(joint_names, marker_names) -> list[str]:
 
 
 def _capture_solver(model, checkpoint: dict, fps: float, device, batch_size: int, marker_names, precision=None,
-                    shape_prior: bool = False):
+                    shape_prior: bool | str = "off"):
     """Per-sequence solve through the capture-level pipeline (network, calibration, kinematic fit, auto fills):
     what `mocap-solve INPUT` does to a real take."""
     from occlu.core.capture import Capture
@@ -125,13 +125,14 @@ def _capture_solver(model, checkpoint: dict, fps: float, device, batch_size: int
 
 def evaluate(model: OpenMoCapSolver, path, batch_size: int = 2048, device=None, progress: bool = True,
              sequences: list[int] | None = None, mode: str = "frame", checkpoint: dict | None = None,
-             precision: str = "fp32", shape_prior: bool = False) -> dict:
+             precision: str = "fp32", shape_prior: bool | str = "off") -> dict:
     """Run ``model`` over the sequences of ``path`` (all by default) and return the metrics dict (JSON-ready):
     ``frames``, ``sequences``, the METRICS, ``by_severity`` {"over_5pct": {... "sequences": n}, ...} and
     ``per_sequence``. mode: ``frame`` = the network alone, frame by frame; ``capture`` = each sequence through the
     capture-level solve (needs ``checkpoint``), measured samples kept, gaps filled as `mocap-solve` fills them.
     ``precision``: the network's number format (:data:`solver.infer.PRECISIONS`); the result records the one used.
-    ``shape_prior`` (capture mode): calibrate with the body-bank shape prior (:mod:`solver.capture.shape_prior`)."""
+    ``shape_prior`` (capture mode): the calibration's body-bank shape prior, off / on / auto
+    (:func:`solver.capture.take.solve_take`); the result records the mode."""
     if mode not in ("frame", "capture"):
         raise ValueError("mode must be 'frame' or 'capture'")
     info = read_info(path)
@@ -183,7 +184,9 @@ def evaluate(model: OpenMoCapSolver, path, batch_size: int = 2048, device=None, 
     result["mode"] = mode
     result["precision"] = precision
     if mode == "capture":
-        result["shape_prior"] = bool(shape_prior)
+        from solver.capture.take import shape_prior_mode
+
+        result["shape_prior"] = shape_prior_mode(shape_prior)
     by = {}
     for key, sums in by_sums.items():
         if by_count[key]:

@@ -45,9 +45,16 @@ def test_eval_capture_mode_with_the_packaged_model(tmp_path):
                                             str(out), "--quiet"])
     assert r.exit_code == 0, r.output
     sp = json.loads(out.read_text())
-    assert sp["shape_prior"] is True and js["capture"]["shape_prior"] is False
+    assert sp["shape_prior"] == "on" and js["capture"]["shape_prior"] == "off"
     assert sp["jpe_cm"] < 0.75 * js["capture"]["jpe_cm"], (sp["jpe_cm"], js["capture"]["jpe_cm"])
     assert sp["joe_constrained_deg"] < js["capture"]["joe_constrained_deg"]
     assert sp["visible_marker_error_cm"] < 1e-6  # measured samples still kept
+    # auto keeps the prior where the take's landmarks conform to it, as generated takes do: the same numbers as on
+    out = tmp_path / "shape_auto.json"
+    r = CliRunner().invoke(solve_cli.main, ["eval", str(data), "--mode", "capture", "--shape-prior", "auto",
+                                            "--json", str(out), "--quiet"])
+    assert r.exit_code == 0, r.output
+    au = json.loads(out.read_text())
+    assert au["shape_prior"] == "auto" and au["jpe_cm"] == sp["jpe_cm"]
     r = CliRunner().invoke(solve_cli.main, ["eval", str(data), "--shape-prior", "--quiet"])
     assert r.exit_code == 2 and "--mode capture" in r.output

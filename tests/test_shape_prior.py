@@ -3,6 +3,7 @@ their convention against generated ground truth, the Gaussian algebra, and what 
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -154,3 +155,30 @@ def test_student_t_releases_the_row_the_rest_of_the_shape_does_not_predict():
     _, prec2 = g.block(rows, infl)
     grow = (np.diag(np.linalg.inv(prec2)) / np.diag(np.linalg.inv(prec))).reshape(3, 3).mean(1)
     assert grow[1] > 4 and grow[0] < 1.5 and grow[2] < 1.5, grow
+
+
+def test_auto_falls_back_on_a_real_capture_whose_markers_sit_elsewhere(shared_data):
+    """squat.c3d's landmarks do not sit where the production layout puts them on bank bodies (median discrepancy
+    about 18 against 1-2 on generated takes): auto calibrates without the prior, and the solve is the one without."""
+    from occlu.formats import load_capture
+    from solver.capture.matching import match_markers
+    from solver.capture.solve import default_model_path
+    from solver.capture.take import format_take_summary, solve_take, summarise_take
+    from solver.checkpoint import load_checkpoint
+
+    path = shared_data / "c3d" / "nimblephysics" / "squat.c3d"
+    if not path.is_file():
+        pytest.skip(f"{path} not in ../shared/data")
+    model, ck = load_checkpoint(default_model_path(), "cpu")
+    cap = load_capture(path)
+    cap = replace(cap, positions=cap.positions[:600], visible=cap.visible[:600])  # 5 s of the take
+    match = match_markers(cap, ck["marker_names"])
+    off = solve_take(cap, model=model, checkpoint=ck, match=match, shape_prior="off")
+    auto = solve_take(cap, model=model, checkpoint=ck, match=match, shape_prior="auto")
+    info = auto.info["calibration"]["shape_prior"]
+    assert info["mode"] == "auto" and not info["used"] and info["median_u"] > SP.CONFORMING_MEDIAN_U
+    np.testing.assert_array_equal(auto.joints, off.joints)
+    np.testing.assert_array_equal(np.nan_to_num(auto.positions), np.nan_to_num(off.positions))
+    assert "without the body-shape prior" in format_take_summary(summarise_take(auto))
+    with pytest.raises(Exception, match="unknown mode"):
+        solve_take(cap, model=model, checkpoint=ck, match=match, shape_prior="maybe")

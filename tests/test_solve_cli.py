@@ -158,6 +158,7 @@ def test_shape_prior_is_said_in_the_summary_and_keeps_measured_samples(tmp_path,
     assert "calibration: body-shape prior from the bank, layout production56" in r.output
     s = json.loads(summary.read_text())
     assert s["shape_prior"]["layout"] == "production56" and s["shape_prior"]["landmarks"] >= 50
+    assert s["shape_prior"]["mode"] == "on" and s["shape_prior"]["used"] and s["shape_prior"]["median_u"] >= 0
     a, b = ezc3d.c3d(str(c3d_in))["data"]["points"], ezc3d.c3d(str(filled))["data"]["points"]
     measured = np.isfinite(a[:3]).all(0)
     np.testing.assert_array_equal(b[:3, :54][:, measured], a[:3][:, measured])  # bit-exact

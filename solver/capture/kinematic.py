@@ -124,12 +124,14 @@ class KinematicConfig:
     prior_smooth_frames: float = 2.0  #: Gaussian sigma (frames) of the temporal smoothing of the network's
     #: rotations before they serve as initialisation and prior (a per-frame network jitters)
     sigma_marker_offset_prior: float = 0.1  #: marker offsets vs their initial value
-    #: the caller (solver.capture.take) calibrates with the body-bank shape prior (solver.capture.shape_prior)
-    #: where the skeleton is the bank's: it replaces the two pulls above on the offsets it covers. Off by
-    #: default: it puts the joints where the bank's bodies have them (synthetic takes: JPE 2.0 -> 1.0 cm), but real
-    #: captures place markers differently from the packaged layouts, and there it fits their markers less well
-    #: (docs/mocap_solve.md, "The body-shape prior")
-    shape_prior: bool = False
+    #: whether the caller (solver.capture.take) calibrates with the body-bank shape prior
+    #: (solver.capture.shape_prior) where the skeleton is the bank's; it replaces the two pulls above on the offsets
+    #: it covers. "on": always; "auto": keep it only when the take's landmarks conform to it (their median
+    #: discrepancy, shape_prior.CONFORMING_MEDIAN_U), else calibrate again without it; "off": never. It puts the
+    #: joints where the bank's bodies have them (synthetic takes: JPE 2.0 -> 1.0 cm); real captures place markers
+    #: differently from the packaged layouts, and there it fits their markers less well (docs/mocap_solve.md,
+    #: "The body-shape prior")
+    shape_prior: str = "off"
     shape_floor: float = 0.005  #: m, isotropic spread added to every landmark's offset in the shape prior
     shape_bone_floor: float = 0.002  #: m, the same for bone offsets
     shape_nu: float = 3.0  #: degrees of freedom of the shape prior's Student-t reweighting per row (0: Gaussian)
@@ -1054,7 +1056,17 @@ def _calibrate(observed, visible, marker_bones, parents, init_joints, init_rotat
     if joints is None:
         joints, rot = _complete_pose(tree, _Pose(torch.as_tensor(c_p[:, 0]), torch.as_tensor(c_r[:, tree.act])),
                                      c_r, off)
+    shape_u = None
+    if shape is not None:
+        # how well the subject conforms to the prior: its landmarks' median leave-one-out discrepancy
+        jr = [int(j) for j in tree.act[1:] if shape.has[int(j)]]
+        mr = [int(m) for m in tree.mk if shape.has[shape.n_joints + int(m)] and np.isfinite(mo[m]).all()]
+        if mr:
+            mu_s, prec_s = shape.block(jr + [shape.n_joints + m for m in mr])
+            u = shape_prior_mod.discrepancy(prec_s, np.concatenate([off[jr], mo[mr]]).reshape(-1) - mu_s)
+            shape_u = float(np.median(u[len(jr):]))
     info = {"frames": fr, "rounds_visible_mm": [1000.0 * r for r in rounds], "assigned_by_rigidity": assigned,
+            "shape_median_u": shape_u,
             "joint_cost": joint_hist, "frame_joints": joints[: len(fr)], "frame_rotations": rot[: len(fr)],
             "seconds": time.perf_counter() - t0, "static_frames": 0 if static is None else int(len(s_fr))}
     return Calibration(off, mo, bones, info)

@@ -175,6 +175,21 @@ def gaussian(joint_names, marker_names, marker_bones, *, floor: float = 0.005, b
     return ShapeGaussian(mean, samples, floor_c, n_j, has, lay)
 
 
+#: a take conforms to the shape prior when the median leave-one-out discrepancy ``u`` of its landmarks after the
+#: calibration with the prior is at most this (``u`` is chi-square with 3 degrees of freedom under the prior: median
+#: 2.37). Measured: 1.0-2.1 on the 11 generated held-out takes, 4.7-21.4 on the 12 shared real captures the solver
+#: gets a skeleton for (docs/mocap_solve.md)
+CONFORMING_MEDIAN_U = 3.0
+
+
+def discrepancy(prec: np.ndarray, dz: np.ndarray) -> np.ndarray:
+    """Per row (3 numbers each) of a Gaussian with precision ``prec`` (3n, 3n) at ``dz`` = value - mean (3n,): its
+    leave-one-out discrepancy ``u = g^T P_rr^-1 g`` with ``g = (P dz)_r`` -- the squared Mahalanobis distance of the
+    row from the prior's prediction given every other row (chi-square, 3 degrees of freedom, under the prior)."""
+    g = (prec @ dz).reshape(-1, 3)
+    return np.array([g[k] @ np.linalg.solve(prec[3 * k:3 * k + 3, 3 * k:3 * k + 3], g[k]) for k in range(len(g))])
+
+
 def robust_inflation(prec: np.ndarray, dz: np.ndarray, nu: float = 3.0, min_weight: float = 1e-3) -> np.ndarray:
     """Per row (3 numbers each) of a Gaussian with precision ``prec`` (3n, 3n) at ``dz`` = value - mean (3n,):
     the Student-t weight's inverse (the factor to inflate the row's floor by). Each row's leave-one-out
@@ -182,11 +197,6 @@ def robust_inflation(prec: np.ndarray, dz: np.ndarray, nu: float = 3.0, min_weig
     ``u = g^T P_rr^-1 g`` with ``g = (P dz)_r``; the weight is ``(nu + 3) / (nu + u)``: a landmark the subject
     carries elsewhere than the bank's bodies (or a bone of other proportions) loses its prior instead of pulling
     the calibration off the markers."""
-    g = (prec @ dz).reshape(-1, 3)
-    n = len(g)
-    u = np.empty(n)
-    for k in range(n):
-        b = prec[3 * k:3 * k + 3, 3 * k:3 * k + 3]
-        u[k] = g[k] @ np.linalg.solve(b, g[k])
+    u = discrepancy(prec, dz)
     w = np.clip((nu + 3.0) / (nu + u), min_weight, 1.0)
     return 1.0 / w

@@ -37,6 +37,7 @@ from threadpoolctl import threadpool_limits
 from occlu.core.capture import Capture
 from occlu.core.errors import InputError
 from occlu.core.marker_names import shared_prefix
+from solver.capture.shape_prior import CONFORMING_MEDIAN_U
 from solver.capture.fills import DEFAULT_CHAIN, FPS_METHODS, MEASURED, METHODS, fill, find_gaps
 
 #: fill methods a user can name (`--fill`); ``auto`` chooses per gap among the others
@@ -117,19 +118,32 @@ def _layout_bones() -> dict[str, str]:
     return out
 
 
+SHAPE_PRIOR_MODES = ("off", "on", "auto")
+
+
+def shape_prior_mode(value) -> str:
+    """``value`` (a bool or one of :data:`SHAPE_PRIOR_MODES`) as a mode name."""
+    if value is True or value is False:
+        return "on" if value else "off"
+    if value not in SHAPE_PRIOR_MODES:
+        raise InputError(None, "--shape-prior", f"unknown mode {value!r}; choose from {', '.join(SHAPE_PRIOR_MODES)}")
+    return str(value)
+
+
 def solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None, match=None, fill_method: str = "auto",
                seed: int = 0, device=None, batch_size: int = 256, progress: bool = False,
                kinematic: bool = True, kinematic_config=None, static: Capture | None = None,
-               precision: str | None = None, shape_prior: bool | None = None) -> TakeSolution:
+               precision: str | None = None, shape_prior: bool | str | None = None) -> TakeSolution:
     """Solve ``capture`` (see the module docstring). ``model``/``checkpoint``: the network (None: classical fills
     only); ``match``: its :class:`~solver.capture.matching.MarkerMatch` (None: the network is not used);
     ``precision``: the network's number format (:func:`solver.infer.solve`; None: the model as it is, fp32);
-    ``shape_prior``: calibrate with the body-bank shape prior (:mod:`solver.capture.shape_prior`; None: as
-    ``kinematic_config`` says, off by default)."""
+    ``shape_prior``: the body-bank shape prior of the calibration, ``"on"`` / ``True``, ``"auto"`` (kept where the
+    take's landmarks conform to it) or ``"off"`` / ``False`` (:mod:`solver.capture.shape_prior`; None: as
+    ``kinematic_config`` says)."""
     if shape_prior is not None:
         from solver.capture.kinematic import KinematicConfig
 
-        kinematic_config = replace(kinematic_config or KinematicConfig(), shape_prior=bool(shape_prior))
+        kinematic_config = replace(kinematic_config or KinematicConfig(), shape_prior=shape_prior_mode(shape_prior))
     # one BLAS thread: the classical fills run in a thread beside the fit, and OpenBLAS's own threads would contend
     # with the other branch for the cores (squat.c3d, whole solve: 5.4-6.0 s -> 4.7-5.4 s)
     with threadpool_limits(limits=1, user_api="blas"):
@@ -240,7 +254,8 @@ def _solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None,
             cfg = kinematic_config or KinematicConfig()
             inner = replace(cfg, threads=None)  # set once here: the two fits below may run side by side
             shape = None
-            if cfg.shape_prior:
+            mode = shape_prior_mode(cfg.shape_prior)
+            if mode != "off":
                 from solver.capture.shape_prior import gaussian
 
                 shape = gaussian(joint_names, names, bones, floor=cfg.shape_floor, bone_floor=cfg.shape_bone_floor,
@@ -248,10 +263,19 @@ def _solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None,
                 if shape is None:
                     warns.append("the shape prior was not used: the skeleton is not the body bank's")
                 else:
-                    shape_info = {"layout": shape.layout, "landmarks": int(shape.has[shape.n_joints:].sum())}
+                    shape_info = {"mode": mode, "layout": shape.layout, "used": True,
+                                  "landmarks": int(shape.has[shape.n_joints:].sum())}
             with torch_threads(cfg.threads):
                 cal = calibrate(obs, v, bones, parents, joints, rots, init_markers=net_markers if use_net else None,
                                 static=trial, config=inner, shape=shape)
+                if shape is not None:
+                    u = cal.info.get("shape_median_u")
+                    shape_info["median_u"] = u
+                    if mode == "auto" and (u is None or u > CONFORMING_MEDIAN_U):
+                        # the landmarks sit elsewhere than the layouts put them: calibrate as without the prior
+                        shape_info["used"] = False
+                        cal = calibrate(obs, v, bones, parents, joints, rots,
+                                        init_markers=net_markers if use_net else None, static=trial, config=inner)
                 if hidden.any():
                     # the fit to the holed take scores the CV holes; the real gaps and the output skeleton come
                     # from a second fit, to every measured sample, with the same calibration (on the hold-out
@@ -506,9 +530,14 @@ def format_take_summary(s: dict, max_rows: int = 60) -> str:
                     else "not used") + f"; fill: {s['fill']}")
     if s.get("shape_prior"):
         sp = s["shape_prior"]
-        lines.append("calibration: body-shape prior from the bank, " + (
-            f"layout {sp['layout']} ({sp['landmarks']} landmarks)" if sp["landmarks"] else
-            "bone lengths only (no packaged layout names these labels)"))
+        u = f"median discrepancy {sp['median_u']:.1f}" if sp.get("median_u") is not None else "no landmark"
+        if not sp.get("used", True):
+            lines.append(f"calibration: without the body-shape prior (--shape-prior auto): this take's markers sit "
+                         f"elsewhere than layout {sp['layout']} places them ({u}, conforming <= {CONFORMING_MEDIAN_U:g})")
+        else:
+            lines.append("calibration: body-shape prior from the bank, " + (
+                f"layout {sp['layout']} ({sp['landmarks']} landmarks, {u})" if sp["landmarks"] else
+                "bone lengths only (no packaged layout names these labels)"))
     if "residual_mm_mean" in s:
         lines.append(f"residual, skeleton vs measured markers: mean {s['residual_mm_mean']:.1f} mm, median "
                      f"{s['residual_mm_median']:.1f} mm, 95 % {s['residual_mm_p95']:.1f} mm")
