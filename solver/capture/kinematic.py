@@ -975,8 +975,8 @@ def _calibrate(observed, visible, marker_bones, parents, init_joints, init_rotat
         # judge rigidity in the fitted frames; only when no marker is known, judge it in the network's frames.
         known = (bones >= 0) & vis.any(0)
         if known.any():
-            first = _calibrate(obs, vis, bones, par, p0, np.asarray(init_rotations, dtype=np.float64), init_markers=None, static=None, cfg=cfg, frames=fr,
-                               assign=False, shape=shape)
+            first = _calibrate(obs, vis, bones, par, p0, np.asarray(init_rotations, dtype=np.float64),
+                               init_markers=None, static=None, cfg=cfg, frames=fr, assign=False, shape=shape)
             # candidates: the bones the known markers ride (their frames are fitted; the others follow the network)
             bones, _ = assign_bones_by_rigidity(obs[fr], vis[fr], first.info["frame_joints"],
                                                 first.info["frame_rotations"], bones,

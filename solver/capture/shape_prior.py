@@ -143,8 +143,8 @@ def gaussian(joint_names, marker_names, marker_bones, *, floor: float = 0.005, b
     the best-matching packaged layout names on the same bone. ``floor`` / ``bone_floor``: isotropic standard
     deviations (m) added to every marker / bone offset; the layout's placement ``sigma`` is added tangentially to
     the skin. ``layout_names``: the labels that choose the layout (default ``marker_names``; a take's own columns,
-    not the network's markers appended to them). ``exclude_bodies``: bank bodies left out (tests and the leave-one-body-out check). None when the
-    skeleton is not the bank's."""
+    not the network's markers appended to them). ``exclude_bodies``: bank bodies left out (tests and the
+    leave-one-body-out check). None when the skeleton is not the bank's."""
     bank = bank or shape_bank()
     jn = list(joint_names)
     if sorted(jn) != sorted(bank.joint_names):

@@ -533,7 +533,8 @@ def format_take_summary(s: dict, max_rows: int = 60) -> str:
         u = f"median discrepancy {sp['median_u']:.1f}" if sp.get("median_u") is not None else "no landmark"
         if not sp.get("used", True):
             lines.append(f"calibration: without the body-shape prior (--shape-prior auto): this take's markers sit "
-                         f"elsewhere than layout {sp['layout']} places them ({u}, conforming <= {CONFORMING_MEDIAN_U:g})")
+                         f"elsewhere than layout {sp['layout']} places them ({u}, conforming "
+                         f"<= {CONFORMING_MEDIAN_U:g})")
         else:
             lines.append("calibration: body-shape prior from the bank, " + (
                 f"layout {sp['layout']} ({sp['landmarks']} landmarks, {u})" if sp["landmarks"] else
