@@ -26,37 +26,21 @@ sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "benchmarks"))
 
 from capture_gauge import decompose  # noqa: E402
+from gapfill import default_files, network, network_match  # noqa: E402
 from occlu.core.capture import Capture  # noqa: E402
-from occlu.core.errors import InputError  # noqa: E402
 from occlu.formats import load_capture  # noqa: E402
 from solver.capture import shape_prior  # noqa: E402
 from solver.capture.kinematic import KinematicConfig  # noqa: E402
 from solver.capture.matching import match_markers  # noqa: E402
-from solver.capture.solve import default_model_path  # noqa: E402
-from solver.capture.take import solve_take  # noqa: E402
-from solver.checkpoint import load_checkpoint  # noqa: E402
+from solver.capture.take import solve_take, summarise_take  # noqa: E402
 
 DATA = REPO.parent / "shared" / "data"
 
 
-def default_files() -> list[Path]:
-    c3d = sorted(p for p in (DATA / "c3d").rglob("*") if p.is_file() and p.suffix.lower() == ".c3d")
-    return c3d + sorted((DATA / "sfu").glob("*.txt"))
-
-
-def _match(cap, ck):
-    try:
-        return match_markers(cap, ck["marker_names"])
-    except InputError:
-        return None
-
-
 def residual(sol) -> tuple[float, float, float]:
-    n = sol.n_file_columns
-    pred = sol.predicted[:, :n]
-    meas = sol.measured[:, :n] & np.isfinite(pred).all(-1)
-    e = np.linalg.norm(pred - sol.positions[:, :n], axis=-1)[meas] * 1000.0
-    return float(e.mean()), float(np.median(e)), float(np.percentile(e, 95))
+    """The skeleton's residual on the measured samples (mm: mean, median, p95), as the take summary gives it."""
+    s = summarise_take(sol)
+    return s["residual_mm_mean"], s["residual_mm_median"], s["residual_mm_p95"]
 
 
 def real_rows(files, model, ck) -> list[str]:
@@ -67,7 +51,7 @@ def real_rows(files, model, ck) -> list[str]:
         except Exception as err:  # unreadable shared files are listed, not fatal
             print(f"{path.name}: skipped ({err})", file=sys.stderr)
             continue
-        match = _match(cap, ck)
+        match = network_match(cap)
         out = {}
         for on in (False, True):
             t0 = time.perf_counter()
@@ -137,7 +121,7 @@ def main(argv=None) -> int:
                     help="--synthetic: each sequence's prior without the bank body it was generated on")
     ap.add_argument("--no-real", action="store_true", help="only the synthetic part")
     a = ap.parse_args(argv)
-    model, ck = load_checkpoint(default_model_path(), "cpu")
+    model, ck = network()  # the packaged model on the CPU, loaded once (network_match uses the same)
     cfg = KinematicConfig()
     print("# The body-shape prior, without and with, one run\n")
     print(f"command: {' '.join(['benchmarks/shape_prior.py', *(argv if argv is not None else sys.argv[1:])])}; "
