@@ -1044,27 +1044,26 @@ def _calibrate(observed, visible, marker_bones, parents, init_joints, init_rotat
     # passive joints keep the network's bone vectors, or with a shape prior take its mean given the calibration
     # (the network's vectors are in the network's bone frames, which the shape prior has moved)
     off[tree.passive] = off0[tree.passive]
-    if shape is not None and len(tree.passive):
+    shape_u = None
+    if shape is not None:
+        # what the calibration placed that the prior covers: active bones, landmarks with an offset
         known_j = [int(j) for j in tree.act[1:] if shape.has[int(j)]]
         known_m = [int(m) for m in tree.mk if shape.has[shape.n_joints + int(m)] and np.isfinite(mo[m]).all()]
+        known = known_j + [shape.n_joints + m for m in known_m]
+        values = np.concatenate([off[known_j], mo[known_m]])
         wanted = [int(j) for j in tree.passive if shape.has[int(j)]]
         if wanted:
-            off[wanted] = shape.conditional_mean(known_j + [shape.n_joints + m for m in known_m],
-                                                 np.concatenate([off[known_j], mo[known_m]]), wanted)
+            off[wanted] = shape.conditional_mean(known, values, wanted)
+        if known_m:
+            # how well the subject conforms to the prior: its landmarks' median leave-one-out discrepancy
+            mu_s, prec_s = shape.block(known)
+            u = shape_prior_mod.discrepancy(prec_s, values.reshape(-1) - mu_s)
+            shape_u = float(np.median(u[len(known_j):]))
     off[0] = 0.0
     mo[bones < 0] = np.nan
     if joints is None:
         joints, rot = _complete_pose(tree, _Pose(torch.as_tensor(c_p[:, 0]), torch.as_tensor(c_r[:, tree.act])),
                                      c_r, off)
-    shape_u = None
-    if shape is not None:
-        # how well the subject conforms to the prior: its landmarks' median leave-one-out discrepancy
-        jr = [int(j) for j in tree.act[1:] if shape.has[int(j)]]
-        mr = [int(m) for m in tree.mk if shape.has[shape.n_joints + int(m)] and np.isfinite(mo[m]).all()]
-        if mr:
-            mu_s, prec_s = shape.block(jr + [shape.n_joints + m for m in mr])
-            u = shape_prior_mod.discrepancy(prec_s, np.concatenate([off[jr], mo[mr]]).reshape(-1) - mu_s)
-            shape_u = float(np.median(u[len(jr):]))
     info = {"frames": fr, "rounds_visible_mm": [1000.0 * r for r in rounds], "assigned_by_rigidity": assigned,
             "shape_median_u": shape_u,
             "joint_cost": joint_hist, "frame_joints": joints[: len(fr)], "frame_rotations": rot[: len(fr)],
