@@ -265,17 +265,17 @@ def _solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None,
                 else:
                     shape_info = {"mode": mode, "layout": shape.layout, "used": True,
                                   "landmarks": int(shape.has[shape.n_joints:].sum())}
+            calib = functools.partial(calibrate, obs, v, bones, parents, joints, rots,
+                                      init_markers=net_markers if use_net else None, static=trial, config=inner)
             with torch_threads(cfg.threads):
-                cal = calibrate(obs, v, bones, parents, joints, rots, init_markers=net_markers if use_net else None,
-                                static=trial, config=inner, shape=shape)
+                cal = calib(shape=shape)
                 if shape is not None:
                     u = cal.info.get("shape_median_u")
                     shape_info["median_u"] = u
                     if mode == "auto" and (u is None or u > CONFORMING_MEDIAN_U):
                         # the landmarks sit elsewhere than the layouts put them: calibrate as without the prior
                         shape_info["used"] = False
-                        cal = calibrate(obs, v, bones, parents, joints, rots,
-                                        init_markers=net_markers if use_net else None, static=trial, config=inner)
+                        cal = calib()
                 if hidden.any():
                     # the fit to the holed take scores the CV holes; the real gaps and the output skeleton come
                     # from a second fit, to every measured sample, with the same calibration (on the hold-out
