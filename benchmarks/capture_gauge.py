@@ -72,6 +72,8 @@ def main(argv=None) -> int:
     ap.add_argument("file", type=Path, help="a generated HDF5 file")
     ap.add_argument("--sequences", nargs="*", type=int, default=None, help="sequence indices (default: all)")
     ap.add_argument("--network-too", action="store_true", help="also decompose the network alone, frame by frame")
+    ap.add_argument("--shape-prior", nargs="?", const="on", default="off", choices=("off", "on", "auto"),
+                    help="the calibration's body-shape prior (as mocap-solve eval --shape-prior)")
     a = ap.parse_args(argv)
     info = read_info(a.file)
     model, ck = load_checkpoint(default_model_path(), "cpu")
@@ -88,7 +90,8 @@ def main(argv=None) -> int:
             fps = float(info.sequences["fps"][i]) if "fps" in info.sequences else 120.0
             pos = np.where(fr["visible"][..., None], fr["observed"], np.nan).astype(np.float64)
             cap = Capture(marker_names=names, positions=pos, visible=fr["visible"], fps=fps, source=str(a.file))
-            sol = solve_take(cap, model=model, checkpoint=ck, match=match_markers(cap, ck["marker_names"]))
+            sol = solve_take(cap, model=model, checkpoint=ck, match=match_markers(cap, ck["marker_names"]),
+                             shape_prior=a.shape_prior)
             tj, tr = fr["joints"].astype(np.float64), fr["joint_rotations"].astype(np.float64)
             sums["capture solve"].append(decompose(sol.joints, sol.rotations, tj, tr))
             if a.network_too:
@@ -99,7 +102,7 @@ def main(argv=None) -> int:
                   f"{d['jpe_const'].mean():.2f} cm, constrained JOE {d['joe'][idx].mean():.1f} -> "
                   f"{d['joe_const'][idx].mean():.1f} deg", file=sys.stderr, flush=True)
     print(f"# Joint error of the capture-level solve: per frame vs one constant per joint and take\n")
-    print(f"file {a.file}, {len(seqs)} sequences; JOE over the {len(idx)} marker-constrained joints; means over "
+    print(f"file {a.file}, {len(seqs)} sequences, shape prior {a.shape_prior}; JOE over the {len(idx)} marker-constrained joints; means over "
           f"sequences of per-sequence means\n")
     print("| solve | JPE cm | JPE cm, constant offset per joint removed | JOE ° | JOE °, constant rotation per joint "
           "removed |")

@@ -163,7 +163,7 @@ def test_gap_targets_slerp_local_rotations_across_undetermined_runs():
     dense[1, :4] = False       # the take's start: held at the first dense frame
     dense[1, 20:36] = False    # an interior run of 16, longer than max_len below
     dense[2, 30:] = False      # the take's end: held at the last dense frame
-    tgt, use = P.gap_targets(rot, NPAR, nodes, dense, 10)
+    tgt, use = P.gap_targets(rot, NPAR, nodes, dense, 10, np.zeros(40, dtype=np.int64))
     assert tgt.shape == (40, 3, 3, 3) and use.shape == (40, 3)
     for k, nd in enumerate(nodes):
         q = NPAR[nd]
@@ -181,3 +181,18 @@ def test_gap_targets_slerp_local_rotations_across_undetermined_runs():
     np.testing.assert_allclose(tgt[:4, 1], np.broadcast_to(loc3[4], (4, 3, 3)), atol=1e-12)
     loc5 = np.swapaxes(rot[:, 4], -1, -2) @ rot[:, 5]
     np.testing.assert_allclose(tgt[30:, 2], np.broadcast_to(loc5[29], (10, 3, 3)), atol=1e-12)
+
+
+def test_gap_targets_do_not_reach_across_a_segment_boundary():
+    _, _, _, _, rot, _ = _problem(t_len=40, seed=3)
+    nodes = np.array([0], dtype=np.int64)
+    dense = np.ones((1, 40), dtype=bool)
+    dense[0, 15:25] = False                      # a run of 10 frames with a jump in its middle (frame 20)
+    seg = (np.arange(40) >= 20).astype(np.int64)
+    whole, use_w = P.gap_targets(rot, NPAR, nodes, dense, 30, np.zeros(40, dtype=np.int64))
+    tgt, use = P.gap_targets(rot, NPAR, nodes, dense, 30, seg)
+    assert use_w[15:25, 0].all() and use[15:25, 0].all()
+    # each side is held at its own segment's last / first dense frame, not slerped towards the other side
+    np.testing.assert_allclose(tgt[15:20, 0], np.broadcast_to(rot[14, 0], (5, 3, 3)), atol=1e-12)
+    np.testing.assert_allclose(tgt[20:25, 0], np.broadcast_to(rot[25, 0], (5, 3, 3)), atol=1e-12)
+    assert np.abs(whole[15:25, 0] - tgt[15:25, 0]).max() > 1e-3

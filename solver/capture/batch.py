@@ -114,8 +114,9 @@ def solve_file(path, options: SolveOptions, *, warn=None, need_skeleton: bool = 
                      shape_prior=options.shape_prior)
     if options.smooth and sol.joints is not None:
         sigma = (options.smooth_sigma_s if options.smooth_sigma_s is not None else SMOOTH_SIGMA_S) * cap.fps
-        sol.rotations = smooth_rotations(sol.rotations, sigma)
-        sol.joints = smooth_positions(sol.joints, sigma)
+        cuts = sol.info.get("cuts")
+        sol.rotations = smooth_rotations(sol.rotations, sigma, cuts)
+        sol.joints = smooth_positions(sol.joints, sigma, cuts)
     return sol, summarise_take(sol)
 
 

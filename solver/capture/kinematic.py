@@ -74,6 +74,8 @@ import torch
 
 from solver.capture import pose_step
 from solver.capture import shape_prior as shape_prior_mod
+from solver.capture.segments import find_cuts, segment_ids
+from solver.capture.smoothing import smooth_rotations
 from solver.threads import torch_threads
 
 __all__ = [
@@ -268,23 +270,6 @@ def _orthonormalise(r: np.ndarray) -> np.ndarray:
     return np.stack([a, b, np.cross(a, b)], axis=-1)
 
 
-def _smooth_rotations(r: np.ndarray, sigma: float) -> np.ndarray:
-    """Gaussian smoothing over time (axis 0) of (T, J, 3, 3) rotations via sign-continuous quaternions."""
-    if sigma <= 0 or len(r) < 3:
-        return r
-    from scipy.ndimage import gaussian_filter1d
-    from scipy.spatial.transform import Rotation
-
-    t_len, j = r.shape[:2]
-    q = Rotation.from_matrix(r.reshape(-1, 3, 3)).as_quat().reshape(t_len, j, 4)
-    flip = np.sign(np.einsum("tjk,tjk->tj", q[1:], q[:-1]))
-    flip[flip == 0] = 1.0
-    q = q * np.concatenate([np.ones((1, j)), np.cumprod(flip, axis=0)])[..., None]
-    q = gaussian_filter1d(q, sigma, axis=0, mode="nearest")
-    q /= np.linalg.norm(q, axis=-1, keepdims=True)
-    return Rotation.from_quat(q.reshape(-1, 4)).as_matrix().reshape(t_len, j, 3, 3)
-
-
 def _skew(v: torch.Tensor) -> torch.Tensor:
     z = torch.zeros_like(v[..., 0])
     x, y, w = v[..., 0], v[..., 1], v[..., 2]
@@ -472,10 +457,12 @@ def _support(tree: _Tree, nvis: np.ndarray) -> np.ndarray:
 
 def _pose_fit(tree: _Tree, obs: np.ndarray, vis: np.ndarray, prior_joints: np.ndarray, prior_rot: np.ndarray,
               offsets: np.ndarray, marker_offsets: np.ndarray, cfg: KinematicConfig, *, iterations: int,
-              smooth: bool, fps: float, init: _Pose | None = None) -> tuple[_Pose, dict]:
+              smooth: bool, fps: float, init: _Pose | None = None, cuts: np.ndarray | None = None
+              ) -> tuple[_Pose, dict]:
     """Damped Gauss-Newton over all frames at once; see the module docstring. ``prior_*`` (the network's pose)
     are the soft prior and, unless ``init`` is given, the starting point. Each iteration fixes the smoothness and
-    local-rotation targets, then :func:`solver.capture.pose_step.gn_step` solves and steps every frame."""
+    local-rotation targets, then :func:`solver.capture.pose_step.gn_step` solves and steps every frame. ``cuts``:
+    frames where the take jumps (:func:`solver.capture.segments.find_cuts`); neither term reaches across one."""
     t_len = len(obs)
     na = len(tree.act)
     npar = tree.node_parent
@@ -509,6 +496,10 @@ def _pose_fit(tree: _Tree, obs: np.ndarray, vis: np.ndarray, prior_joints: np.nd
     w_sm = np.zeros(t_len)
     if ws_full:
         w_sm[1:-1] = ws_full
+    seg = segment_ids(t_len, cuts)
+    if cuts is not None and len(cuts):
+        # the frames either side of a jump are a segment's ends: no midpoint of neighbours across it
+        w_sm[np.flatnonzero(np.diff(seg)) + np.array([[0], [1]])] = 0.0
     no_sm = np.zeros(t_len)
     smooth_from = int(round(cfg.smooth_start * iterations))
     wd0 = 1.0 / cfg.sigma_marker ** 2
@@ -537,7 +528,7 @@ def _pose_fit(tree: _Tree, obs: np.ndarray, vis: np.ndarray, prior_joints: np.nd
         ws = ws_full if phase2 else 0.0
         loc_t, w_t = loc_net, w_rot
         if phase2 and len(gap_nodes):
-            tgt, use = pose_step.gap_targets(rot, npar_a, gap_nodes, dense_gap, cfg.gap_max_frames)  # (T, N, ...)
+            tgt, use = pose_step.gap_targets(rot, npar_a, gap_nodes, dense_gap, cfg.gap_max_frames, seg)
             loc_t, w_t = loc_net.copy(), w_rot.copy()
             sub, wsub = loc_t[:, gap_nodes], w_t[:, gap_nodes]
             sub[use] = tgt[use]
@@ -898,7 +889,7 @@ def _calib_frames(vis: np.ndarray, n: int) -> np.ndarray:
 
 def calibrate(observed, visible, marker_bones, parents, init_joints, init_rotations, *, init_markers=None,
               static: StaticTrial | None = None, config: KinematicConfig | None = None,
-              frames=None, shape=None) -> Calibration:
+              frames=None, shape=None, cuts=None) -> Calibration:
     """Subject calibration: bone offsets (J, 3) and marker offsets (M, 3) from the take (and ``static``).
 
     observed (T, M, 3) NaN where missing; visible (T, M); marker_bones (M,) joint index per marker, -1 = unknown:
@@ -907,6 +898,8 @@ def calibrate(observed, visible, marker_bones, parents, init_joints, init_rotati
     init_joints (T, J, 3) and init_rotations (T, J, 3, 3): the initial pose (the network's). init_markers
     (T, M, 3), optional: the network's predicted markers, used to place markers that are never visible.
     ``frames``: explicit calibration frames of the take (default: ``config.calib_frames`` evenly spread).
+    ``cuts``: frames where the take jumps (:func:`solver.capture.segments.find_cuts`; default none): the network's
+    rotations are smoothed for the prior within each segment only.
 
     Returns a :class:`Calibration`; its ``info``: ``frames``, ``rounds_visible_mm`` (mean visible residual on the
     calibration frames after each stage), ``assigned_by_rigidity`` (marker indices), ``joint_cost``,
@@ -916,12 +909,12 @@ def calibrate(observed, visible, marker_bones, parents, init_joints, init_rotati
     cfg = config or KinematicConfig()
     with torch_threads(cfg.threads):
         return _calibrate(observed, visible, marker_bones, parents, init_joints, init_rotations,
-                          init_markers=init_markers, static=static, cfg=cfg, frames=frames, shape=shape)
+                          init_markers=init_markers, static=static, cfg=cfg, frames=frames, shape=shape, cuts=cuts)
 
 
-def _take_inputs(observed, visible, parents, init_joints, init_rotations, cfg: KinematicConfig):
+def _take_inputs(observed, visible, parents, init_joints, init_rotations, cfg: KinematicConfig, cuts=None):
     """Checked arrays of a take and its initial pose: observed, visible, parents, joints, orthonormal rotations,
-    and those rotations smoothed for the prior."""
+    and those rotations smoothed for the prior (within each segment between ``cuts``)."""
     obs, vis = _inputs(observed, visible)
     par = _check_parents(parents)
     p0 = np.asarray(init_joints, dtype=np.float64)
@@ -929,7 +922,13 @@ def _take_inputs(observed, visible, parents, init_joints, init_rotations, cfg: K
     if p0.shape != (len(obs), len(par), 3) or r_in.shape != (len(obs), len(par), 3, 3):
         raise ValueError("init_joints / init_rotations must be (T, J, 3) / (T, J, 3, 3) matching observed and "
                          "parents")
-    return (obs, vis, par, p0) + _prior_rotations(r_in, cfg.prior_smooth_frames)
+    return (obs, vis, par, p0) + _prior_rotations(r_in, cfg.prior_smooth_frames, cuts)
+
+
+def _smoothed(r: np.ndarray, sigma: float, cuts=None) -> np.ndarray:
+    """``r`` (T, J, 3, 3) smoothed over ``sigma`` frames within each segment between ``cuts``
+    (:func:`solver.capture.smoothing.smooth_rotations`); ``r`` itself for ``sigma`` <= 0 or under 3 frames."""
+    return smooth_rotations(r, sigma, cuts) if sigma > 0 and len(r) >= 3 else r
 
 
 _PRIOR_KEEP = 2   # takes whose prior rotations are kept (the calibration and both fits of a take share them)
@@ -937,17 +936,20 @@ _prior_cache: OrderedDict = OrderedDict()
 _prior_lock = threading.Lock()
 
 
-def _prior_rotations(r_in: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray]:
-    """(orthonormalised, orthonormalised and smoothed over ``sigma`` frames) initial rotations, read-only; the last
-    few results are kept, keyed by content (computed once per take, not by the calibration and each fit)."""
-    key = (r_in.shape, float(sigma), hashlib.sha1(np.ascontiguousarray(r_in).view(np.uint8)).hexdigest())
+def _prior_rotations(r_in: np.ndarray, sigma: float, cuts=None) -> tuple[np.ndarray, np.ndarray]:
+    """(orthonormalised, orthonormalised and smoothed over ``sigma`` frames within each segment between ``cuts``)
+    initial rotations, read-only; the last few results are kept, keyed by content (computed once per take, not by
+    the calibration and each fit)."""
+    cuts = np.zeros(0, np.int64) if cuts is None else np.asarray(cuts, dtype=np.int64)
+    key = (r_in.shape, float(sigma), hashlib.sha1(np.ascontiguousarray(r_in).view(np.uint8)).hexdigest(),
+           tuple(int(c) for c in cuts))
     with _prior_lock:
         hit = _prior_cache.get(key)
         if hit is not None:
             _prior_cache.move_to_end(key)
             return hit
     r_raw = _orthonormalise(r_in)
-    out = (r_raw, _smooth_rotations(r_raw, sigma))
+    out = (r_raw, _smoothed(r_raw, sigma, cuts))
     for a in out:
         a.setflags(write=False)
     with _prior_lock:
@@ -958,9 +960,9 @@ def _prior_rotations(r_in: np.ndarray, sigma: float) -> tuple[np.ndarray, np.nda
 
 
 def _calibrate(observed, visible, marker_bones, parents, init_joints, init_rotations, *, init_markers, static,
-               cfg: KinematicConfig, frames, assign: bool = True, shape=None) -> Calibration:
+               cfg: KinematicConfig, frames, assign: bool = True, shape=None, cuts=None) -> Calibration:
     t0 = time.perf_counter()
-    obs, vis, par, p0, r_raw, r0 = _take_inputs(observed, visible, parents, init_joints, init_rotations, cfg)
+    obs, vis, par, p0, r_raw, r0 = _take_inputs(observed, visible, parents, init_joints, init_rotations, cfg, cuts)
     bones = np.asarray(marker_bones, dtype=np.int64).copy()
     if bones.shape != (obs.shape[1],):
         raise ValueError(f"marker_bones must be ({obs.shape[1]},), got {bones.shape}")
@@ -976,7 +978,8 @@ def _calibrate(observed, visible, marker_bones, parents, init_joints, init_rotat
         known = (bones >= 0) & vis.any(0)
         if known.any():
             first = _calibrate(obs, vis, bones, par, p0, np.asarray(init_rotations, dtype=np.float64),
-                               init_markers=None, static=None, cfg=cfg, frames=fr, assign=False, shape=shape)
+                               init_markers=None, static=None, cfg=cfg, frames=fr, assign=False, shape=shape,
+                               cuts=cuts)
             # candidates: the bones the known markers ride (their frames are fitted; the others follow the network)
             bones, _ = assign_bones_by_rigidity(obs[fr], vis[fr], first.info["frame_joints"],
                                                 first.info["frame_rotations"], bones,
@@ -991,8 +994,7 @@ def _calibrate(observed, visible, marker_bones, parents, init_joints, init_rotat
         c_obs = np.concatenate([c_obs, s_obs[s_fr]])
         c_vis = np.concatenate([c_vis, s_vis[s_fr]])
         c_p = np.concatenate([c_p, np.asarray(static.joints, np.float64)[s_fr]])
-        c_r = np.concatenate([c_r, _smooth_rotations(_orthonormalise(static.rotations),
-                                                     cfg.prior_smooth_frames)[s_fr]])
+        c_r = np.concatenate([c_r, _smoothed(_orthonormalise(static.rotations), cfg.prior_smooth_frames)[s_fr]])
     tree = _Tree(par, bones)
     # initial values: the network's bone vectors; marker offsets in the network's bone frames
     off0 = bone_offsets_from_poses(p0, r_raw, par)
@@ -1135,24 +1137,29 @@ def residual_stats(predicted, observed, visible, outlier_mm: float = 30.0) -> di
 
 def fit_take(observed, visible, parents, init_joints, init_rotations, calibration: Calibration, *,
              fps: float = 120.0, config: KinematicConfig | None = None,
-             warm: "KinematicFit | None" = None) -> KinematicFit:
+             warm: "KinematicFit | None" = None, cuts=None) -> KinematicFit:
     """Kinematic fit of every frame at once with a fixed calibration, initialised from (init_joints,
     init_rotations) (the network's), which also serve as the soft prior. See the module docstring.
 
     ``warm``: a fit of the same take and calibration to fewer samples (the take with cross-validation holes) to
     start from instead: ``config.warm_iterations`` iterations, the robust scale annealed over them as in a full fit
     (the samples ``warm`` did not see may lie far from it), the smoothness term on from the start; the prior stays
-    (init_joints, init_rotations)."""
+    (init_joints, init_rotations).
+
+    ``cuts``: frames where the take jumps; default: :func:`solver.capture.segments.find_cuts` of ``observed``.
+    Nothing is smoothed or interpolated across one (the segments share the calibration)."""
     cfg = config or KinematicConfig()
+    if cuts is None:
+        cuts = find_cuts(observed, visible, fps)
     with torch_threads(cfg.threads):
         return _fit_take(observed, visible, parents, init_joints, init_rotations, calibration, fps=fps, cfg=cfg,
-                         warm=warm)
+                         warm=warm, cuts=cuts)
 
 
 def _fit_take(observed, visible, parents, init_joints, init_rotations, calibration: Calibration, *, fps: float,
-              cfg: KinematicConfig, warm: "KinematicFit | None" = None) -> KinematicFit:
+              cfg: KinematicConfig, warm: "KinematicFit | None" = None, cuts=None) -> KinematicFit:
     t0 = time.perf_counter()
-    obs, vis, par, p0, r_raw, r0 = _take_inputs(observed, visible, parents, init_joints, init_rotations, cfg)
+    obs, vis, par, p0, r_raw, r0 = _take_inputs(observed, visible, parents, init_joints, init_rotations, cfg, cuts)
     tree = _Tree(par, calibration.marker_bones)
     start, iterations, run_cfg = None, cfg.iterations, cfg
     if warm is not None:
@@ -1163,10 +1170,11 @@ def _fit_take(observed, visible, parents, init_joints, init_rotations, calibrati
         iterations = cfg.warm_iterations
         run_cfg = replace(cfg, smooth_start=0.0)
     pose, info = _pose_fit(tree, obs, vis, p0, r0, calibration.offsets, calibration.marker_offsets, run_cfg,
-                           iterations=iterations, smooth=True, fps=fps, init=start)
+                           iterations=iterations, smooth=True, fps=fps, init=start, cuts=cuts)
     joints, rot = _complete_pose(tree, pose, r_raw, calibration.offsets)
     markers = marker_positions(joints, rot, calibration.marker_bones, calibration.marker_offsets)
     info["frames"] = len(obs)
+    info["cuts"] = [int(c) for c in (cuts if cuts is not None else [])]
     gap_markers = bridge_gaps(markers, obs, vis, cfg.bridge_max, cfg.bridge_decay_frames)
     info["fit_seconds"] = time.perf_counter() - t0
     info["frames_per_second"] = len(obs) / max(info["fit_seconds"], 1e-9)
@@ -1176,15 +1184,18 @@ def _fit_take(observed, visible, parents, init_joints, init_rotations, calibrati
 
 def solve_kinematic(observed, visible, marker_bones, parents, init_joints, init_rotations, *, fps: float = 120.0,
                     init_markers=None, static: StaticTrial | None = None,
-                    config: KinematicConfig | None = None) -> KinematicFit:
-    """:func:`calibrate` on the take (and ``static``), then :func:`fit_take` over every frame.
+                    config: KinematicConfig | None = None, cuts=None) -> KinematicFit:
+    """:func:`calibrate` on the take (and ``static``), then :func:`fit_take` over every frame; ``cuts`` (default:
+    :func:`solver.capture.segments.find_cuts` of ``observed``) as there.
 
     ``info`` gets ``calibration_seconds``, ``fit_seconds`` and ``total_seconds``.
     """
     t0 = time.perf_counter()
+    if cuts is None:
+        cuts = find_cuts(observed, visible, fps)
     cal = calibrate(observed, visible, marker_bones, parents, init_joints, init_rotations,
-                    init_markers=init_markers, static=static, config=config)
-    fit = fit_take(observed, visible, parents, init_joints, init_rotations, cal, fps=fps, config=config)
+                    init_markers=init_markers, static=static, config=config, cuts=cuts)
+    fit = fit_take(observed, visible, parents, init_joints, init_rotations, cal, fps=fps, config=config, cuts=cuts)
     fit.info["calibration_seconds"] = cal.info["seconds"]
     fit.info["total_seconds"] = time.perf_counter() - t0
     return fit

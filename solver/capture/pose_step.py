@@ -118,12 +118,13 @@ def _expmap(w, out):
 
 
 @nb.njit(cache=True, nogil=True)
-def gap_targets(rot, npar, nodes, dense, max_len):
+def gap_targets(rot, npar, nodes, dense, max_len, seg):
     """Local-rotation targets over the frames where a node's rotation is under-determined.
 
     ``rot`` (T, Ja, 3, 3) global rotations; for each node ``nodes[k]`` its local rotation (in its parent's frame;
     the root's is global) is interpolated (slerp) over runs of non-``dense[k]`` (K, T) frames from the dense frames
-    either side, held at the take's ends. Returns (targets (T, K, 3, 3), usable (T, K) bool: a frame in a run of at
+    either side, held at the take's ends; ``seg`` (T,) the segment of each frame (solver.capture.segments): no
+    run reaches across two segments, each segment's ends are held like the take's. Returns (targets (T, K, 3, 3), usable (T, K) bool: a frame in a run of at
     most ``max_len`` frames with a dense frame on at least one side). At other frames the target is the local
     rotation of the nearest dense frame (or frame 0's), and ``usable`` is False."""
     t_len = rot.shape[0]
@@ -143,11 +144,15 @@ def gap_targets(rot, npar, nodes, dense, max_len):
         q = npar[nd]
         p = -1
         for t in range(t_len):
+            if t > 0 and seg[t] != seg[t - 1]:
+                p = -1
             if dense[k, t]:
                 p = t
             prev[t] = p
         p = t_len
         for t in range(t_len - 1, -1, -1):
+            if t < t_len - 1 and seg[t] != seg[t + 1]:
+                p = t_len
             if dense[k, t]:
                 p = t
             nxt[t] = p

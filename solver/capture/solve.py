@@ -14,6 +14,7 @@ import numpy as np
 from occlu.core.capture import Capture
 from occlu.core.errors import InputError
 from solver.capture.matching import MarkerMatch, model_layout
+from solver.capture.segments import find_cuts
 from solver.capture.smoothing import SMOOTH_SIGMA_S, smooth_positions, smooth_rotations
 
 DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "default_model.pt"
@@ -74,8 +75,9 @@ def solve_capture(model, checkpoint: dict, capture: Capture, match: MarkerMatch,
     joints_d, rots_d = joints.astype(np.float64), rots.astype(np.float64)
     if smooth:
         sigma = smooth_sigma_s * float(capture.fps)
-        rots_d = smooth_rotations(rots_d, sigma)
-        joints_d = smooth_positions(joints_d, sigma)
+        cuts = find_cuts(np.where(vis[..., None], obs, np.nan), vis, float(capture.fps))   # not across a jump
+        rots_d = smooth_rotations(rots_d, sigma, cuts)
+        joints_d = smooth_positions(joints_d, sigma, cuts)
     parents = np.asarray(checkpoint["joint_parents"], dtype=np.int64)
     rest = rest_joint_positions(np.asarray(checkpoint["rest_offsets"], dtype=np.float64), parents)
     empty = int((vis.sum(1) == 0).sum())

@@ -22,6 +22,11 @@ Steps:
    (:func:`solver.capture.auto.mask_unsupported`). A named method (``--fill rigid`` ...) fills what it can and the
    default chain the rest.
 
+Where the take jumps (a reference pose in its first frame, clips joined into one file: most markers faster than
+15 m/s between two frames, :mod:`solver.capture.segments`), the network also solves the frames either side of each
+jump, and neither the interpolation between its frames nor the fit's temporal terms reach across one; the segments
+share one calibration, and the summary says where the take jumps.
+
 Columns of the solution: the capture's own marker columns (measured samples kept bit-exact), then the network's
 markers the file lacks (filled from the fitted skeleton, else the network).
 """
@@ -37,6 +42,8 @@ from threadpoolctl import threadpool_limits
 from occlu.core.capture import Capture
 from occlu.core.errors import InputError
 from occlu.core.marker_names import shared_prefix
+from solver.capture.segments import describe as describe_cuts
+from solver.capture.segments import find_cuts
 from solver.capture.shape_prior import CONFORMING_MEDIAN_U
 from solver.capture.fills import DEFAULT_CHAIN, FPS_METHODS, MEASURED, METHODS, fill, find_gaps
 
@@ -170,6 +177,10 @@ def _solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None,
         raise InputError(capture.source, "markers", "no marker is visible in any frame: nothing to solve")
     warns: list[str] = []
     use_net = model is not None and match is not None
+    # where the take jumps (a reference pose, joined clips): nothing is smoothed or interpolated across
+    cuts = find_cuts(pos, vis, capture.fps)
+    if len(cuts):
+        warns.append(describe_cuts(cuts, t))
 
     # columns: the file's, then the network's markers the file lacks
     labels, names = list(capture.labels), list(capture.marker_names)
@@ -194,7 +205,7 @@ def _solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None,
         from solver.capture.solve import solve_capture
 
         s0 = time.perf_counter()
-        keep = strided_frames(t, network_stride(capture.fps))
+        keep = strided_frames(t, network_stride(capture.fps), cuts)
         cap_cv = replace(capture, positions=pos_cv[keep], visible=vis_cv[keep])
         solved = solve_capture(model, checkpoint, cap_cv, match, device=device, batch_size=batch_size,
                                progress=progress, precision=precision)
@@ -266,7 +277,8 @@ def _solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None,
                     shape_info = {"mode": mode, "layout": shape.layout, "used": True,
                                   "landmarks": int(shape.has[shape.n_joints:].sum())}
             calib = functools.partial(calibrate, obs, v, bones, parents, joints, rots,
-                                      init_markers=net_markers if use_net else None, static=trial, config=inner)
+                                      init_markers=net_markers if use_net else None, static=trial, config=inner,
+                                      cuts=cuts)
             with torch_threads(cfg.threads):
                 cal = calib(shape=shape)
                 if shape is not None:
@@ -281,11 +293,12 @@ def _solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None,
                     # from a second fit, to every measured sample, with the same calibration (on the hold-out
                     # better than reusing the holed fit: basketball, runs of 60-240 frames, 8.8 -> 7.5 mm),
                     # started from the first (the two differ only where the CV holes hid samples)
-                    fit = fit_take(obs, v, parents, joints, rots, cal, fps=capture.fps, config=inner)
+                    fit = fit_take(obs, v, parents, joints, rots, cal, fps=capture.fps, config=inner, cuts=cuts)
                     fit_real = fit_take(_widen(pos, n), _widen_mask(vis, n), parents, joints, rots, cal,
-                                        fps=capture.fps, config=inner, warm=fit)
+                                        fps=capture.fps, config=inner, warm=fit, cuts=cuts)
                 else:
-                    fit = fit_real = fit_take(obs, v, parents, joints, rots, cal, fps=capture.fps, config=inner)
+                    fit = fit_real = fit_take(obs, v, parents, joints, rots, cal, fps=capture.fps, config=inner,
+                                              cuts=cuts)
             fit.info["calibration_seconds"] = cal.info["seconds"]
             timings["kinematic_s"] = time.perf_counter() - s0
 
@@ -380,7 +393,7 @@ def _solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None,
     if sol_deferred is not None:
         sol.info["gaps_deferred_to_skeleton"] = sol_deferred
     sol.info.update({"timings": timings, "cv_hidden_samples": int(hidden.sum()), "network": use_net,
-                     "fill": fill_method})
+                     "fill": fill_method, "cuts": [int(c) for c in cuts]})
     if use_net:
         sol.info["matched"] = [int(match.n_matched), len(match.model_names)]
     return sol
@@ -391,9 +404,16 @@ def network_stride(fps: float) -> int:
     return int(min(MAX_NETWORK_STRIDE, max(1, np.floor(float(fps) / NETWORK_HZ + 1e-9))))
 
 
-def strided_frames(t: int, stride: int) -> np.ndarray:
-    """Every ``stride``-th frame of ``t`` and the last one."""
-    return np.unique(np.concatenate([np.arange(0, t, max(1, int(stride))), [t - 1]])) if t else np.zeros(0, int)
+def strided_frames(t: int, stride: int, cuts: np.ndarray | None = None) -> np.ndarray:
+    """Every ``stride``-th frame of ``t``, the last one, and the frames either side of each of ``cuts`` (frames
+    where the take jumps: the frames between two of these are then never interpolated across a jump)."""
+    if not t:
+        return np.zeros(0, int)
+    parts = [np.arange(0, t, max(1, int(stride))), [t - 1]]
+    if cuts is not None and len(cuts):
+        c = np.asarray(cuts, dtype=np.int64)
+        parts += [c[(c > 0) & (c < t)], c[(c > 0) & (c < t)] - 1]
+    return np.unique(np.concatenate(parts).astype(np.int64))
 
 
 def interpolate_frames(keep: np.ndarray, t: int, points: np.ndarray, joints: np.ndarray, rotations: np.ndarray):
