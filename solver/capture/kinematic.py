@@ -50,7 +50,8 @@ Pipeline (:func:`solve_kinematic` = :func:`calibrate` + :func:`fit_take`)
      local rotation between the nearest determined frames (a rigid-body fill in joint space, re-linearised).
 
    Joints with neither markers nor marked descendants (fingers, toes, end effectors) keep the network's local
-   rotation and bone vector.
+   rotation and bone vector. Where the take jumps (``cuts``, :mod:`solver.capture.segments`), neither the
+   smoothness term, the gap fill of local rotations nor the smoothing of the prior reaches across the jump.
 3. Outputs (:class:`KinematicFit`): joints, global rotations, root translation, the skeleton's predicted markers
    for every marker and frame, ``gap_markers`` (:func:`bridge_gaps`: the skeleton's residual at a gap's edges
    carried across it), the calibration, per-marker residual stats (:func:`residual_stats`) and iteration / timing
