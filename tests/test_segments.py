@@ -107,3 +107,28 @@ def test_capture_solve_of_a_take_starting_with_a_reference_pose_elsewhere(tmp_pa
     assert any("jumps at frame 1" in w for w in summarise_take(sol)["warnings"])
     # the network solves both sides of a jump, so no frame between two solved ones lies across it
     np.testing.assert_array_equal(strided_frames(10, 4, np.array([6])), [0, 4, 5, 6, 8, 9])
+
+
+def test_classical_fills_do_not_bridge_a_gap_across_a_jump():
+    from scipy.spatial.transform import Rotation
+
+    from solver.capture.fills import by_segment, fill, fill_linear
+    rng = np.random.default_rng(3)
+    body = rng.normal(scale=0.15, size=(8, 3))                        # a rigid cluster of 8 markers
+    t = 60
+    rot = Rotation.from_rotvec(np.outer(np.linspace(0, 1.2, t), [0.2, 1.0, 0.1])).as_matrix()
+    trans = np.outer(np.arange(t) / 60.0, [1.0, 0.0, 0.0])
+    trans[30:] += [2.5, 0.0, 0.0]                                     # a second clip, 2.5 m along
+    truth = np.einsum("tij,mj->tmi", rot, body) + trans[:, None]
+    vis = np.ones((t, 8), dtype=bool)
+    vis[26:35, 0] = False                                              # marker 0 missing across the jump
+    pos = np.where(vis[..., None], truth, np.nan)
+    cuts = S.find_cuts(pos, vis, 60.0)
+    np.testing.assert_array_equal(cuts, [30])
+    across = fill_linear(pos, vis)[26:35, 0]
+    assert np.linalg.norm(across - truth[26:35, 0], axis=-1).max() > 0.5   # interpolated through the jump
+    split = by_segment(fill_linear, pos, vis, cuts)[26:35, 0]
+    assert np.isnan(split).all()                                       # linear does not extrapolate a take's edge
+    out = fill(pos, vis, cuts=cuts).positions
+    np.testing.assert_allclose(out[26:35, 0], truth[26:35, 0], atol=1e-6)  # the donors carry it on each side
+    np.testing.assert_array_equal(out[vis], pos[vis])

@@ -38,10 +38,11 @@ from solver.capture.donors import missing_runs as _runs
 from solver.capture.donors import output_like as _out
 from solver.capture.donors import rank_rigid_donors
 from solver.capture.kabsch import rigid_moves
+from solver.capture.segments import per_segment
 
 __all__ = ["Gap", "find_gaps", "gap_lengths", "max_gap_frames", "fill_linear", "fill_spline", "fill_rigid",
            "fill_pattern", "fill_regression", "rank_rigid_donors", "rank_pattern_donors", "fill", "FillResult",
-           "METHODS", "MEASURED", "DEFAULT_CHAIN", "DEFAULT_SPLINE_SECONDS", "FPS_METHODS"]
+           "METHODS", "MEASURED", "DEFAULT_CHAIN", "DEFAULT_SPLINE_SECONDS", "FPS_METHODS", "by_segment"]
 
 MEASURED = "measured"                                # method code of a measured (visible) sample
 DEFAULT_SPLINE_SECONDS = 0.25                        # the spline's default longest gap
@@ -466,9 +467,19 @@ class FillResult:
         return (self.method != MEASURED) & (self.method != "")
 
 
+def by_segment(method: Callable[..., np.ndarray], pos: np.ndarray, visible: np.ndarray, cuts=None,
+               **kw) -> np.ndarray:
+    """``method(pos, visible, **kw)`` on each segment of the take between ``cuts`` (frames where the take jumps,
+    :func:`solver.capture.segments.find_cuts`) on its own, so that no gap is filled across a jump (a gap next to
+    one is a gap at a take's edge); the plain call without cuts."""
+    return per_segment(lambda p, v: method(p, v, **kw), cuts, *_check(pos, visible))
+
+
 def fill(pos: np.ndarray, visible: np.ndarray, methods: Sequence[str] = DEFAULT_CHAIN,
-         options: dict[str, dict] | None = None, progressive: bool = True, fps: float | None = None) -> FillResult:
-    """Run fills in order; each one only fills what the ones before it left missing.
+         options: dict[str, dict] | None = None, progressive: bool = True, fps: float | None = None,
+         cuts=None) -> FillResult:
+    """Run fills in order; each one only fills what the ones before it left missing; with ``cuts``, each segment
+    of the take on its own (:func:`by_segment`).
 
     options: keyword arguments per method name, e.g. ``{"spline": {"max_gap": 24}}``. fps: the capture rate, for the
     spline's default ``max_gap`` (:func:`max_gap_frames`) and the regression fill's time weighting (120 Hz when not
@@ -488,7 +499,7 @@ def fill(pos: np.ndarray, visible: np.ndarray, methods: Sequence[str] = DEFAULT_
         if name in FPS_METHODS and fps is not None:
             kw.setdefault("fps", fps)
         src_pos, src_vis = (out, known) if progressive else (pos, visible)
-        res = METHODS[name](src_pos, src_vis, **kw)
+        res = by_segment(METHODS[name], src_pos, src_vis, cuts, **kw)
         new = ~known & np.isfinite(res).all(axis=-1)
         out[new] = res[new]
         code[new] = name

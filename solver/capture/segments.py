@@ -64,6 +64,15 @@ def segment_bounds(t: int, cuts: np.ndarray | None) -> list[tuple[int, int]]:
     return [(s, e) for s, e in zip(edges[:-1], edges[1:]) if e > s]
 
 
+def per_segment(fn, cuts: np.ndarray | None, *arrays: np.ndarray) -> np.ndarray:
+    """``fn(*arrays)`` on each segment between ``cuts`` alone (every array sliced along its first axis, the take's
+    frames), the results joined along that axis; the plain call without cuts."""
+    if cuts is None or not len(cuts):
+        return fn(*arrays)
+    t = len(arrays[0])
+    return np.concatenate([fn(*(a[s:e] for a in arrays)) for s, e in segment_bounds(t, cuts)])
+
+
 def describe(cuts: np.ndarray, t: int, most: int = 5) -> str:
     """One line for the take summary: where the take jumps and what the solve did about it."""
     at = ", ".join(str(int(c)) for c in cuts[:most]) + (f" and {len(cuts) - most} more" if len(cuts) > most else "")

@@ -43,9 +43,9 @@ from occlu.core.capture import Capture
 from occlu.core.errors import InputError
 from occlu.core.marker_names import shared_prefix
 from solver.capture.segments import describe as describe_cuts
-from solver.capture.segments import find_cuts
+from solver.capture.segments import find_cuts, per_segment
 from solver.capture.shape_prior import CONFORMING_MEDIAN_U
-from solver.capture.fills import DEFAULT_CHAIN, FPS_METHODS, MEASURED, METHODS, fill, find_gaps
+from solver.capture.fills import DEFAULT_CHAIN, FPS_METHODS, MEASURED, METHODS, by_segment, fill, find_gaps
 
 #: fill methods a user can name (`--fill`); ``auto`` chooses per gap among the others
 FILL_METHODS = ("auto", "kinematic", "network", *METHODS)
@@ -242,7 +242,8 @@ def _solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None,
         from concurrent.futures import ThreadPoolExecutor
 
         pool = ThreadPoolExecutor(max_workers=1)
-        classical = pool.submit(_classical_fills, fill_method, pos, vis, pos_cv, vis_cv, hidden, n, capture.fps)
+        classical = pool.submit(_classical_fills, fill_method, pos, vis, pos_cv, vis_cv, hidden, n, capture.fps,
+                                cuts)
         pool.shutdown(wait=False)
 
     # kinematic fit
@@ -303,11 +304,13 @@ def _solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None,
             timings["kinematic_s"] = time.perf_counter() - s0
 
     cand_real, cand_cv, timings["classical_s"] = classical.result() if classical is not None else \
-        _classical_fills(fill_method, pos, vis, pos_cv, vis_cv, hidden, n, capture.fps)
+        _classical_fills(fill_method, pos, vis, pos_cv, vis_cv, hidden, n, capture.fps, cuts)
     if fit is not None:
         # the skeleton's markers, joined to the measured samples at each gap's edges
-        cand_cv["kinematic"] = anchor_to_edges(fit.markers, _widen(pos_cv, n), _widen_mask(vis_cv, n))
-        cand_real["kinematic"] = anchor_to_edges(fit_real.markers, _widen(pos, n), _widen_mask(vis, n)) \
+        cand_cv["kinematic"] = per_segment(anchor_to_edges, cuts, fit.markers, _widen(pos_cv, n),
+                                           _widen_mask(vis_cv, n))
+        cand_real["kinematic"] = per_segment(anchor_to_edges, cuts, fit_real.markers, _widen(pos, n),
+                                             _widen_mask(vis, n)) \
             if hidden.any() else cand_cv["kinematic"]
         if fill_method == "auto":
             # per gap: only where the fit holds the segment (its residual on the neighbouring visible markers)
@@ -318,8 +321,9 @@ def _solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None,
                                                                 _widen_mask(vis, n), fit_real.markers, kb, kp)
             info_masked = n_masked
     if use_net:
-        cand_cv["network"] = anchor_to_edges(net_markers, _widen(pos_cv, n), _widen_mask(vis_cv, n))
-        cand_real["network"] = anchor_to_edges(net_markers, _widen(pos, n), _widen_mask(vis, n)) \
+        cand_cv["network"] = per_segment(anchor_to_edges, cuts, net_markers, _widen(pos_cv, n),
+                                         _widen_mask(vis_cv, n))
+        cand_real["network"] = per_segment(anchor_to_edges, cuts, net_markers, _widen(pos, n), _widen_mask(vis, n)) \
             if hidden.any() else cand_cv["network"]
 
     measured = np.zeros((t, n), dtype=bool)
@@ -359,7 +363,7 @@ def _solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None,
             new = ~measured & np.isfinite(first).all(-1)
             out[new], method[new] = first[new], fill_method
         rest = fill(np.where(np.isfinite(out).all(-1)[..., None], out, np.nan)[:, :n_file],
-                    np.isfinite(out).all(-1)[:, :n_file], methods=DEFAULT_CHAIN, fps=capture.fps)
+                    np.isfinite(out).all(-1)[:, :n_file], methods=DEFAULT_CHAIN, fps=capture.fps, cuts=cuts)
         new = np.zeros((t, n), dtype=bool)
         new[:, :n_file] = ~np.isfinite(out[:, :n_file]).all(-1) & rest.filled
         out[:, :n_file][new[:, :n_file]] = rest.positions[new[:, :n_file]]
@@ -444,15 +448,16 @@ def interpolate_frames(keep: np.ndarray, t: int, points: np.ndarray, joints: np.
     return lerp(points), lerp(joints), rot
 
 
-def _classical_fills(fill_method: str, pos, vis, pos_cv, vis_cv, hidden, n: int, fps: float):
-    """The classical candidates of :func:`solve_take` on the take and on the holed take, and the seconds taken."""
+def _classical_fills(fill_method: str, pos, vis, pos_cv, vis_cv, hidden, n: int, fps: float, cuts=None):
+    """The classical candidates of :func:`solve_take` on the take and on the holed take (each segment between
+    ``cuts`` on its own), and the seconds taken."""
     s0 = time.perf_counter()
     classical = list(DEFAULT_CHAIN) if fill_method == "auto" else ([fill_method] if fill_method in METHODS else [])
     cand_real, cand_cv = {}, {}
     for m in classical:
         kw = {"fps": fps} if m in FPS_METHODS else {}
-        cand_real[m] = _widen(METHODS[m](pos, vis, **kw), n)
-        cand_cv[m] = _widen(METHODS[m](pos_cv, vis_cv, **kw), n) if hidden.any() else cand_real[m]
+        cand_real[m] = _widen(by_segment(METHODS[m], pos, vis, cuts, **kw), n)
+        cand_cv[m] = _widen(by_segment(METHODS[m], pos_cv, vis_cv, cuts, **kw), n) if hidden.any() else cand_real[m]
     return cand_real, cand_cv, time.perf_counter() - s0
 
 
