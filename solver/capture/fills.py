@@ -139,8 +139,8 @@ def fill_spline(pos: np.ndarray, visible: np.ndarray, max_gap: float | None = No
     and the visible frames nearest to ``spread`` * L and 2 * ``spread`` * L frames beyond the gap's edge, and
     evaluated on the gap. (The far support points keep the fit from amplifying the noise of the frames next to the
     gap: on the noisy 200 Hz CODA capture, 4 adjacent frames per side gave 2.6x the hold-out error; on clean captures
-    the two are about the same.) With fewer than 4 distinct support frames it is a line or parabola. ``max_gap`` defaults to
-    :func:`max_gap_frames` at ``fps`` (0.25 s); ``float("inf")`` fills every interior gap. Gaps touching the take's
+    the two are about the same.) With fewer than 4 distinct support frames it is a line or parabola. ``max_gap``
+    defaults to :func:`max_gap_frames` at ``fps`` (0.25 s); ``float("inf")`` fills every interior gap. Gaps touching the take's
     edges are never extrapolated.
     """
     pos, visible = _check(pos, visible)
