@@ -75,7 +75,7 @@ def solve_capture(model, checkpoint: dict, capture: Capture, match: MarkerMatch,
     joints_d, rots_d = joints.astype(np.float64), rots.astype(np.float64)
     if smooth:
         sigma = smooth_sigma_s * float(capture.fps)
-        cuts = find_cuts(np.where(vis[..., None], obs, np.nan), vis, float(capture.fps))   # not across a jump
+        cuts = find_cuts(obs, vis, float(capture.fps))   # not across a jump
         rots_d = smooth_rotations(rots_d, sigma, cuts)
         joints_d = smooth_positions(joints_d, sigma, cuts)
     parents = np.asarray(checkpoint["joint_parents"], dtype=np.int64)
