@@ -139,6 +139,31 @@ def test_a_shape_prior_fixes_what_the_take_leaves_to_the_initialisation():
     assert errs["prior"] < 3.0 and errs["prior_mo"] < errs["none_mo"] / 3, errs
 
 
+
+def test_the_conformity_check_measures_with_its_own_floor_and_leaves_the_calibration_alone():
+    """``shape_check`` (the same rows, a wider floor) changes the median discrepancy the auto mode reads, never the
+    calibrated offsets: the fit's floor and the check's threshold are set apart (KinematicConfig.shape_check_floor)."""
+    from test_kinematic import OFFSETS, PARENTS, _network, _take
+
+    take = _take(t_len=120, seed=6)
+    rng = np.random.default_rng(8)
+    j, n_m = len(PARENTS), len(take["bones"])
+    scales = rng.uniform(0.85, 1.15, 40)
+    samples = np.concatenate([OFFSETS[None] * scales[:, None, None], take["mo"][None] * scales[:, None, None]], 1)
+    samples = samples + rng.normal(scale=0.001, size=samples.shape)
+    tight = SP.ShapeGaussian(samples.mean(0), samples, np.broadcast_to(np.eye(3) * 0.002 ** 2, (j + n_m, 3, 3)).copy(),
+                             j, np.ones(j + n_m, bool))
+    wide = replace(tight, floor=np.broadcast_to(np.eye(3) * 0.01 ** 2, (j + n_m, 3, 3)).copy())
+    pj, pr, pm = _network(take)
+    vis = np.ones(take["observed"].shape[:2], bool)
+    args = (take["observed"], vis, take["bones"], PARENTS, pj, pr)
+    a = K.calibrate(*args, init_markers=pm, shape=tight)
+    b = K.calibrate(*args, init_markers=pm, shape=tight, shape_check=wide)
+    np.testing.assert_array_equal(a.offsets, b.offsets)
+    np.testing.assert_array_equal(a.marker_offsets, b.marker_offsets)
+    ua, ub = a.info["shape_median_u"], b.info["shape_median_u"]
+    assert ua is not None and ub is not None and ub < 0.5 * ua, (ua, ub)
+
 def test_student_t_releases_the_row_the_rest_of_the_shape_does_not_predict():
     rng = np.random.default_rng(3)
     g, base = _toy_gaussian(rng)

@@ -135,8 +135,14 @@ class KinematicConfig:
     #: differently from the packaged layouts, and there it fits their markers less well (docs/mocap_solve.md,
     #: "The body-shape prior")
     shape_prior: str = "off"
-    shape_floor: float = 0.005  #: m, isotropic spread added to every landmark's offset in the shape prior
+    shape_floor: float = 0.002  #: m, isotropic spread added to every landmark's offset in the shape prior (on two
+    #: generated validation sets, DAZ/HDM05/CMU-AMC motions and the built-in motions with seed 12: 5 mm -> JPE
+    #: 1.159 / 1.055 cm, 4 mm 1.121 / 1.031, 3 mm 1.085 / 1.013, 2 mm 1.055 / 1.012, 1.5 mm 1.046 / 1.028, 1 mm
+    #: 1.043 / 1.041; docs/mocap_solve.md)
     shape_bone_floor: float = 0.002  #: m, the same for bone offsets
+    shape_check_floor: float = 0.005  #: m, the isotropic spread of the Gaussian that the conformity check
+    #: (``shape_median_u``, ``--shape-prior auto``) measures the calibrated landmarks with: the value its threshold
+    #: (shape_prior.CONFORMING_MEDIAN_U) was measured at, kept apart from the fit's ``shape_floor``
     shape_nu: float = 3.0  #: degrees of freedom of the shape prior's Student-t reweighting per row (0: Gaussian)
     outlier_mm: float = 30.0  #: residual_stats: a visible sample further than this (mm) counts as an outlier
     bridge_max: float = 0.05  #: gap_markers: a gap-edge residual larger than this is not carried into the gap
@@ -890,7 +896,7 @@ def _calib_frames(vis: np.ndarray, n: int) -> np.ndarray:
 
 def calibrate(observed, visible, marker_bones, parents, init_joints, init_rotations, *, init_markers=None,
               static: StaticTrial | None = None, config: KinematicConfig | None = None,
-              frames=None, shape=None, cuts=None) -> Calibration:
+              frames=None, shape=None, shape_check=None, cuts=None) -> Calibration:
     """Subject calibration: bone offsets (J, 3) and marker offsets (M, 3) from the take (and ``static``).
 
     observed (T, M, 3) NaN where missing; visible (T, M); marker_bones (M,) joint index per marker, -1 = unknown:
@@ -900,7 +906,9 @@ def calibrate(observed, visible, marker_bones, parents, init_joints, init_rotati
     (T, M, 3), optional: the network's predicted markers, used to place markers that are never visible.
     ``frames``: explicit calibration frames of the take (default: ``config.calib_frames`` evenly spread).
     ``cuts``: frames where the take jumps (:func:`solver.capture.segments.find_cuts`; default none): the network's
-    rotations are smoothed for the prior within each segment only.
+    rotations are smoothed for the prior within each segment only. ``shape``: the body-shape prior
+    (:func:`solver.capture.shape_prior.gaussian`); ``shape_check``: the same rows with the floor that the
+    conformity check measures with (default: ``shape``).
 
     Returns a :class:`Calibration`; its ``info``: ``frames``, ``rounds_visible_mm`` (mean visible residual on the
     calibration frames after each stage), ``assigned_by_rigidity`` (marker indices), ``joint_cost``,
@@ -910,7 +918,8 @@ def calibrate(observed, visible, marker_bones, parents, init_joints, init_rotati
     cfg = config or KinematicConfig()
     with torch_threads(cfg.threads):
         return _calibrate(observed, visible, marker_bones, parents, init_joints, init_rotations,
-                          init_markers=init_markers, static=static, cfg=cfg, frames=frames, shape=shape, cuts=cuts)
+                          init_markers=init_markers, static=static, cfg=cfg, frames=frames, shape=shape,
+                          shape_check=shape_check, cuts=cuts)
 
 
 def _take_inputs(observed, visible, parents, init_joints, init_rotations, cfg: KinematicConfig, cuts=None):
@@ -961,7 +970,8 @@ def _prior_rotations(r_in: np.ndarray, sigma: float, cuts=None) -> tuple[np.ndar
 
 
 def _calibrate(observed, visible, marker_bones, parents, init_joints, init_rotations, *, init_markers, static,
-               cfg: KinematicConfig, frames, assign: bool = True, shape=None, cuts=None) -> Calibration:
+               cfg: KinematicConfig, frames, assign: bool = True, shape=None, shape_check=None,
+               cuts=None) -> Calibration:
     t0 = time.perf_counter()
     obs, vis, par, p0, r_raw, r0 = _take_inputs(observed, visible, parents, init_joints, init_rotations, cfg, cuts)
     bones = np.asarray(marker_bones, dtype=np.int64).copy()
@@ -1059,7 +1069,7 @@ def _calibrate(observed, visible, marker_bones, parents, init_joints, init_rotat
             off[wanted] = shape.conditional_mean(known, values, wanted)
         if known_m:
             # how well the subject conforms to the prior: its landmarks' median leave-one-out discrepancy
-            mu_s, prec_s = shape.block(known)
+            mu_s, prec_s = (shape if shape_check is None else shape_check).block(known)
             u = shape_prior_mod.discrepancy(prec_s, values.reshape(-1) - mu_s)
             shape_u = float(np.median(u[len(known_j):]))
     off[0] = 0.0

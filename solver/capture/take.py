@@ -265,7 +265,7 @@ def _solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None,
                                   batch_size, precision) if static is not None else None
             cfg = kinematic_config or KinematicConfig()
             inner = replace(cfg, threads=None)  # set once here: the two fits below may run side by side
-            shape = None
+            shape = check = None
             mode = shape_prior_mode(cfg.shape_prior)
             if mode != "off":
                 from solver.capture.shape_prior import gaussian
@@ -275,13 +275,17 @@ def _solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None,
                 if shape is None:
                     warns.append("the shape prior was not used: the skeleton is not the body bank's")
                 else:
+                    # the conformity check measures with the floor its threshold was measured at
+                    check = shape if cfg.shape_check_floor == cfg.shape_floor else \
+                        gaussian(joint_names, names, bones, floor=cfg.shape_check_floor,
+                                 bone_floor=cfg.shape_bone_floor, layout_names=names[:n_file])
                     shape_info = {"mode": mode, "layout": shape.layout, "used": True,
                                   "landmarks": int(shape.has[shape.n_joints:].sum())}
             calib = functools.partial(calibrate, obs, v, bones, parents, joints, rots,
                                       init_markers=net_markers if use_net else None, static=trial, config=inner,
                                       cuts=cuts)
             with torch_threads(cfg.threads):
-                cal = calib(shape=shape)
+                cal = calib(shape=shape, shape_check=check)
                 if shape is not None:
                     u = cal.info.get("shape_median_u")
                     shape_info["median_u"] = u
