@@ -100,8 +100,8 @@ def main(argv=None) -> int:
     ap.add_argument("file", type=Path, help="a generated HDF5 file")
     ap.add_argument("--sequences", nargs="*", type=int, default=None, help="sequence indices (default: all)")
     ap.add_argument("--network-too", action="store_true", help="also decompose the network alone, frame by frame")
-    ap.add_argument("--shape-prior", nargs="?", const="on", default="off", choices=("off", "on", "auto"),
-                    help="the calibration's body-shape prior (as mocap-solve eval --shape-prior)")
+    ap.add_argument("--shape-prior", nargs="?", const="on", default="auto", choices=("off", "on", "auto"),
+                    help="the calibration's body-shape prior (as mocap-solve eval --shape-prior; default auto)")
     a = ap.parse_args(argv)
     info = read_info(a.file)
     model, ck = load_checkpoint(default_model_path(), "cpu")

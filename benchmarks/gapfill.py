@@ -89,7 +89,7 @@ WITHIN = 1.10
 #: seed of solve_take's own cross-validation holes (set from --seed by main)
 SEED = 0
 #: solve_take's body-shape prior (set from --shape-prior by main)
-SHAPE_PRIOR = "off"
+SHAPE_PRIOR = "auto"
 
 
 class NotApplicable(Exception):
@@ -262,9 +262,9 @@ def main(argv=None) -> int:
     ap.add_argument("--time-auto", nargs="*", type=Path, default=None, metavar="F",
                     help="only time the whole auto solve of these captures as read (frames/s, loading excluded)")
     ap.add_argument("--repeat", type=int, default=1, help="--time-auto: solves per capture in one process")
-    ap.add_argument("--shape-prior", nargs="?", const="on", default="off", choices=("off", "on", "auto"),
-                    help="auto and kinematic calibrate with the body-bank shape prior (mocap-solve --shape-prior; "
-                         "bare: on)")
+    ap.add_argument("--shape-prior", nargs="?", const="on", default="auto", choices=("off", "on", "auto"),
+                    help="auto and kinematic calibrate with the body-bank shape prior (mocap-solve --shape-prior, "
+                         "default auto; bare: on)")
     a = ap.parse_args(argv)
     global SEED, SHAPE_PRIOR
     SEED, SHAPE_PRIOR = a.seed, a.shape_prior

@@ -34,13 +34,13 @@ PRECISION_OPTION = click.option(
 
 #: the subject calibration's body-shape prior, for eval --mode capture and solve
 SHAPE_PRIOR_OPTION = click.option(
-    "--shape-prior", type=click.Choice(["off", "on", "auto"]), default="off", show_default=True, is_flag=False,
+    "--shape-prior", type=click.Choice(["off", "on", "auto"]), default="auto", show_default=True, is_flag=False,
     flag_value="on",
     help="Calibrate the subject with the body bank's shape prior: joint centres and bone frames where bodies of "
          "that shape have them, for markers placed as the packaged layouts place them (synthetic takes: JPE 2.0 -> "
-         "1.0 cm). on (also the bare flag): always; auto: only where the take's markers conform to the layouts, "
-         "else calibrated without it (one more calibration); off: never. Real placements differ, and there the "
-         "prior makes the skeleton fit the markers less well.")
+         "0.97 cm). auto: only where the take's markers conform to the layouts (a second calibration where they "
+         "are near them); on (also the bare flag): always; off: never. Real placements differ, and there the "
+         "prior makes the skeleton fit the markers less well: auto leaves it out.")
 
 
 @click.group(cls=LazyGroup, commands=COMMANDS, default=DEFAULT_COMMAND)
@@ -168,7 +168,8 @@ def eval_cmd(data, model_path, json_path, mode, batch_size, device, precision, s
     _exists(data)
     refuse_overwrite(force, json_path, option="--json")
     dev = pick_device(device)
-    if shape_prior != "off" and mode != "capture":
+    if mode != "capture" and click.get_current_context().get_parameter_source("shape_prior") \
+            != click.core.ParameterSource.DEFAULT:
         raise InputError(None, "--shape-prior", "the shape prior is part of the capture-level solve: use it with "
                                                 "--mode capture")
     model_path = model_path or str(default_model_path())

@@ -101,7 +101,7 @@ def constrained_joints(joint_names, marker_names) -> list[str]:
 
 
 def _capture_solver(model, checkpoint: dict, fps: float, device, batch_size: int, marker_names, precision=None,
-                    shape_prior: bool | str = "off"):
+                    shape_prior: bool | str = "auto"):
     """Per-sequence solve through the capture-level pipeline (network, calibration, kinematic fit, auto fills):
     what `mocap-solve INPUT` does to a real take."""
     from occlu.core.capture import Capture
@@ -125,7 +125,7 @@ def _capture_solver(model, checkpoint: dict, fps: float, device, batch_size: int
 
 def evaluate(model: OpenMoCapSolver, path, batch_size: int = 2048, device=None, progress: bool = True,
              sequences: list[int] | None = None, mode: str = "frame", checkpoint: dict | None = None,
-             precision: str = "fp32", shape_prior: bool | str = "off") -> dict:
+             precision: str = "fp32", shape_prior: bool | str = "auto") -> dict:
     """Run ``model`` over the sequences of ``path`` (all by default) and return the metrics dict (JSON-ready):
     ``frames``, ``sequences``, the METRICS, ``by_severity`` {"over_5pct": {... "sequences": n}, ...} and
     ``per_sequence``. mode: ``frame`` = the network alone, frame by frame; ``capture`` = each sequence through the

@@ -40,21 +40,21 @@ def test_eval_capture_mode_with_the_packaged_model(tmp_path):
     assert r.exit_code == 2 and "fp8" in r.output
     # the body-shape prior: recorded; on generated takes (markers placed as the layouts place them, on bank bodies)
     # it puts the joints where the bodies have them (here 1.53 -> 0.78 cm, constrained JOE 11.2 -> 7.8 degrees)
-    out = tmp_path / "shape.json"
-    r = CliRunner().invoke(solve_cli.main, ["eval", str(data), "--mode", "capture", "--shape-prior", "--json",
-                                            str(out), "--quiet"])
-    assert r.exit_code == 0, r.output
-    sp = json.loads(out.read_text())
-    assert sp["shape_prior"] == "on" and js["capture"]["shape_prior"] == "off"
-    assert sp["jpe_cm"] < 0.75 * js["capture"]["jpe_cm"], (sp["jpe_cm"], js["capture"]["jpe_cm"])
-    assert sp["joe_constrained_deg"] < js["capture"]["joe_constrained_deg"]
+    res = {}
+    for opt in ("off", "on"):
+        out = tmp_path / f"shape_{opt}.json"
+        r = CliRunner().invoke(solve_cli.main, ["eval", str(data), "--mode", "capture", "--shape-prior", opt,
+                                                "--json", str(out), "--quiet"])
+        assert r.exit_code == 0, r.output
+        res[opt] = json.loads(out.read_text())
+    off, sp = res["off"], res["on"]
+    assert sp["shape_prior"] == "on" and off["shape_prior"] == "off"
+    assert sp["jpe_cm"] < 0.75 * off["jpe_cm"], (sp["jpe_cm"], off["jpe_cm"])
+    assert sp["joe_constrained_deg"] < off["joe_constrained_deg"]
     assert sp["visible_marker_error_cm"] < 1e-6  # measured samples still kept
-    # auto keeps the prior where the take's landmarks conform to it, as generated takes do: the same numbers as on
-    out = tmp_path / "shape_auto.json"
-    r = CliRunner().invoke(solve_cli.main, ["eval", str(data), "--mode", "capture", "--shape-prior", "auto",
-                                            "--json", str(out), "--quiet"])
-    assert r.exit_code == 0, r.output
-    au = json.loads(out.read_text())
+    # auto (the default) keeps the prior where the take's landmarks conform to it, as generated takes do: the same
+    # numbers as on
+    au = js["capture"]
     assert au["shape_prior"] == "auto" and au["jpe_cm"] == sp["jpe_cm"]
     r = CliRunner().invoke(solve_cli.main, ["eval", str(data), "--shape-prior", "--quiet"])
     assert r.exit_code == 2 and "--mode capture" in r.output

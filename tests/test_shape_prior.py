@@ -184,7 +184,8 @@ def test_student_t_releases_the_row_the_rest_of_the_shape_does_not_predict():
 
 def test_auto_falls_back_on_a_real_capture_whose_markers_sit_elsewhere(shared_data):
     """squat.c3d's landmarks do not sit where the production layout puts them on bank bodies (median discrepancy
-    about 18 against 1-2 on generated takes): auto calibrates without the prior, and the solve is the one without."""
+    after the calibration without the prior about 60 against 6-28 on generated takes): auto does not calibrate with
+    the prior at all, and the solve is the one without, bit for bit."""
     from occlu.formats import load_capture
     from solver.capture.matching import match_markers
     from solver.capture.solve import default_model_path
@@ -201,9 +202,37 @@ def test_auto_falls_back_on_a_real_capture_whose_markers_sit_elsewhere(shared_da
     off = solve_take(cap, model=model, checkpoint=ck, match=match, shape_prior="off")
     auto = solve_take(cap, model=model, checkpoint=ck, match=match, shape_prior="auto")
     info = auto.info["calibration"]["shape_prior"]
-    assert info["mode"] == "auto" and not info["used"] and info["median_u"] > SP.CONFORMING_MEDIAN_U
+    from solver.capture.take import PRE_CHECK_MEDIAN_U
+
+    assert info["mode"] == "auto" and not info["used"] and info["median_u_without"] > PRE_CHECK_MEDIAN_U
+    assert info.get("median_u") is None  # no second calibration was paid for
     np.testing.assert_array_equal(auto.joints, off.joints)
     np.testing.assert_array_equal(np.nan_to_num(auto.positions), np.nan_to_num(off.positions))
     assert "without the body-shape prior" in format_take_summary(summarise_take(auto))
     with pytest.raises(Exception, match="unknown mode"):
         solve_take(cap, model=model, checkpoint=ck, match=match, shape_prior="maybe")
+
+
+def test_auto_that_tries_the_prior_and_rejects_it_gives_the_solve_without(shared_data):
+    """cmu_dribble_shoot_basketball.c3d is near enough the prior before it to be calibrated with it (median
+    discrepancy about 38 <= PRE_CHECK_MEDIAN_U), and does not conform after it (about 4.4): the calibration without the
+    prior, made first, is the one kept, so the solve is bit-identical to ``off``."""
+    from occlu.formats import load_capture
+    from solver.capture.matching import match_markers
+    from solver.capture.solve import default_model_path
+    from solver.capture.take import PRE_CHECK_MEDIAN_U, solve_take
+    from solver.checkpoint import load_checkpoint
+
+    path = shared_data / "c3d" / "nimblephysics" / "cmu_dribble_shoot_basketball.c3d"
+    if not path.is_file():
+        pytest.skip(f"{path} not in ../shared/data")
+    model, ck = load_checkpoint(default_model_path(), "cpu")
+    cap = load_capture(path)
+    match = match_markers(cap, ck["marker_names"])
+    off = solve_take(cap, model=model, checkpoint=ck, match=match, shape_prior="off")
+    auto = solve_take(cap, model=model, checkpoint=ck, match=match, shape_prior="auto")
+    info = auto.info["calibration"]["shape_prior"]
+    assert info["median_u_without"] <= PRE_CHECK_MEDIAN_U and info["median_u"] > SP.CONFORMING_MEDIAN_U, info
+    assert not info["used"]
+    np.testing.assert_array_equal(auto.joints, off.joints)
+    np.testing.assert_array_equal(auto.rotations, off.rotations)

@@ -163,9 +163,15 @@ def test_shape_prior_is_said_in_the_summary_and_keeps_measured_samples(tmp_path,
     measured = np.isfinite(a[:3]).all(0)
     np.testing.assert_array_equal(b[:3, :54][:, measured], a[:3][:, measured])  # bit-exact
     assert read_bvh(out).num_frames == 60
-    # without the flag the summary has no such line
-    r = run([c3d_in, tmp_path / "plain.bvh", "--model", model_path, "-q"])
+    # off: the summary has no such line. The default (auto) says what it decided: this 60-frame take with a third of
+    # its samples missing is calibrated poorly without the prior (34 mm), so it is calibrated with it too, and
+    # its landmarks do not conform after it either
+    r = run([c3d_in, tmp_path / "plain.bvh", "--model", model_path, "--shape-prior", "off", "-q"])
     assert r.exit_code == 0 and "body-shape prior" not in r.output
+    r = run([c3d_in, tmp_path / "auto.bvh", "--model", model_path, "--summary", tmp_path / "auto.json", "-q"])
+    assert r.exit_code == 0 and "calibration: without the body-shape prior (--shape-prior auto)" in r.output
+    sa = json.loads((tmp_path / "auto.json").read_text())["shape_prior"]
+    assert sa["mode"] == "auto" and not sa["used"] and sa["median_u"] > 3.0 and sa["median_u_without"] > 0
 
 
 def test_y_up_input_npz_in_input_axes(tmp_path, model_path):

@@ -35,7 +35,7 @@ class SolveOptions:
     batch_size: int = 256  # frames per network batch: on 2 CPU cores 256 ran 1.3x faster than 1024 (cache)
     device: str | None = None
     precision: str = "fp32"  # the network's number format (solver.infer.PRECISIONS)
-    shape_prior: str = "off"  # the calibration's body-bank shape prior: off, on, auto (solve_take)
+    shape_prior: str = "auto"  # the calibration's body-bank shape prior: off, on, auto (solve_take)
     seed: int = 0
     kinematic: bool = True
     progress: bool = False

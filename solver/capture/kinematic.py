@@ -129,12 +129,13 @@ class KinematicConfig:
     sigma_marker_offset_prior: float = 0.1  #: marker offsets vs their initial value
     #: whether the caller (solver.capture.take) calibrates with the body-bank shape prior
     #: (solver.capture.shape_prior) where the skeleton is the bank's; it replaces the two pulls above on the offsets
-    #: it covers. "on": always; "auto": keep it only when the take's landmarks conform to it (their median
-    #: discrepancy, shape_prior.CONFORMING_MEDIAN_U), else calibrate again without it; "off": never. It puts the
-    #: joints where the bank's bodies have them (synthetic takes: JPE 2.0 -> 1.0 cm); real captures place markers
-    #: differently from the packaged layouts, and there it fits their markers less well (docs/mocap_solve.md,
-    #: "The body-shape prior")
-    shape_prior: str = "off"
+    #: it covers. "on": always; "auto" (the default): calibrate without it first, and with it only where the take's
+    #: landmarks are near it (take.PRE_CHECK_MEDIAN_U), keeping that only where they conform after it (their median
+    #: discrepancy, shape_prior.CONFORMING_MEDIAN_U); "off": never. It puts the joints where the bank's bodies have
+    #: them (synthetic takes: JPE 2.0 -> 0.97 cm); real captures place markers differently from the packaged
+    #: layouts, and there it fits their markers less well, so "auto" leaves every shared real capture without it
+    #: (docs/mocap_solve.md, "The body-shape prior")
+    shape_prior: str = "auto"
     shape_floor: float = 0.002  #: m, isotropic spread added to every landmark's offset in the shape prior (on two
     #: generated validation sets, DAZ/HDM05/CMU-AMC motions and the built-in motions with seed 12: 5 mm -> JPE
     #: 1.159 / 1.055 cm, 4 mm 1.121 / 1.031, 3 mm 1.085 / 1.013, 2 mm 1.055 / 1.012, 1.5 mm 1.046 / 1.028, 1 mm
@@ -1058,18 +1059,20 @@ def _calibrate(observed, visible, marker_bones, parents, init_joints, init_rotat
     # (the network's vectors are in the network's bone frames, which the shape prior has moved)
     off[tree.passive] = off0[tree.passive]
     shape_u = None
-    if shape is not None:
+    g = shape if shape_check is None else shape_check
+    if g is not None:
         # what the calibration placed that the prior covers: active bones, landmarks with an offset
-        known_j = [int(j) for j in tree.act[1:] if shape.has[int(j)]]
-        known_m = [int(m) for m in tree.mk if shape.has[shape.n_joints + int(m)] and np.isfinite(mo[m]).all()]
-        known = known_j + [shape.n_joints + m for m in known_m]
+        known_j = [int(j) for j in tree.act[1:] if g.has[int(j)]]
+        known_m = [int(m) for m in tree.mk if g.has[g.n_joints + int(m)] and np.isfinite(mo[m]).all()]
+        known = known_j + [g.n_joints + m for m in known_m]
         values = np.concatenate([off[known_j], mo[known_m]])
-        wanted = [int(j) for j in tree.passive if shape.has[int(j)]]
-        if wanted:
+        wanted = [int(j) for j in tree.passive if g.has[int(j)]]
+        if wanted and shape is not None:
             off[wanted] = shape.conditional_mean(known, values, wanted)
         if known_m:
-            # how well the subject conforms to the prior: its landmarks' median leave-one-out discrepancy
-            mu_s, prec_s = (shape if shape_check is None else shape_check).block(known)
+            # how well the subject conforms to the prior: its landmarks' median leave-one-out discrepancy (also
+            # measured, with ``shape_check``, after a calibration without the prior)
+            mu_s, prec_s = g.block(known)
             u = shape_prior_mod.discrepancy(prec_s, values.reshape(-1) - mu_s)
             shape_u = float(np.median(u[len(known_j):]))
     off[0] = 0.0

@@ -25,7 +25,8 @@ carries elsewhere than the bank's bodies do loses its pull instead of dragging t
 no marker places (fingers, toes) take the prior's mean given the calibrated rest
 (:meth:`ShapeGaussian.conditional_mean`).
 
-Off by default (``mocap-solve solve|eval --shape-prior``, ``KinematicConfig.shape_prior``). On generated takes,
+``auto`` by default (``mocap-solve solve|eval --shape-prior``, ``KinematicConfig.shape_prior``): only for takes
+whose landmarks conform to it, which every generated take does and no shared real capture. On generated takes,
 whose markers sit where the packaged layouts put them on bank bodies, it halves the joint error; on the shared real
 captures, whose placements differ from the layouts by several centimetres per marker, the skeleton then fits the
 measured markers 0.4-1.1 mm worse on average and the kinematic gap fill is worse (docs/mocap_solve.md).

@@ -45,6 +45,15 @@ from occlu.core.marker_names import shared_prefix
 from solver.capture.segments import describe as describe_cuts
 from solver.capture.segments import find_cuts, per_segment
 from solver.capture.shape_prior import CONFORMING_MEDIAN_U
+#: ``--shape-prior auto``: a take whose landmarks' median discrepancy after the calibration *without* the prior
+#: (measured with the check's floor) is above this is not calibrated with the prior at all, so it pays for no second
+#: calibration. Measured (docs/mocap_solve.md): 5.7-28.4 on 52 generated sequences (four sets), 33.0-158.8 on the 12
+#: shared real captures the solver gets a skeleton for (squat.c3d 59.9, the SFU jog 42.0); between the two, a
+#: real capture only pays the second calibration, whose own check (CONFORMING_MEDIAN_U) still rejects it
+PRE_CHECK_MEDIAN_U = 40.0
+#: ... and whose calibration without the prior carries its markers to within this (mean visible residual on the
+#: calibration frames, mm; the shared real captures: 1-6 mm, ComplexKnee 14)
+PRE_CHECK_RESIDUAL_MM = 10.0
 from solver.capture.fills import DEFAULT_CHAIN, FPS_METHODS, MEASURED, METHODS, by_segment, fill, find_gaps
 
 #: fill methods a user can name (`--fill`); ``auto`` chooses per gap among the others
@@ -285,14 +294,27 @@ def _solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None,
                                       init_markers=net_markers if use_net else None, static=trial, config=inner,
                                       cuts=cuts)
             with torch_threads(cfg.threads):
-                cal = calib(shape=shape, shape_check=check)
-                if shape is not None:
-                    u = cal.info.get("shape_median_u")
-                    shape_info["median_u"] = u
-                    if mode == "auto" and (u is None or u > CONFORMING_MEDIAN_U):
-                        # the landmarks sit elsewhere than the layouts put them: calibrate as without the prior
-                        shape_info["used"] = False
-                        cal = calib()
+                if shape is not None and mode == "auto":
+                    # first as without the prior; a take whose landmarks are far from the prior's even then keeps
+                    # that calibration (no second one to pay for: every shared real capture), the others are
+                    # calibrated with the prior and keep it if they conform after it
+                    cal = calib(shape_check=check)
+                    u0 = cal.info.get("shape_median_u")
+                    rounds = cal.info.get("rounds_visible_mm") or [np.inf]
+                    shape_info["median_u_without"] = u0
+                    shape_info["used"] = False
+                    # a calibration that does not carry its markers (a short or sparse take) says little about
+                    # where its landmarks are: those are calibrated with the prior whatever their discrepancy
+                    if u0 is not None and (u0 <= PRE_CHECK_MEDIAN_U or not rounds[-1] <= PRE_CHECK_RESIDUAL_MM):
+                        cal1 = calib(shape=shape, shape_check=check)
+                        u = cal1.info.get("shape_median_u")
+                        shape_info["median_u"] = u
+                        if u is not None and u <= CONFORMING_MEDIAN_U:
+                            cal, shape_info["used"] = cal1, True
+                else:
+                    cal = calib(shape=shape, shape_check=check)
+                    if shape is not None:
+                        shape_info["median_u"] = cal.info.get("shape_median_u")
                 if hidden.any():
                     # the fit to the holed take scores the CV holes; the real gaps and the output skeleton come
                     # from a second fit, to every measured sample, with the same calibration (on the hold-out
@@ -561,9 +583,13 @@ def format_take_summary(s: dict, max_rows: int = 60) -> str:
         sp = s["shape_prior"]
         u = f"median discrepancy {sp['median_u']:.1f}" if sp.get("median_u") is not None else "no landmark"
         if not sp.get("used", True):
+            if sp.get("median_u") is None and sp.get("median_u_without") is not None:
+                u = (f"median discrepancy {sp['median_u_without']:.1f} without the prior, over "
+                     f"{PRE_CHECK_MEDIAN_U:g}; conforming")
+            else:
+                u += ", conforming"
             lines.append(f"calibration: without the body-shape prior (--shape-prior auto): this take's markers sit "
-                         f"elsewhere than layout {sp['layout']} places them ({u}, conforming "
-                         f"<= {CONFORMING_MEDIAN_U:g})")
+                         f"elsewhere than layout {sp['layout']} places them ({u} <= {CONFORMING_MEDIAN_U:g})")
         else:
             lines.append("calibration: body-shape prior from the bank, " + (
                 f"layout {sp['layout']} ({sp['landmarks']} landmarks, {u})" if sp["landmarks"] else
