@@ -106,6 +106,10 @@ class KinematicConfig:
     #: local rotations are switched on (both are re-linearised around the current fit)
     sigma_joint_prior: float = 0.3  #: joint position vs the network where the segment has < 3 visible markers
     sigma_rot_sparse: float = 1.0  #: rad, local rotation vs the network where the segment has < 3 visible markers
+    sigma_rot_sparse_shape: float = 1.5  #: rad, ``sigma_rot_sparse`` where the calibration keeps the body-shape
+    #: prior (solver.capture.take: its calibration with the prior and the fits after it); on the two generated
+    #: validation sets (docs/mocap_solve.md) JPE / constrained JOE 1.055 / 9.29, 1.012 / 8.43 with 1.0 -> 0.990 / 9.14,
+    #: 0.948 / 8.39 with 1.5 (2.0: 0.977 / 9.22, 0.932 / 8.56; 3.0: 0.984 / 9.47, 0.928 / 9.02)
     sigma_rot_dense: float = 3.0  #: rad, the same where the segment has >= 3 visible markers (keeps it regular)
     sigma_rot_unmarked: float = 0.3  #: rad, local rotation vs the network for joints without markers
     sigma_rot_gap: float = 0.05  #: rad, local rotation of a segment the frame leaves under-determined vs the

@@ -293,6 +293,8 @@ def _solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None,
             calib = functools.partial(calibrate, obs, v, bones, parents, joints, rots,
                                       init_markers=net_markers if use_net else None, static=trial, config=inner,
                                       cuts=cuts)
+            # with a body model the calibration and fit lean less on the network's rotations
+            with_prior = replace(inner, sigma_rot_sparse=cfg.sigma_rot_sparse_shape)
             with torch_threads(cfg.threads):
                 if shape is not None and mode == "auto":
                     # first as without the prior; a take whose landmarks are far from the prior's even then keeps
@@ -306,25 +308,26 @@ def _solve_take(capture: Capture, *, model=None, checkpoint: dict | None = None,
                     # a calibration that does not carry its markers (a short or sparse take) says little about
                     # where its landmarks are: those are calibrated with the prior whatever their discrepancy
                     if u0 is not None and (u0 <= PRE_CHECK_MEDIAN_U or not rounds[-1] <= PRE_CHECK_RESIDUAL_MM):
-                        cal1 = calib(shape=shape, shape_check=check)
+                        cal1 = calib(shape=shape, shape_check=check, config=with_prior)
                         u = cal1.info.get("shape_median_u")
                         shape_info["median_u"] = u
                         if u is not None and u <= CONFORMING_MEDIAN_U:
                             cal, shape_info["used"] = cal1, True
                 else:
-                    cal = calib(shape=shape, shape_check=check)
+                    cal = calib(shape=shape, shape_check=check, config=inner if shape is None else with_prior)
                     if shape is not None:
                         shape_info["median_u"] = cal.info.get("shape_median_u")
+                fit_cfg = with_prior if shape_info is not None and shape_info.get("used") else inner
                 if hidden.any():
                     # the fit to the holed take scores the CV holes; the real gaps and the output skeleton come
                     # from a second fit, to every measured sample, with the same calibration (on the hold-out
                     # better than reusing the holed fit: basketball, runs of 60-240 frames, 8.8 -> 7.5 mm),
                     # started from the first (the two differ only where the CV holes hid samples)
-                    fit = fit_take(obs, v, parents, joints, rots, cal, fps=capture.fps, config=inner, cuts=cuts)
+                    fit = fit_take(obs, v, parents, joints, rots, cal, fps=capture.fps, config=fit_cfg, cuts=cuts)
                     fit_real = fit_take(_widen(pos, n), _widen_mask(vis, n), parents, joints, rots, cal,
-                                        fps=capture.fps, config=inner, warm=fit, cuts=cuts)
+                                        fps=capture.fps, config=fit_cfg, warm=fit, cuts=cuts)
                 else:
-                    fit = fit_real = fit_take(obs, v, parents, joints, rots, cal, fps=capture.fps, config=inner,
+                    fit = fit_real = fit_take(obs, v, parents, joints, rots, cal, fps=capture.fps, config=fit_cfg,
                                               cuts=cuts)
             fit.info["calibration_seconds"] = cal.info["seconds"]
             timings["kinematic_s"] = time.perf_counter() - s0
