@@ -45,6 +45,8 @@ from occlu.core.marker_names import shared_prefix
 from solver.capture.segments import describe as describe_cuts
 from solver.capture.segments import find_cuts, per_segment
 from solver.capture.shape_prior import CONFORMING_MEDIAN_U
+from solver.capture.fills import DEFAULT_CHAIN, FPS_METHODS, MEASURED, METHODS, by_segment, fill, find_gaps
+
 #: ``--shape-prior auto``: a take whose landmarks' median discrepancy after the calibration *without* the prior
 #: (measured with the check's floor) is above this is not calibrated with the prior at all, so it pays for no second
 #: calibration. Measured (docs/mocap_solve.md): 5.7-28.4 on 52 generated sequences (four sets), 33.0-158.8 on the 12
@@ -52,9 +54,9 @@ from solver.capture.shape_prior import CONFORMING_MEDIAN_U
 #: real capture only pays the second calibration, whose own check (CONFORMING_MEDIAN_U) still rejects it
 PRE_CHECK_MEDIAN_U = 40.0
 #: ... and whose calibration without the prior carries its markers to within this (mean visible residual on the
-#: calibration frames, mm; the shared real captures: 1-6 mm, ComplexKnee 14)
+#: calibration frames, mm; of the seven shared real captures over PRE_CHECK_MEDIAN_U only ComplexKnee's, whose
+#: skeleton residual is 13.8 mm mean against 0.5-5.4 for the others, leaves more)
 PRE_CHECK_RESIDUAL_MM = 10.0
-from solver.capture.fills import DEFAULT_CHAIN, FPS_METHODS, MEASURED, METHODS, by_segment, fill, find_gaps
 
 #: fill methods a user can name (`--fill`); ``auto`` chooses per gap among the others
 FILL_METHODS = ("auto", "kinematic", "network", *METHODS)
