@@ -38,7 +38,7 @@ SHAPE_PRIOR_OPTION = click.option(
     flag_value="on",
     help="Calibrate the subject with the body bank's shape prior: joint centres and bone frames where bodies of "
          "that shape have them, for markers placed as the packaged layouts place them (synthetic takes: JPE 2.0 -> "
-         "0.97 cm). auto: only where the take's markers conform to the layouts (a second calibration where they "
+         "0.9 cm). auto: only where the take's markers conform to the layouts (a second calibration where they "
          "are near them); on (also the bare flag): always; off: never. Real placements differ, and there the "
          "prior makes the skeleton fit the markers less well: auto leaves it out.")
 

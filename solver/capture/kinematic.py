@@ -136,7 +136,7 @@ class KinematicConfig:
     #: it covers. "on": always; "auto" (the default): calibrate without it first, and with it only where the take's
     #: landmarks are near it (take.PRE_CHECK_MEDIAN_U), keeping that only where they conform after it (their median
     #: discrepancy, shape_prior.CONFORMING_MEDIAN_U); "off": never. It puts the joints where the bank's bodies have
-    #: them (synthetic takes: JPE 2.0 -> 0.97 cm); real captures place markers differently from the packaged
+    #: them (synthetic takes: JPE 2.0 -> 0.9 cm); real captures place markers differently from the packaged
     #: layouts, and there it fits their markers less well, so "auto" leaves every shared real capture without it
     #: (docs/mocap_solve.md, "The body-shape prior")
     shape_prior: str = "auto"
