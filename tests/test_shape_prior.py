@@ -108,21 +108,27 @@ def test_gaussian_for_a_take_covers_known_landmarks_on_their_bones_only():
     assert SP.best_layout(bank, ["nothing", "known"]) is None
 
 
+def _toy_prior(take, rng, floor_m: float = 0.002) -> SP.ShapeGaussian:
+    """A prior over the toy skeleton of test_kinematic and its take's markers: 40 bodies that differ from the take's
+    by a scale (0.85-1.15) and 1 mm of noise, with an isotropic floor of ``floor_m``."""
+    from test_kinematic import OFFSETS
+
+    j, n_m = len(OFFSETS), len(take["bones"])
+    scales = rng.uniform(0.85, 1.15, 40)
+    samples = np.concatenate([OFFSETS[None] * scales[:, None, None], take["mo"][None] * scales[:, None, None]], 1)
+    samples = samples + rng.normal(scale=0.001, size=samples.shape)
+    floor = np.broadcast_to(np.eye(3) * floor_m ** 2, (j + n_m, 3, 3)).copy()
+    return SP.ShapeGaussian(samples.mean(0), samples, floor, j, np.ones(j + n_m, bool))
+
+
 def test_a_shape_prior_fixes_what_the_take_leaves_to_the_initialisation():
     """A chain the markers leave ambiguous: on the toy skeleton of test_kinematic, bodies that differ by a scale
     (and a little noise); the subject is one more such body. The initialisation's rotations carry a constant bias
     on the upper arm, which the markers' offsets absorb without a prior; the shape prior removes it."""
-    from test_kinematic import FPS, OFFSETS, PARENTS, _network, _take
+    from test_kinematic import FPS, PARENTS, _network, _take
 
     take = _take(t_len=200, seed=5)
-    rng = np.random.default_rng(7)
-    j = len(PARENTS)
-    n_m = len(take["bones"])
-    scales = rng.uniform(0.85, 1.15, 40)
-    samples = np.concatenate([OFFSETS[None] * scales[:, None, None], take["mo"][None] * scales[:, None, None]], 1)
-    samples = samples + rng.normal(scale=0.001, size=samples.shape)
-    floor = np.broadcast_to(np.eye(3) * 0.002 ** 2, (j + n_m, 3, 3)).copy()
-    g = SP.ShapeGaussian(samples.mean(0), samples, floor, j, np.ones(j + n_m, bool))
+    g = _toy_prior(take, np.random.default_rng(7))
     pj, pr, pm = _network(take)
     bias = K._expmap(__import__("torch").as_tensor([0.0, 0.0, np.radians(25.0)], dtype=K._DT)).numpy()
     pr = pr.copy()
@@ -143,17 +149,11 @@ def test_a_shape_prior_fixes_what_the_take_leaves_to_the_initialisation():
 def test_the_conformity_check_measures_with_its_own_floor_and_leaves_the_calibration_alone():
     """``shape_check`` (the same rows, a wider floor) changes the median discrepancy the auto mode reads, never the
     calibrated offsets: the fit's floor and the check's threshold are set apart (KinematicConfig.shape_check_floor)."""
-    from test_kinematic import OFFSETS, PARENTS, _network, _take
+    from test_kinematic import PARENTS, _network, _take
 
     take = _take(t_len=120, seed=6)
-    rng = np.random.default_rng(8)
-    j, n_m = len(PARENTS), len(take["bones"])
-    scales = rng.uniform(0.85, 1.15, 40)
-    samples = np.concatenate([OFFSETS[None] * scales[:, None, None], take["mo"][None] * scales[:, None, None]], 1)
-    samples = samples + rng.normal(scale=0.001, size=samples.shape)
-    tight = SP.ShapeGaussian(samples.mean(0), samples, np.broadcast_to(np.eye(3) * 0.002 ** 2, (j + n_m, 3, 3)).copy(),
-                             j, np.ones(j + n_m, bool))
-    wide = replace(tight, floor=np.broadcast_to(np.eye(3) * 0.01 ** 2, (j + n_m, 3, 3)).copy())
+    tight = _toy_prior(take, np.random.default_rng(8))
+    wide = replace(tight, floor=np.broadcast_to(np.eye(3) * 0.01 ** 2, tight.floor.shape).copy())
     pj, pr, pm = _network(take)
     vis = np.ones(take["observed"].shape[:2], bool)
     args = (take["observed"], vis, take["bones"], PARENTS, pj, pr)
