@@ -472,7 +472,7 @@ def provenance() -> str:
     except OSError:
         head = "?"
     mods = ["solver/capture/take.py", "solver/capture/auto.py", "solver/capture/kinematic.py",
-            "solver/capture/fills.py", "solver/capture/solve.py"]
+            "solver/capture/fills.py", "solver/capture/regression.py", "solver/capture/solve.py"]
     sums = []
     for m in mods:
         f = REPO / m

@@ -191,3 +191,22 @@ def test_time_weighted_fit_from_bin_sums_is_the_weighted_ridge(monkeypatch):
     # no centre: every training frame alike, as the unweighted model
     plain = R.LocalModel(pos, 7, cols, train, 1e-2, w)
     np.testing.assert_allclose(binned.predict(pos, rows), plain.predict(pos, rows), rtol=0, atol=1e-9)
+
+
+def test_regression_context_sizes_are_averaged():
+    """With several context sizes each sample is the mean of the sizes' fills (one size's where only it fills)."""
+    pos = sliding_limb(t=400, seed=5)
+    extra = pos[:, :4] + np.array([0.0, 0.0, 0.03])            # four more thigh markers: 10 context candidates
+    pos = np.concatenate([pos, extra], axis=1)
+    vis = np.ones(pos.shape[:2], dtype=bool)
+    p, v = holes(pos, vis, [(7, 60, 140), (2, 200, 230), (7, 300, 360)])
+    six, eight = fill_regression(p, v, context=6), fill_regression(p, v, context=8)
+    both = fill_regression(p, v, context=(6, 8))
+    gap = ~v
+    assert np.isfinite(six[gap]).all() and np.isfinite(eight[gap]).all()
+    assert np.abs(six[gap] - eight[gap]).max() > 1e-6           # the two sizes differ, so the mean is a mean
+    assert np.allclose(both[gap], 0.5 * (six[gap] + eight[gap]), rtol=0, atol=1e-12)
+    assert np.array_equal(both[v], pos[v])
+    with pytest.raises(ValueError, match="context"):
+        fill_regression(p, v, context=())
+

@@ -22,6 +22,14 @@ in a gap frame:
 5. in the gap, the local frame and features come from the measured set, the regression gives the target's local
    position, the frame puts it back in the room.
 
+Two context sizes, the best-ranked 6 and 8 visible context markers (:data:`CONTEXTS`), each give their own model
+and fill, and each missing sample gets their mean (where only one has it, that one). Their errors are partly
+independent, and the mean is better than either. Measured on the hidden samples of ``benchmarks/gapfill.py``'s
+hold-outs (seeds 0 and 1, this fill alone; its mean error over the best classical fill's, averaged over the 36 and
+35 file-protocol pairs): 6 alone 0.667 / 0.590, 6 and 8 0.623 / 0.561; at 512 training frames, 7 alone 0.652 /
+0.585, 8 alone 0.652 / 0.590, and 4, 6 and 8 within 0.005 of 6 and 8 (but the best 4 can miss the markers that
+carry a sliding one). A frame with fewer visible context markers gives both sizes the same set and model.
+
 A marker that jumps in a frame (further than 2.5 cm from the mean of its neighbouring frames: a ghost, a swap, a
 mislabelled frame, the random shifts of the synthetic data) counts as missing there, for the context and the target
 alike, so one bad sample can neither tilt a frame nor teach the regression.
@@ -54,14 +62,17 @@ from solver.capture.kabsch import local_frames
 
 __all__ = ["fill_regression", "LocalModel"]
 
-MAX_TRAIN = 512    # training frames per model, evenly spread over the take (1,024 gave the same fills, slower;
-#                    weighted in time too: 512, 1,024 and 2,048 within 0.001 of each other on the real captures)
+MAX_TRAIN = 256    # training frames per model, evenly spread over the take (1,024 gave the same fills, slower;
+#                    weighted in time too: 512, 1,024 and 2,048 within 0.001 of each other on the real captures,
+#                    and with two context sizes 256 within 0.002 of 512 (0.623 / 0.561 against 0.621 / 0.561
+#                    in the module docstring's measure), 128 0.005 worse)
 TIME_SCALE = 1.0   # s: the Gaussian width of the training frames' weight around a gap's middle (None: one fit)
 TIME_FLOOR = 0.05  # every training frame's weight at least this (relative to a frame at the gap's middle)
 TIME_BINS = 10     # training frames are summed in bins of time_scale / this; a gap's weights are the bins' (below)
-MAX_SHAPE = 128    # frames for the mean shape
+MAX_SHAPE = 64     # frames for the mean shape (128 gave the same fills)
 JUMP = 0.025      # m: a marker this far off the mean of its neighbouring frames has jumped (see _steady)
 FRAME_NOISE = 0.002   # m: a context marker's weight in the local frame is 1 / (its distance std to the target + this)^2
+CONTEXTS = (6, 8)  # context sizes whose fills are averaged (see the module docstring)
 
 
 def _spread(rows: np.ndarray, most: int) -> np.ndarray:
@@ -231,19 +242,23 @@ def _predict_grouped(model, measured: np.ndarray, rows: np.ndarray, keys: np.nda
     return out
 
 
-def fill_regression(pos: np.ndarray, visible: np.ndarray, context: int = 6, candidates: int = 10,
-                    min_context: int = 3, max_std: float = 0.06, max_rel_std: float = 0.3, min_covisible: int = 20,
-                    ridge: float = 1e-2, min_train: int = 40, max_gap: int | None = None,
+def fill_regression(pos: np.ndarray, visible: np.ndarray, context: int | tuple[int, ...] = CONTEXTS,
+                    candidates: int = 10, min_context: int = 3, max_std: float = 0.06, max_rel_std: float = 0.3,
+                    min_covisible: int = 20, ridge: float = 1e-2, min_train: int = 40, max_gap: int | None = None,
                     donors: list[np.ndarray] | None = None, fps: float = DEFAULT_FPS,
                     time_scale: float | None = TIME_SCALE) -> np.ndarray:
     """Local-frame regression fill (see the module docstring).
 
     ``candidates``: context markers per target, ranked by :func:`~solver.capture.donors.rank_rigid_donors` with
     ``max_std``, ``max_rel_std`` and ``min_covisible`` (or ``donors``, a ranked index array per marker); a frame's
-    model uses the best-ranked ``context`` of them that are visible. ``ridge``: the
-    regularisation, relative to the features' mean variance. ``min_train``: the fewest training frames a set needs
-    (and at least 6 per context marker). ``max_gap``: only fill gaps up to this many frames.
+    model uses the best-ranked ``context`` of them that are visible. ``context`` may be several sizes (default
+    :data:`CONTEXTS`): each gives its own fill, edges joined, and a sample gets the mean of those that have it.
+    ``ridge``: the regularisation, relative to the features' mean variance. ``min_train``: the fewest training
+    frames a set needs (and at least 6 per context marker). ``max_gap``: only fill gaps up to this many frames.
     """
+    sizes = (int(context),) if np.isscalar(context) else tuple(int(c) for c in context)
+    if not sizes or min(sizes) < 1:
+        raise ValueError(f"context must be one or more positive sizes, got {context!r}")
     pos, visible = check_take(pos, visible)
     out = output_like(pos, visible)
     mk, st, sp = missing_runs(visible, max_gap)
@@ -266,7 +281,9 @@ def fill_regression(pos: np.ndarray, visible: np.ndarray, context: int = 6, cand
         keep = steady[:, np.concatenate([[j], cj])]                       # (T, 1 + K): measured, not jumped
         ctx = keep[:, 1:]
         target_ok = visible[:, j] & keep[:, 0]
-        bits = _first_bits((ctx.astype(np.int64) << np.arange(cj.size)).sum(axis=1), context)
+        visible_bits = (ctx.astype(np.int64) << np.arange(cj.size)).sum(axis=1)
+        # one model per context set, shared by the sizes (a frame with few visible context markers gives every
+        # size the same set)
         models: dict[int, LocalModel | None] = {}
 
         def model(b: int) -> LocalModel | None:
@@ -297,20 +314,43 @@ def fill_regression(pos: np.ndarray, visible: np.ndarray, context: int = 6, cand
         gap_of = np.repeat(np.arange(gs.size), lens)
         middle = (gs + ge - 1) // 2                                       # each gap's fit is weighted around here
         clean[:, cj] = np.where(ctx[..., None], measured[:, cj], np.nan)   # the context without its jumps
-        pred = _predict_grouped(model, clean, rows, bits[rows], middle[gap_of])
-        # join the measured samples at the edges, with the model of the gap frame next to each edge
-        has_b, has_a = gs > 0, ge < t
-        first, last = np.cumsum(np.concatenate([[0], lens[:-1]])), np.cumsum(lens) - 1
-        edge_b = _predict_grouped(model, clean, np.maximum(gs - 1, 0), bits[gs], middle)
-        edge_a = _predict_grouped(model, clean, np.minimum(ge, t - 1), bits[ge - 1], middle)
-        corr_b = np.where((has_b & np.isfinite(pred[first]).all(-1))[:, None], pos[np.maximum(gs - 1, 0), j] - edge_b,
-                          np.nan)
-        corr_a = np.where((has_a & np.isfinite(pred[last]).all(-1))[:, None], pos[np.minimum(ge, t - 1), j] - edge_a,
-                          np.nan)
-        ok_b, ok_a = np.isfinite(corr_b).all(-1), np.isfinite(corr_a).all(-1)
-        corr_b = np.where(ok_b[:, None], corr_b, np.where(ok_a[:, None], corr_a, 0.0))   # one side: its value
-        corr_a = np.where(ok_a[:, None], corr_a, corr_b)
-        w = ((rows - (gs[gap_of] - 1)) / (lens[gap_of] + 1.0))[:, None]
-        out[rows, j] = pred + (1.0 - w) * corr_b[gap_of] + w * corr_a[gap_of]
+        total, count = np.zeros((rows.size, 3)), np.zeros(rows.size)
+        done: list[tuple[np.ndarray, np.ndarray]] = []
+        for size in sizes:
+            bits = _first_bits(visible_bits, size)
+            # a size whose context sets are another's in every frame that matters has that one's fill
+            same = next((f for b, f in done if np.array_equal(b, bits)), None)
+            filled = same if same is not None else \
+                _fill_gaps(model, clean, pos[:, j], bits, rows, gap_of, gs, ge, lens, middle, t)
+            done.append((bits, filled))
+            ok = np.isfinite(filled).all(-1)
+            total[ok] += filled[ok]
+            count[ok] += 1
+        out[rows, j] = np.where(count[:, None] > 0, total / np.maximum(count, 1)[:, None], np.nan)
         clean[:, cj] = measured[:, cj]
     return out
+
+
+def _fill_gaps(model, clean: np.ndarray, target: np.ndarray, bits: np.ndarray, rows: np.ndarray,
+               gap_of: np.ndarray, gs: np.ndarray, ge: np.ndarray, lens: np.ndarray, middle: np.ndarray,
+               t: int) -> np.ndarray:
+    """(R, 3) one context size's fill of one marker's gap samples ``rows`` (gaps ``gs``-``ge``): each frame's
+    prediction from the model of its visible context set ``bits``, joined to the measured ``target`` samples at
+    the gap's edges, with the model of the gap frame next to each edge (NaN where there is no model)."""
+    r, g = rows.size, gs.size
+    # the gap samples and the edge frames before and after each gap, in one pass per context set
+    allp = _predict_grouped(model, clean, np.concatenate([rows, np.maximum(gs - 1, 0), np.minimum(ge, t - 1)]),
+                            np.concatenate([bits[rows], bits[gs], bits[ge - 1]]),
+                            np.concatenate([middle[gap_of], middle, middle]))
+    pred, edge_b, edge_a = allp[:r], allp[r:r + g], allp[r + g:]
+    has_b, has_a = gs > 0, ge < t
+    first, last = np.cumsum(np.concatenate([[0], lens[:-1]])), np.cumsum(lens) - 1
+    corr_b = np.where((has_b & np.isfinite(pred[first]).all(-1))[:, None], target[np.maximum(gs - 1, 0)] - edge_b,
+                      np.nan)
+    corr_a = np.where((has_a & np.isfinite(pred[last]).all(-1))[:, None], target[np.minimum(ge, t - 1)] - edge_a,
+                      np.nan)
+    ok_b, ok_a = np.isfinite(corr_b).all(-1), np.isfinite(corr_a).all(-1)
+    corr_b = np.where(ok_b[:, None], corr_b, np.where(ok_a[:, None], corr_a, 0.0))   # one side: its value
+    corr_a = np.where(ok_a[:, None], corr_a, corr_b)
+    w = ((rows - (gs[gap_of] - 1)) / (lens[gap_of] + 1.0))[:, None]
+    return pred + (1.0 - w) * corr_b[gap_of] + w * corr_a[gap_of]
