@@ -44,8 +44,8 @@ giving such sets the target's mean local position instead was far worse than the
 34 mm on Gait.c3d's long gaps).
 
 On the real captures' hold-out (``benchmarks/gapfill.py``, runs of 10-60 frames) this more than halves the rigid
-fill's error on the SFU jog (4.5 -> 2.0 mm) and cuts it by a quarter on the CMU 41-marker take 85_02 (9.8 -> 7.1 mm);
-docs/gapfill_results.md has every take. The time weighting lowered the mean over the 18 takes of its error / the
+fill's error on the SFU jog (4.5 -> 1.9 mm) and cuts it by a third on the CMU 41-marker take 85_02 (9.8 -> 6.3 mm);
+docs/gapfill_results.md has every take. The time weighting (with one context size) lowered the mean over the 18 takes of its error / the
 rigid fill's from 0.736 to 0.713 (runs of 10-60 frames) and from 0.686 to 0.667 (60-240) against one fit per take
 (``time_scale=None``); scales of 0.5, 2 and 4 s and floors of 0.01 and 0.2 were within 0.012 of that, 4 s and 0.5 s
 the worst. Deterministic; measured samples are returned bit for bit.
