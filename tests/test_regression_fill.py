@@ -210,3 +210,21 @@ def test_regression_context_sizes_are_averaged():
     with pytest.raises(ValueError, match="context"):
         fill_regression(p, v, context=())
 
+
+
+def test_regression_only_fills_the_gaps_asked_for():
+    """``only``: the gaps holding one of its samples are filled exactly as without it; the others stay NaN."""
+    pos = sliding_limb(t=400, seed=7)
+    vis = np.ones(pos.shape[:2], dtype=bool)
+    p, v = holes(pos, vis, [(7, 30, 90), (7, 200, 260), (2, 120, 150), (5, 300, 330)])
+    full = fill_regression(p, v)
+    only = np.zeros_like(v)
+    only[40, 7] = only[140, 2] = True                                    # one sample in two of the four gaps
+    part = fill_regression(p, v, only=only)
+    asked = np.zeros_like(v)
+    asked[30:90, 7] = asked[120:150, 2] = True
+    assert np.isfinite(full[~v]).all()
+    assert np.array_equal(part[asked], full[asked])
+    assert np.isnan(part[~v & ~asked]).all() and np.array_equal(part[v], p[v])
+    with pytest.raises(ValueError, match="only"):
+        fill_regression(p, v, only=only[:10])

@@ -58,7 +58,7 @@ import numpy as np
 from occlu.core.units import DEFAULT_FPS
 from solver.capture.donors import (check_take, distance_stats, missing_runs, output_like,
                                    rank_rigid_donors)
-from solver.capture.kabsch import local_frames
+from solver.capture.kabsch import _local_frames, local_frames
 
 __all__ = ["fill_regression", "LocalModel"]
 
@@ -104,6 +104,52 @@ def _bin_sums(feats, y, starts):
     return sf, sy, sff, sfy
 
 
+@nb.njit(cache=True, nogil=True)
+def _centre(ref, wk):
+    """``ref -= wk @ ref`` in place (the weighted centroid of a (K, 3) shape moved to the origin)."""
+    for d in range(3):
+        m = 0.0
+        for q in range(ref.shape[0]):
+            m += wk[q] * ref[q, d]
+        for q in range(ref.shape[0]):
+            ref[q, d] -= m
+
+
+@nb.njit(cache=True, nogil=True)
+def _fit_frames(p, wk, shape_rows, target):
+    """A model's training arrays in one call: the mean shape ``ref`` (K, 3) of the context sets ``p`` (N, K, 3) by
+    two rounds of generalised Procrustes over the rows ``shape_rows`` (each round: align every set to ``ref``,
+    add the mean deviation, re-centre), then every set's deviation from ``ref`` in its local frame, (N, 3K), and
+    the ``target`` (N, 3) in that frame."""
+    n, k = p.shape[0], p.shape[1]
+    s = shape_rows.size
+    sp = np.empty((s, k, 3))
+    for i in range(s):
+        sp[i] = p[shape_rows[i]]
+    ref = sp[0].copy()
+    _centre(ref, wk)
+    c, r, dev = np.empty((s, 3)), np.empty((s, 3, 3)), np.empty((s, k, 3))
+    for _ in range(2):                                                        # generalised Procrustes
+        _local_frames(sp, wk, ref, c, r, dev)
+        for q in range(k):
+            for d in range(3):
+                acc = 0.0
+                for i in range(s):
+                    acc += dev[i, q, d]
+                ref[q, d] += acc / s                                          # the mean of the aligned sets
+        _centre(ref, wk)
+    c, r, dev = np.empty((n, 3)), np.empty((n, 3, 3)), np.empty((n, k, 3))
+    _local_frames(p, wk, ref, c, r, dev)
+    y = np.empty((n, 3))
+    for t in range(n):                                                        # target in the local frame
+        for i in range(3):
+            acc = 0.0
+            for j in range(3):
+                acc += r[t, i, j] * (target[t, j] - c[t, j])
+            y[t, i] = acc
+    return ref, dev.reshape(n, 3 * k), y
+
+
 class LocalModel:
     """The ridge regression of one target marker on one set of context markers (see the module docstring).
 
@@ -117,15 +163,9 @@ class LocalModel:
         self.cols, self.wk = np.asarray(cols), np.asarray(weights, dtype=np.float64) / np.sum(weights)
         self.ridge, self.time_scale = ridge, time_scale
         train = _spread(train, MAX_TRAIN)
-        p = pos[train[:, None], cols]                                             # (N, K, 3)
-        shape_p = p[_spread(np.arange(len(p)), MAX_SHAPE)]
-        ref = shape_p[0] - self.wk @ shape_p[0]
-        for _ in range(2):                                                        # generalised Procrustes
-            ref = ref + local_frames(shape_p, self.wk, ref)[2].mean(axis=0)       # the mean of the aligned sets
-            ref = ref - self.wk @ ref
-        self.ref = ref
-        c, r, feats = self._frames(p)
-        y = np.einsum("nij,nj->ni", r, pos[train, target] - c)                    # target in the local frame
+        p = np.ascontiguousarray(pos[train[:, None], cols])                       # (N, K, 3)
+        self.ref, feats, y = _fit_frames(p, self.wk, _spread(np.arange(len(p)), MAX_SHAPE),
+                                         np.ascontiguousarray(pos[train, target]))
         self._solved: dict[int | None, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         if time_scale is None:
             self._feats, self._y = feats, y
@@ -246,7 +286,7 @@ def fill_regression(pos: np.ndarray, visible: np.ndarray, context: int | tuple[i
                     candidates: int = 10, min_context: int = 3, max_std: float = 0.06, max_rel_std: float = 0.3,
                     min_covisible: int = 20, ridge: float = 1e-2, min_train: int = 40, max_gap: int | None = None,
                     donors: list[np.ndarray] | None = None, fps: float = DEFAULT_FPS,
-                    time_scale: float | None = TIME_SCALE) -> np.ndarray:
+                    time_scale: float | None = TIME_SCALE, only: np.ndarray | None = None) -> np.ndarray:
     """Local-frame regression fill (see the module docstring).
 
     ``candidates``: context markers per target, ranked by :func:`~solver.capture.donors.rank_rigid_donors` with
@@ -255,6 +295,8 @@ def fill_regression(pos: np.ndarray, visible: np.ndarray, context: int | tuple[i
     :data:`CONTEXTS`): each gives its own fill, edges joined, and a sample gets the mean of those that have it.
     ``ridge``: the regularisation, relative to the features' mean variance. ``min_train``: the fewest training
     frames a set needs (and at least 6 per context marker). ``max_gap``: only fill gaps up to this many frames.
+    ``only``: (T, M) bool, fill only the gaps that hold one of these samples (the others stay NaN): `--fill auto`
+    scores the fill on the holes it hid and needs nothing else of that take.
     """
     sizes = (int(context),) if np.isscalar(context) else tuple(int(c) for c in context)
     if not sizes or min(sizes) < 1:
@@ -262,6 +304,13 @@ def fill_regression(pos: np.ndarray, visible: np.ndarray, context: int | tuple[i
     pos, visible = check_take(pos, visible)
     out = output_like(pos, visible)
     mk, st, sp = missing_runs(visible, max_gap)
+    if only is not None and mk.size:
+        only = np.asarray(only, dtype=bool)
+        if only.shape != visible.shape:
+            raise ValueError(f"only must be {visible.shape}, got {only.shape}")
+        hits = np.concatenate([np.zeros((1, only.shape[1]), dtype=np.int64), np.cumsum(only, axis=0)])
+        wanted = hits[sp, mk] > hits[st, mk]                              # the run holds an ``only`` sample
+        mk, st, sp = mk[wanted], st[wanted], sp[wanted]
     if mk.size == 0:
         return out
     t = pos.shape[0]

@@ -46,6 +46,7 @@ from solver.capture.segments import describe as describe_cuts
 from solver.capture.segments import find_cuts, per_segment
 from solver.capture.shape_prior import CONFORMING_MEDIAN_U
 from solver.capture.fills import DEFAULT_CHAIN, FPS_METHODS, MEASURED, METHODS, by_segment, fill, find_gaps
+from solver.capture.regression import fill_regression
 
 #: ``--shape-prior auto``: a take whose landmarks' median discrepancy after the calibration *without* the prior
 #: (measured with the check's floor) is above this is not calibrated with the prior at all, so it pays for no second
@@ -488,7 +489,14 @@ def _classical_fills(fill_method: str, pos, vis, pos_cv, vis_cv, hidden, n: int,
     for m in classical:
         kw = {"fps": fps} if m in FPS_METHODS else {}
         cand_real[m] = _widen(by_segment(METHODS[m], pos, vis, cuts, **kw), n)
-        cand_cv[m] = _widen(by_segment(METHODS[m], pos_cv, vis_cv, cuts, **kw), n) if hidden.any() else cand_real[m]
+        if not hidden.any():
+            cand_cv[m] = cand_real[m]
+        elif m == "regression":
+            # the holed take's fill is only scored on the holes: its other gaps (the take's own) are left out
+            cand_cv[m] = _widen(per_segment(lambda p, v, h: fill_regression(p, v, only=h, **kw), cuts,
+                                            pos_cv, vis_cv, hidden), n)
+        else:
+            cand_cv[m] = _widen(by_segment(METHODS[m], pos_cv, vis_cv, cuts, **kw), n)
     return cand_real, cand_cv, time.perf_counter() - s0
 
 
