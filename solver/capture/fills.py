@@ -14,9 +14,9 @@ where they have none (they do fill gaps at a take's edges, from the donors). Eve
                       Kabsch fit of the donors from the nearest reference frames before and after to now, applied
                       to the target and blended
 :func:`fill_pattern`  the trajectory of the most correlated donor across the gap, offset to join both edges
-:func:`fill_regression`  (:mod:`solver.capture.regression`) the target in the local frame of up to 6 context
-                      markers, regressed on how their shape deviates from its mean: the rigid fill plus skin
-                      sliding; each gap joined to its edges
+:func:`fill_regression`  (:mod:`solver.capture.regression`) the target in the local frame of up to 6 (and, a
+                      second fill averaged with it, 8) context markers, regressed on how their shape deviates
+                      from its mean: the rigid fill plus skin sliding; each gap joined to its edges
 :func:`fill`          a chain of the above; also returns which method filled each sample
 ====================  =========================================================================================
 
