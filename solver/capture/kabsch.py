@@ -13,7 +13,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-__all__ = ["best_rotations", "local_frames", "rigid_moves"]
+__all__ = ["best_rotations", "local_frames", "procrustes_frames", "rigid_moves"]
 
 _NEWTON_STEPS = 12
 
@@ -157,6 +157,52 @@ def local_frames(p: np.ndarray, w: np.ndarray, ref: np.ndarray) -> tuple[np.ndar
     _local_frames(p, np.ascontiguousarray(w, dtype=np.float64), np.ascontiguousarray(ref, dtype=np.float64), c, r,
                   dev)
     return c, r, dev
+
+
+@nb.njit(cache=True, nogil=True)
+def _centre(ref, wk):
+    """``ref -= wk @ ref`` in place (the weighted centroid of a (K, 3) shape moved to the origin)."""
+    for d in range(3):
+        m = 0.0
+        for q in range(ref.shape[0]):
+            m += wk[q] * ref[q, d]
+        for q in range(ref.shape[0]):
+            ref[q, d] -= m
+
+
+@nb.njit(cache=True, nogil=True)
+def procrustes_frames(p, wk, shape_rows, target):
+    """The local-frame regression fill's training arrays in one call: the mean shape ``ref`` (K, 3) of the point
+    sets ``p`` (N, K, 3), weights ``wk`` (K,, summing to 1), by two rounds of generalised Procrustes over the rows
+    ``shape_rows`` (each round: align every set to ``ref``, add the mean deviation, re-centre); then every set's
+    deviation from ``ref`` in its local frame, (N, 3K), and the ``target`` points (N, 3) in that frame."""
+    n, k = p.shape[0], p.shape[1]
+    s = shape_rows.size
+    sp = np.empty((s, k, 3))
+    for i in range(s):
+        sp[i] = p[shape_rows[i]]
+    ref = sp[0].copy()
+    _centre(ref, wk)
+    c, r, dev = np.empty((s, 3)), np.empty((s, 3, 3)), np.empty((s, k, 3))
+    for _ in range(2):                                                        # generalised Procrustes
+        _local_frames(sp, wk, ref, c, r, dev)
+        for q in range(k):
+            for d in range(3):
+                acc = 0.0
+                for i in range(s):
+                    acc += dev[i, q, d]
+                ref[q, d] += acc / s                                          # the mean of the aligned sets
+        _centre(ref, wk)
+    c, r, dev = np.empty((n, 3)), np.empty((n, 3, 3)), np.empty((n, k, 3))
+    _local_frames(p, wk, ref, c, r, dev)
+    y = np.empty((n, 3))
+    for t in range(n):                                                        # target in the local frame
+        for i in range(3):
+            acc = 0.0
+            for j in range(3):
+                acc += r[t, i, j] * (target[t, j] - c[t, j])
+            y[t, i] = acc
+    return ref, dev.reshape(n, 3 * k), y
 
 
 @nb.njit(cache=True, nogil=True)

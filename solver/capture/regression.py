@@ -45,10 +45,10 @@ giving such sets the target's mean local position instead was far worse than the
 
 On the real captures' hold-out (``benchmarks/gapfill.py``, runs of 10-60 frames) this more than halves the rigid
 fill's error on the SFU jog (4.5 -> 1.9 mm) and cuts it by a third on the CMU 41-marker take 85_02 (9.8 -> 6.3 mm);
-docs/gapfill_results.md has every take. The time weighting (with one context size) lowered the mean over the 18 takes of its error / the
-rigid fill's from 0.736 to 0.713 (runs of 10-60 frames) and from 0.686 to 0.667 (60-240) against one fit per take
-(``time_scale=None``); scales of 0.5, 2 and 4 s and floors of 0.01 and 0.2 were within 0.012 of that, 4 s and 0.5 s
-the worst. Deterministic; measured samples are returned bit for bit.
+docs/gapfill_results.md has every take. The time weighting (with one context size) lowered the mean over the 18
+takes of its error / the rigid fill's from 0.736 to 0.713 (runs of 10-60 frames) and from 0.686 to 0.667 (60-240)
+against one fit per take (``time_scale=None``); scales of 0.5, 2 and 4 s and floors of 0.01 and 0.2 were within
+0.012 of that, 4 s and 0.5 s the worst. Deterministic; measured samples are returned bit for bit.
 """
 from __future__ import annotations
 
@@ -58,7 +58,7 @@ import numpy as np
 from occlu.core.units import DEFAULT_FPS
 from solver.capture.donors import (check_take, distance_stats, missing_runs, output_like,
                                    rank_rigid_donors)
-from solver.capture.kabsch import _local_frames, local_frames
+from solver.capture.kabsch import local_frames, procrustes_frames
 
 __all__ = ["fill_regression", "LocalModel"]
 
@@ -104,52 +104,6 @@ def _bin_sums(feats, y, starts):
     return sf, sy, sff, sfy
 
 
-@nb.njit(cache=True, nogil=True)
-def _centre(ref, wk):
-    """``ref -= wk @ ref`` in place (the weighted centroid of a (K, 3) shape moved to the origin)."""
-    for d in range(3):
-        m = 0.0
-        for q in range(ref.shape[0]):
-            m += wk[q] * ref[q, d]
-        for q in range(ref.shape[0]):
-            ref[q, d] -= m
-
-
-@nb.njit(cache=True, nogil=True)
-def _fit_frames(p, wk, shape_rows, target):
-    """A model's training arrays in one call: the mean shape ``ref`` (K, 3) of the context sets ``p`` (N, K, 3) by
-    two rounds of generalised Procrustes over the rows ``shape_rows`` (each round: align every set to ``ref``,
-    add the mean deviation, re-centre), then every set's deviation from ``ref`` in its local frame, (N, 3K), and
-    the ``target`` (N, 3) in that frame."""
-    n, k = p.shape[0], p.shape[1]
-    s = shape_rows.size
-    sp = np.empty((s, k, 3))
-    for i in range(s):
-        sp[i] = p[shape_rows[i]]
-    ref = sp[0].copy()
-    _centre(ref, wk)
-    c, r, dev = np.empty((s, 3)), np.empty((s, 3, 3)), np.empty((s, k, 3))
-    for _ in range(2):                                                        # generalised Procrustes
-        _local_frames(sp, wk, ref, c, r, dev)
-        for q in range(k):
-            for d in range(3):
-                acc = 0.0
-                for i in range(s):
-                    acc += dev[i, q, d]
-                ref[q, d] += acc / s                                          # the mean of the aligned sets
-        _centre(ref, wk)
-    c, r, dev = np.empty((n, 3)), np.empty((n, 3, 3)), np.empty((n, k, 3))
-    _local_frames(p, wk, ref, c, r, dev)
-    y = np.empty((n, 3))
-    for t in range(n):                                                        # target in the local frame
-        for i in range(3):
-            acc = 0.0
-            for j in range(3):
-                acc += r[t, i, j] * (target[t, j] - c[t, j])
-            y[t, i] = acc
-    return ref, dev.reshape(n, 3 * k), y
-
-
 class LocalModel:
     """The ridge regression of one target marker on one set of context markers (see the module docstring).
 
@@ -164,8 +118,8 @@ class LocalModel:
         self.ridge, self.time_scale = ridge, time_scale
         train = _spread(train, MAX_TRAIN)
         p = np.ascontiguousarray(pos[train[:, None], cols])                       # (N, K, 3)
-        self.ref, feats, y = _fit_frames(p, self.wk, _spread(np.arange(len(p)), MAX_SHAPE),
-                                         np.ascontiguousarray(pos[train, target]))
+        self.ref, feats, y = procrustes_frames(p, self.wk, _spread(np.arange(len(p)), MAX_SHAPE),
+                                               np.ascontiguousarray(pos[train, target]))
         self._solved: dict[int | None, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         if time_scale is None:
             self._feats, self._y = feats, y
