@@ -211,7 +211,6 @@ def test_regression_context_sizes_are_averaged():
         fill_regression(p, v, context=())
 
 
-
 def test_regression_only_fills_the_gaps_asked_for():
     """``only``: the gaps holding one of its samples are filled exactly as without it; the others stay NaN."""
     pos = sliding_limb(t=400, seed=7)

@@ -321,7 +321,7 @@ def fill_regression(pos: np.ndarray, visible: np.ndarray, context: int | tuple[i
         done: list[tuple[np.ndarray, np.ndarray]] = []
         for size in sizes:
             bits = _first_bits(visible_bits, size)
-            # a size whose context sets are another's in every frame that matters has that one's fill
+            # a size whose context set is another size's in every frame (few candidates) has that one's fill
             same = next((f for b, f in done if np.array_equal(b, bits)), None)
             filled = same if same is not None else \
                 _fill_gaps(model, clean, pos[:, j], bits, rows, gap_of, gs, ge, lens, middle, t)
