@@ -44,7 +44,8 @@ from occlu.motion.retarget_maps import CANONICAL, CHAIN_CHILD, resolve_map
 
 __all__ = ["MarkerRule", "MarkerLayout", "PlacedMarkers", "load_layout", "list_marker_layouts", "landmark_rules",
            "bind_layout", "rule_rays", "jitter_layout", "mirror_name", "place_markers", "bone_frames", "Surface",
-           "DEFAULT_OFFSET", "DEFAULT_SIGMA", "MARKER_LAYOUT_DIR", "landmark_bones", "RestLandmarks", "rest_landmarks"]
+           "DEFAULT_OFFSET", "DEFAULT_SIGMA", "MARKER_LAYOUT_DIR", "landmark_bones", "RestLandmarks", "rest_landmarks",
+           "canonical_indices"]
 
 MARKER_LAYOUT_DIR = Path(__file__).resolve().parents[1] / "assets" / "marker_layouts"
 DEFAULT_OFFSET = 0.0095  # m, marker centre above the skin (marker radius 7 mm + base 2.5 mm)
@@ -364,7 +365,7 @@ def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return rotation_between(a, b)
 
 
-def _canonical_indices(body: Body) -> dict[str, int]:
+def canonical_indices(body: Body) -> dict[str, int]:
     """Canonical bone name -> joint index of the body's skeleton."""
     names = body.skeleton.names
     if all(n in names for n in ("Hips", "LeftUpLeg", "LeftArm", "Head")):
@@ -378,7 +379,7 @@ def bone_frames(body: Body) -> dict[str, dict]:
 
     Returns ``{bone: {"joint": (3,), "tail": (3,), "axes": (3,3) columns along/front/out, "index": j}}``.
     """
-    idx = _canonical_indices(body)
+    idx = canonical_indices(body)
     g = body.skeleton.rest_global()
     pos = g[:, :3, 3]
     verts = np.asarray(body.rest_vertices, dtype=np.float64)
