@@ -46,7 +46,6 @@ from solver.capture.segments import describe as describe_cuts
 from solver.capture.segments import find_cuts, per_segment
 from solver.capture.shape_prior import CONFORMING_MEDIAN_U
 from solver.capture.fills import DEFAULT_CHAIN, FPS_METHODS, MEASURED, METHODS, by_segment, fill, find_gaps
-from solver.capture.regression import fill_regression
 
 #: ``--shape-prior auto``: a take whose landmarks' median discrepancy after the calibration *without* the prior
 #: (measured with the check's floor) is above this is not calibrated with the prior at all, so it pays for no second
@@ -493,7 +492,7 @@ def _classical_fills(fill_method: str, pos, vis, pos_cv, vis_cv, hidden, n: int,
             cand_cv[m] = cand_real[m]
         elif m == "regression":
             # the holed take's fill is only scored on the holes: its other gaps (the take's own) are left out
-            cand_cv[m] = _widen(per_segment(lambda p, v, h: fill_regression(p, v, only=h, **kw), cuts,
+            cand_cv[m] = _widen(per_segment(lambda p, v, h: METHODS[m](p, v, only=h, **kw), cuts,
                                             pos_cv, vis_cv, hidden), n)
         else:
             cand_cv[m] = _widen(by_segment(METHODS[m], pos_cv, vis_cv, cuts, **kw), n)
