@@ -79,6 +79,9 @@ def main():
 @click.option("--subject-aug-param", "subject_params", multiple=True, metavar="KEY=VALUE",
               help="Change one subject-augmentation setting (implies --subject-aug; repeatable), e.g. "
                    "placement_max=0.02, drop_max=0, scale_sigma=0.")
+@click.option("--mirror", type=click.FloatRange(0, 1), default=0.0, show_default=True,
+              help="Left-right mirroring: this share of the training frames mirrored (markers and joints swap "
+                   "sides; the rest pose's mirror plane is measured from the data; docs/solver.md).")
 @click.option("--log-every", type=int, default=0, show_default=True,
               help="Also a metrics row every N steps (OUT.metrics.csv; per epoch always).")
 @click.option("--micro-batches", type=click.IntRange(min=1), default=None,
@@ -92,7 +95,7 @@ def main():
 @user_errors
 def train_cmd(data, out, val, val_fraction, epochs, batch_size, lr, weight_decay, seed, workers, device, resume,
               d_model, heads, pos_layers, rot_layers, no_chain, no_decouple, no_augment, no_shuffle, max_steps, init,
-              subject_aug, subject_params, log_every, micro_batches, precision, force, quiet):
+              subject_aug, subject_params, mirror, log_every, micro_batches, precision, force, quiet):
     """Train the solver on DATA (an HDF5 dataset from `cmu-occlu generate`) and write a checkpoint.
 
     Metrics go beside it (OUT.metrics.csv, OUT.metrics.png at the end, OUT.tb/ when tensorboard is installed);
@@ -118,7 +121,7 @@ def train_cmd(data, out, val, val_fraction, epochs, batch_size, lr, weight_decay
                       augment=not no_augment, shuffle=not no_shuffle, max_steps=max_steps, model=mcfg, init=init,
                       subject_augment=SubjectAugment.from_settings(subject_params)
                       if subject_aug or subject_params else None, log_every=log_every,
-                      micro_batches=micro_batches, precision=precision)
+                      micro_batches=micro_batches, precision=precision, mirror=mirror)
     res = train(cfg, progress=not quiet)
     if res["rank"] != 0:  # under torchrun rank 0 reports
         return

@@ -233,3 +233,132 @@ class SubjectAugment:
         out["visible"] = vis
         out["shifted"] = batch["shifted"] & vis
         return out
+
+
+# --------------------------------------------------------------------------------------------------- mirroring
+#: a marker or joint without an other-side counterpart must sit this close to the body's mirror plane (metres,
+#: median over sample frames) for the set to be mirrored: a lateral marker like Plug-in Gait's RBAK has no
+#: counterpart, and a mirrored frame would put it on the wrong side under its own name
+MIDLINE_TOLERANCE = 0.03
+#: the rest pose must be this symmetric (metres: the largest difference between a bone and its counterpart's mirror)
+SYMMETRY_TOLERANCE = 0.01
+
+
+def other_side(name: str, names) -> str:
+    """The name of ``name``'s counterpart on the other side of the body among ``names``, or ``name`` itself.
+
+    Tried in order: ``Left`` <-> ``Right`` (any case), a leading ``L`` / ``R`` before an upper-case letter or a
+    digit (``LFHD``, ``LHipJoint``), ``l_`` / ``r_`` prefixes and ``_L`` / ``.L`` / ``_l`` / ``.l`` suffixes. A
+    candidate counts only when it is in ``names`` (``L4``, the fourth lumbar vertebra, stays ``L4``)."""
+    pool = set(names)
+    cands = []
+    for a, b in (("Left", "Right"), ("left", "right"), ("LEFT", "RIGHT")):
+        for x, y in ((a, b), (b, a)):
+            if x in name:
+                cands.append(name.replace(x, y, 1))
+    if len(name) > 1 and name[0] in "LR" and (name[1].isupper() or name[1].isdigit()):
+        cands.append({"L": "R", "R": "L"}[name[0]] + name[1:])
+    for x, y in (("l_", "r_"), ("r_", "l_"), ("L_", "R_"), ("R_", "L_")):
+        if name.startswith(x):
+            cands.append(y + name[len(x):])
+    for x, y in (("_L", "_R"), ("_R", "_L"), (".L", ".R"), (".R", ".L"), ("_l", "_r"), ("_r", "_l"),
+                 (".l", ".r"), (".r", ".l")):
+        if name.endswith(x):
+            cands.append(name[:-len(x)] + y)
+    for c in cands:
+        if c != name and c in pool:
+            return c
+    return name
+
+
+def side_permutation(names) -> np.ndarray:
+    """(N,) index of every name's counterpart (:func:`other_side`); an involution (pairs swap, the rest stay)."""
+    names = list(names)
+    index = {n: i for i, n in enumerate(names)}
+    perm = np.array([index[other_side(n, names)] for n in names], np.int64)
+    bad = [names[i] for i in range(len(names)) if perm[perm[i]] != i]
+    if bad:
+        raise InputError(None, "names", f"left/right counterparts are not pairs: {', '.join(bad)}")
+    return perm
+
+
+@dataclass
+class Mirror:
+    """Left-right mirroring of whole frames (issue 12, item 2): with probability ``p`` per frame, every position is
+    reflected through the world plane x = 0, markers and joints swap with their other-side counterparts, and the
+    global joint rotations (relative to the rest pose) become ``S R_j' S_rest``: ``S`` the world reflection,
+    ``S_rest`` the body's own mirror plane in rest-pose coordinates (measured from the data by
+    :meth:`from_frames`). The result is a frame of a mirrored subject moving the mirrored motion, seen by a
+    mirrored rig -- as valid a capture as the original. Random heading makes the choice of world plane immaterial.
+    """
+
+    p: float
+    marker_perm: np.ndarray  # (M,) counterpart of each marker
+    joint_perm: np.ndarray  # (J,) counterpart of each joint
+    rest_reflection: np.ndarray  # (3, 3) S_rest, a reflection (det -1)
+
+    @classmethod
+    def from_frames(cls, p: float, marker_names, joint_names, parents, frames: dict[str, np.ndarray]) -> "Mirror":
+        """The mirror of a dataset from its names and sample ``frames`` (``markers``, ``joints``,
+        ``joint_rotations``): the rest-pose mirror plane is fitted to the paired bones' rest vectors
+        ``R_parent^T (p_child - p_parent)``; :class:`InputError` when the rest pose is not mirror-symmetric or a
+        marker / joint without a counterpart lies off the plane (by more than :data:`MIDLINE_TOLERANCE`)."""
+        if not 0.0 <= p <= 1.0:
+            raise InputError(None, "--mirror", f"is a probability (0-1), got {p}")
+        mperm, jperm = side_permutation(marker_names), side_permutation(joint_names)
+        parents = np.asarray(parents, np.int64)
+        jt = np.asarray(frames["joints"], np.float64)
+        rot = np.asarray(frames["joint_rotations"], np.float64)
+        mk = np.asarray(frames["markers"], np.float64)
+        kids = np.nonzero(parents >= 0)[0]
+        rest = np.einsum("tjba,tjb->tja", rot[:, parents[kids]], jt[:, kids] - jt[:, parents[kids]])  # R^T d
+        rest = np.nanmedian(rest, axis=0)  # (K, 3) per bone, one body or several of one shape family
+        pos = {int(k): i for i, k in enumerate(kids)}
+        pairs = [(pos[k], pos[int(jperm[k])]) for k in kids if jperm[k] > k and int(jperm[k]) in pos]
+        if not pairs:
+            raise InputError(None, "--mirror", "the skeleton has no left/right joint pairs to mirror")
+        diff = np.array([rest[a] - rest[b] for a, b in pairs])  # = 2 n (n . a) for a reflection S = I - 2 n n^T
+        n = np.linalg.svd(diff, full_matrices=False)[2][0]
+        s_rest = np.eye(3) - 2.0 * np.outer(n, n)
+        err = max(float(np.linalg.norm(s_rest @ rest[a] - rest[b])) for a, b in pairs)
+        if err > SYMMETRY_TOLERANCE:
+            raise InputError(None, "--mirror", f"the rest pose is not left/right symmetric (a bone differs from "
+                                               f"its counterpart's mirror by {err * 100:.1f} cm)")
+        # unpaired joints and markers: on the mirror plane, measured in the root's rest frame
+        root = int(np.nonzero(parents < 0)[0][0])
+        off = []
+        for idx, pts, names in ((np.nonzero(jperm == np.arange(len(jperm)))[0], jt, joint_names),
+                                (np.nonzero(mperm == np.arange(len(mperm)))[0], mk, marker_names)):
+            if len(idx):
+                local = np.einsum("tba,tkb->tka", rot[:, root], pts[:, idx] - jt[:, root:root + 1])
+                d = np.abs(np.nanmedian(local @ n, axis=0))
+                off += [f"{names[i]} ({d[k] * 100:.0f} cm)" for k, i in enumerate(idx) if d[k] > MIDLINE_TOLERANCE]
+        if off:
+            raise InputError(None, "--mirror", f"no other-side counterpart for {', '.join(off)} off the body's "
+                                               f"midline: a mirrored frame would put it on the wrong side")
+        return cls(float(p), mperm, jperm, s_rest)
+
+    def __call__(self, batch: dict[str, np.ndarray], rng: np.random.Generator) -> dict[str, np.ndarray]:
+        """Mirror a random ``p`` share of the frames of ``batch`` (numpy); returns a new dict. No draw when
+        ``p`` is 0, so the rest of the augmentation's random stream is as without mirroring."""
+        if self.p <= 0:
+            return batch
+        b = len(batch["visible"])
+        flip = rng.random(b) < self.p
+        if not flip.any():
+            return batch
+        out = dict(batch)
+        s = np.diag([-1.0, 1.0, 1.0]).astype(np.float32)
+        mp, jp = self.marker_perm, self.joint_perm
+        for key, perm in (("markers", mp), ("observed", mp), ("joints", jp)):
+            v = batch[key].copy()
+            v[flip] = batch[key][flip][:, perm] @ s
+            out[key] = v
+        for key in ("visible", "shifted"):
+            v = batch[key].copy()
+            v[flip] = batch[key][flip][:, mp]
+            out[key] = v
+        r = batch["joint_rotations"].copy()
+        r[flip] = s @ batch["joint_rotations"][flip][:, jp] @ self.rest_reflection.astype(np.float32)
+        out["joint_rotations"] = r
+        return out

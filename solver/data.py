@@ -25,7 +25,7 @@ from torch.utils.data import IterableDataset, get_worker_info
 from occlu.core.errors import InputError
 from occlu.formats import hdf5 as schema
 
-from .augment import SEQUENCE_KEY, SubjectAugment
+from .augment import SEQUENCE_KEY, Mirror, SubjectAugment
 from .rotations import rotation_about_z
 
 #: the per-frame fields the solver reads (``camera_count`` is the generator's own diagnostic)
@@ -196,13 +196,14 @@ class FrameStream(IterableDataset):
 
     ``subject`` (:class:`solver.augment.SubjectAugment`, with ``marker_joint`` and ``parents``): a subject per
     sequence (each range is one sequence, keyed by its first frame), drawn from (seed, epoch, sequence) and applied
-    before ``augment``.
+    before ``augment``. ``mirror`` (:class:`solver.augment.Mirror`): a share of the frames mirrored left-right,
+    after the subject and before ``augment``.
     """
 
     def __init__(self, path, ranges: list[tuple[int, int]], batch_size: int = 256, shuffle: bool = True,
                  seed: int = 0, augment: Augment | None = None, block: int = 1024, buffer_blocks: int = 8,
                  drop_last: bool = False, rank: int | None = None, subject: SubjectAugment | None = None,
-                 marker_joint=None, parents=None):
+                 marker_joint=None, parents=None, mirror: Mirror | None = None):
         self.path = str(path)
         self.ranges = list(ranges)
         self.batch_size = int(batch_size)
@@ -215,6 +216,7 @@ class FrameStream(IterableDataset):
         self.epoch = 0
         self.rank = rank
         self.subject = subject
+        self.mirror = mirror
         if subject is not None and (marker_joint is None or parents is None):
             raise ValueError("subject augmentation needs marker_joint and parents")
         self.marker_joint = None if marker_joint is None else np.asarray(marker_joint, dtype=np.int64)
@@ -238,6 +240,8 @@ class FrameStream(IterableDataset):
         if self.subject is not None:
             batch = self.subject(batch, (self.seed, self.epoch), self.marker_joint, self.parents)
             batch.pop(SEQUENCE_KEY)
+        if self.mirror is not None:
+            batch = self.mirror(batch, rng)
         if self.augment is not None:
             batch = self.augment(batch, rng)
         return {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in batch.items()}

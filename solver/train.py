@@ -33,7 +33,7 @@ from tqdm import tqdm
 from occlu.core.errors import InputError
 
 from .checkpoint import make_checkpoint, model_from_checkpoint, read_checkpoint, save_checkpoint
-from .augment import SubjectAugment, assign_markers
+from .augment import Mirror, SubjectAugment, assign_markers
 from .data import Augment, FrameStream, read_info, sample_frames, split_sequences
 from .distributed import Dist, from_env, shard_sequences
 from .infer import pick_device
@@ -71,6 +71,8 @@ class TrainConfig:
     model: SolverConfig = field(default_factory=SolverConfig)
     augment_config: Augment = field(default_factory=Augment)
     subject_augment: SubjectAugment | None = None
+    #: left-right mirroring: the share of frames mirrored (solver.augment.Mirror; 0 = none, as before)
+    mirror: float = 0.0
     #: on a CPU, each batch as this many micro-batches side by side, one thread each with one torch thread (None:
     #: torch's thread count; 1: one pass with every torch thread). One process only: under torchrun each rank
     #: runs its batch in one pass
@@ -283,13 +285,16 @@ def _train(cfg: TrainConfig, progress: bool, dist: Dist, device: torch.device) -
     aug = cfg.augment_config if cfg.augment else None
     rank_key = dist.rank if dist.enabled else None
     subject = cfg.subject_augment if cfg.augment else None
-    marker_joint = None
-    if subject is not None:  # the joint each marker rides on, from the clean markers of sample frames
+    marker_joint = mirror = smp = None
+    if subject is not None or (cfg.augment and cfg.mirror > 0):
         smp = sample_frames(cfg.data, train_ranges, 2000, np.random.default_rng([cfg.seed, 2]))
+    if subject is not None:  # the joint each marker rides on, from the clean markers of sample frames
         marker_joint = assign_markers(smp["markers"], smp["joints"], smp["joint_rotations"])
+    if cfg.augment and cfg.mirror > 0:  # the counterparts and the rest pose's mirror plane, from the same frames
+        mirror = Mirror.from_frames(cfg.mirror, info.marker_names, info.joint_names, info.joint_parents, smp)
     stream = FrameStream(cfg.data, my_ranges, cfg.batch_size, shuffle=cfg.shuffle, seed=cfg.seed, augment=aug,
                          drop_last=min(share_frames) >= cfg.batch_size, rank=rank_key, subject=subject,
-                         marker_joint=marker_joint, parents=info.joint_parents)
+                         marker_joint=marker_joint, parents=info.joint_parents, mirror=mirror)
     vstream = (FrameStream(vinfo.path, my_val_ranges, max(cfg.batch_size, 512), shuffle=False)
                if my_val_ranges else None)
     # every rank takes the same number of steps: as many as the smallest share gives
