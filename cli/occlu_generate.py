@@ -37,6 +37,10 @@ def _parse_kv(values: tuple[str, ...]) -> dict:
 @click.option("--placement-jitter", type=float, default=None,
               help="Per-subject marker placement jitter in metres (default: the layout's; 0 = none).")
 @click.option("--fps", type=float, default=None, help="Resample every motion to this rate (e.g. 60).")
+@click.option("--speed", "speeds", type=float, multiple=True,
+              help="Speed augmentation: every take generated once per factor, played that many times as fast "
+                   "(repeatable, e.g. --speed 1 --speed 0.8 --speed 1.25; default 1: as read). Also mends a take "
+                   "whose file states the wrong frame rate (0.5 for a 60 Hz take labelled 120 Hz).")
 @click.option("--window", type=int, default=None, help="Frames per sequence (default: whole takes).")
 @click.option("--stride", type=int, default=None, help="Frames between window starts (default: --window).")
 @click.option("--seed", type=int, default=0, show_default=True)
@@ -82,8 +86,8 @@ def _parse_kv(values: tuple[str, ...]) -> dict:
 @click.option("--json", "json_out", type=click.Path(dir_okay=False), default=None, help="Write the summary as JSON.")
 @quiet_option
 @user_errors
-def generate(layouts, motions, out, marker_layout, bodies, body_categories, placement_jitter, fps, window, stride,
-             seed, backend, occlusion, occluder, layout_mode, random_heading, centre, min_cameras, merge_px, sim_params,
+def generate(layouts, motions, out, marker_layout, bodies, body_categories, placement_jitter, fps, speeds, window,
+             stride, seed, backend, occlusion, occluder, layout_mode, random_heading, centre, min_cameras, merge_px, sim_params,
              corruption, retarget_map, smpl_model, smpl_betas_sigma, smpl_gender, on_error, workers, dask,
              dask_shared_dir, resume, force, json_out, quiet):
     """Generate a ray-traced occlusion dataset (HDF5) from motion files."""
@@ -100,7 +104,8 @@ def generate(layouts, motions, out, marker_layout, bodies, body_categories, plac
             layouts = tuple(params.layouts)
     config = GenerateConfig(layouts=list(layouts), motions=list(motions), marker_layout=marker_layout,
                             bodies=list(bodies), body_categories=list(body_categories),
-                            placement_jitter=placement_jitter, fps=fps, window=window, stride=stride, seed=seed,
+                            placement_jitter=placement_jitter, fps=fps, speeds=list(speeds) or [1.0], window=window,
+                            stride=stride, seed=seed,
                             backend=backend, occlusion=occlusion, occluder=occluder, layout_mode=layout_mode,
                             random_heading=random_heading, centre=centre, min_cameras=min_cameras,
                             merge_px=merge_px, corruption=_parse_kv(corruption), retarget_map=retarget_map,

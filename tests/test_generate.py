@@ -146,3 +146,26 @@ def test_generate_with_a_user_smpl_model(tmp_path):
         assert "betas" in json.loads(f["sequences/body"][0])
     with pytest.raises(InputError, match="--smpl-model"):
         GenerateConfig(**{**SMALL, "smpl_model": str(model), "bodies": ["0"]}).validate()
+
+
+def test_speed_factors_plan_and_generate(tmp_path):
+    cfg = GenerateConfig(**{**SMALL, "motions": ["builtin:walk"], "window": None, "speeds": [1.0, 0.5]})
+    jobs = plan_jobs(cfg, ["builtin:walk"], {"builtin:walk": 100}, ["rig8"])
+    assert [(j.speed, j.sequences) for j in jobs] == [(1.0, [("walk", 0, 100, "rig8")]),
+                                                      (0.5, [("walk%x0.5", 0, 199, "rig8")])]
+    generate(cfg, tmp_path / "s.h5", quiet=True)
+    plain = GenerateConfig(**{**SMALL, "motions": ["builtin:walk"], "window": None})
+    generate(plain, tmp_path / "p.h5", quiet=True)
+    with h5py.File(tmp_path / "s.h5") as f, h5py.File(tmp_path / "p.h5") as g:
+        names = [n.decode() if isinstance(n, bytes) else n for n in f["sequences/name"][:]]
+        n = int(g["sequences/length"][0])
+        assert names == ["walk", "walk%x0.5"] and list(f["sequences/length"][:]) == [n, 2 * n - 1]
+        np.testing.assert_array_equal(f["markers"][:n], g["markers"][:])  # factor 1: the sequence as before
+        assert "speeds" not in g.attrs["config"] and "speeds" in f.attrs["config"]
+    for bad, msg in (([0.0], "between"), ([1.0, 1.0], "twice"), ([], "at least one")):
+        with pytest.raises(InputError, match=msg):
+            GenerateConfig(**{**SMALL, "speeds": bad}).validate()
+    out = tmp_path / "bad.h5"
+    r = CliRunner().invoke(main, ["generate", "--motions", "builtin:walk", "--speed", "0.5", "--speed", "20",
+                                  "--out", str(out), "-q"])
+    assert r.exit_code == 2 and "--speed" in r.output and not out.exists()

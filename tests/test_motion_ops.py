@@ -43,3 +43,26 @@ def test_rotate_about_up_rotates_every_joint_even_with_rest_rotations():
     r = rotate_about_up(m, np.pi / 2)
     rz = Rotation.from_euler("z", 90, degrees=True).as_matrix()
     np.testing.assert_allclose(r.joint_positions(), m.joint_positions() @ rz.T, atol=1e-12)
+
+
+def test_change_speed_plays_the_take_faster_or_slower_at_its_own_rate():
+    from occlu.motion.ops import change_speed, speed_frame_count
+
+    m = _motion()  # 121 frames, 1 s at 120 Hz
+    assert change_speed(m, 1.0) is m
+    half = change_speed(m, 0.5)
+    assert half.fps == m.fps and half.num_frames == speed_frame_count(121, 0.5) == 241
+    # every second frame of the slowed take is an original one; the ones between are halfway poses
+    np.testing.assert_allclose(half.joint_positions()[::2], m.joint_positions(), atol=1e-9)
+    mid = half.rotations[1::2, 1]
+    angle = np.sin(2 * np.arange(121) / 120.0)
+    ref = Rotation.from_rotvec(np.outer((angle[:-1] + angle[1:]) / 2, [0, 1.0, 0])).as_matrix()
+    np.testing.assert_allclose(mid, ref, atol=1e-9)  # about one axis, halfway by slerp is the mean angle
+    np.testing.assert_allclose(half.root_translation[1::2], (m.root_translation[:-1] + m.root_translation[1:]) / 2)
+    double = change_speed(m, 2.0)
+    assert double.num_frames == speed_frame_count(121, 2.0) == 61
+    np.testing.assert_allclose(double.joint_positions(), m.joint_positions()[::2], atol=1e-9)
+    odd = change_speed(m, 1.25)
+    assert odd.num_frames == speed_frame_count(121, 1.25) == 97  # 0, 1.25, ..., 120
+    assert odd.meta["speed"] == 1.25
+    np.testing.assert_allclose(odd.root_translation[-1], m.root_translation[-1])

@@ -1,4 +1,5 @@
-"""Pure functions on whole takes: resampling, windowing, rotating about the up axis, turning the arms out."""
+"""Pure functions on whole takes: resampling, playing faster or slower, windowing, rotating about the up axis, turning
+the arms out."""
 from __future__ import annotations
 
 from dataclasses import replace
@@ -22,10 +23,16 @@ def resample(motion: Motion, fps: float) -> Motion:
         return replace(out, fps=float(fps))
     t_src = np.arange(motion.num_frames) / motion.fps
     t_new = np.arange(0.0, t_src[-1] + 1e-9, 1.0 / fps)
-    i0 = np.clip(np.floor(t_new * motion.fps).astype(int), 0, motion.num_frames - 1)
+    return replace(_at(motion, t_new * motion.fps), fps=float(fps))
+
+
+def _at(motion: Motion, where: np.ndarray) -> Motion:
+    """The take at fractional frame indices ``where`` (ascending, within the take): slerped rotations, linearly
+    interpolated translations."""
+    i0 = np.clip(np.floor(where).astype(int), 0, motion.num_frames - 1)
     i1 = np.minimum(i0 + 1, motion.num_frames - 1)
-    w = np.clip(t_new * motion.fps - i0, 0.0, 1.0)
-    tn, j = len(t_new), motion.skeleton.num_joints
+    w = np.clip(where - i0, 0.0, 1.0)
+    tn, j = len(where), motion.skeleton.num_joints
     q0 = Rotation.from_matrix(motion.rotations[i0].reshape(-1, 3, 3)).as_quat().reshape(tn, j, 4)
     q1 = Rotation.from_matrix(motion.rotations[i1].reshape(-1, 3, 3)).as_quat().reshape(tn, j, 4)
     q1 = np.where((np.sum(q0 * q1, axis=-1) < 0)[..., None], -q1, q1)  # shortest arc
@@ -33,8 +40,28 @@ def resample(motion: Motion, fps: float) -> Motion:
     rot = Rotation.from_quat(q.reshape(-1, 4)).as_matrix().reshape(tn, j, 3, 3)
     lerp = lambda a: a[i0] * (1 - w).reshape(-1, *([1] * (a.ndim - 1))) + a[i1] * w.reshape(-1, *([1] * (a.ndim - 1)))
     lt = None if motion.local_translations is None else lerp(motion.local_translations)
-    return replace(motion, rotations=rot, root_translation=lerp(motion.root_translation), fps=float(fps),
-                   local_translations=lt)
+    return replace(motion, rotations=rot, root_translation=lerp(motion.root_translation), local_translations=lt)
+
+
+def change_speed(motion: Motion, factor: float) -> Motion:
+    """The take played ``factor`` times as fast (0.5: half speed) at its own frame rate: frame k is the pose at
+    k·``factor`` of the original frames (slerped rotations, interpolated translations, as :func:`resample`), so
+    a take of T frames has :func:`speed_frame_count` frames after it. ``factor`` 1 returns ``motion`` itself."""
+    if not factor > 0:
+        raise ValueError("speed factor must be positive")
+    if abs(factor - 1.0) < 1e-12:
+        return motion
+    n = speed_frame_count(motion.num_frames, factor)
+    out = _at(motion, np.minimum(np.arange(n) * float(factor), motion.num_frames - 1))
+    return replace(out, meta={**motion.meta, "speed": float(factor)})
+
+
+def speed_frame_count(num_frames: int, factor: float) -> int:
+    """The number of frames :func:`change_speed` gives for a take of ``num_frames`` (the generator plans with it,
+    without loading the take): every whole multiple of ``factor`` up to the last frame."""
+    if abs(factor - 1.0) < 1e-12:
+        return int(num_frames)
+    return int(np.floor((num_frames - 1) / float(factor) + 1e-9)) + 1
 
 
 def _slerp(q0: np.ndarray, q1: np.ndarray, w: np.ndarray) -> np.ndarray:

@@ -53,6 +53,7 @@ def run_job(res: Resources, job: Job, parts_dir: Path, progress=None,
     motion = res.motions.pop(job.source, None) or load_source(job.source, res.config.fps)
     if not motion.source:
         motion.source = job.source
+    motion = job.motion(motion)  # at the job's speed (speed augmentation; the take itself at 1)
     tick("read")
     out = []
     for seq_id, a, b, lay in todo:
@@ -380,7 +381,7 @@ def generate(config: GenerateConfig, out: str | os.PathLike, *, resume: bool = F
         from occlu.pipeline.parts import write_part_bytes
 
         with stack:
-            todo = [Job(j.source, [s for s in j.sequences if not part_exists(parts, s[0])]) for j in jobs]
+            todo = [Job(j.source, [s for s in j.sequences if not part_exists(parts, s[0])], j.speed) for j in jobs]
             todo = [j for j in todo if j.sequences]
             threads = max(1, (os.cpu_count() or 1) // cluster_spec.workers) if cluster_spec.is_local else 1
             args = (config.to_json(), _rig_specs(rig_paths), os.getcwd(),

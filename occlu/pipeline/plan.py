@@ -36,6 +36,8 @@ class GenerateConfig:
     body_categories: list[str] = field(default_factory=list)
     placement_jitter: float | None = None  # metres; None = the layout's per-marker default; 0 = none
     fps: float | None = None
+    #: every take is generated once per factor, played that many times as fast (speed augmentation; 1 = as read)
+    speeds: list[float] = field(default_factory=lambda: [1.0])
     window: int | None = None  # frames per sequence (after resampling); None = whole takes
     stride: int | None = None
     seed: int = 0
@@ -74,6 +76,13 @@ class GenerateConfig:
             raise InputError(None, "--fps", f"must be positive, got {self.fps}")
         if self.window is not None and self.window < 2:
             raise InputError(None, "--window", f"must be at least 2 frames, got {self.window}")
+        if not self.speeds:
+            raise InputError(None, "--speed", "at least one factor is needed")
+        for f in self.speeds:
+            if not 0.1 <= f <= 10:
+                raise InputError(None, "--speed", f"factors must be between 0.1 and 10, got {f:g}")
+        if len({round(f, 9) for f in self.speeds}) != len(self.speeds):
+            raise InputError(None, "--speed", "a factor is given twice")
         if self.stride is not None and self.stride < 1:
             raise InputError(None, "--stride", f"must be at least 1, got {self.stride}")
         if self.placement_jitter is not None and self.placement_jitter < 0:
@@ -93,6 +102,8 @@ class GenerateConfig:
         d = asdict(self)
         if d["sim_params"] is None:  # the centre-ray model: the same JSON (and part digest) as before issue 14
             del d["sim_params"]
+        if d["speeds"] == [1.0]:  # no speed augmentation: the same JSON (and part digest) as before it existed
+            del d["speeds"]
         return json.dumps(d, sort_keys=True)
 
     def digest(self) -> str:
@@ -103,6 +114,13 @@ class GenerateConfig:
 class Job:
     source: str  # a file path or "builtin:<name>"
     sequences: list[tuple[str, int, int, str]]  # (sequence id, start, stop, layout name)
+    speed: float = 1.0  # the take played this many times as fast (occlu.motion.ops.change_speed)
+
+    def motion(self, motion):
+        """``motion`` (the source as read) at this job's speed."""
+        from occlu.motion.ops import change_speed
+
+        return change_speed(motion, self.speed)
 
 
 # --------------------------------------------------------------------------------------------------- sources
@@ -189,21 +207,25 @@ def sequence_seed(global_seed: int, sequence_id: str) -> int:
 
 def plan_jobs(config: GenerateConfig, sources: list[str], frame_counts: dict[str, int],
               layout_names: list[str]) -> list[Job]:
-    """Sequence ids are ``<stem>[#k][@layout]``; with ``layout_mode='random'`` a sequence's layout is drawn from a
-    generator seeded by the sequence id, so the plan itself is deterministic."""
-    from occlu.motion.ops import windows
+    """Sequence ids are ``<stem>[%x<speed>][#k][@layout]`` (``%x0.8``: the take at 0.8 times its speed, only for a
+    factor other than 1); with ``layout_mode='random'`` a sequence's layout is drawn from a generator seeded by the
+    sequence id, so the plan itself is deterministic. ``frame_counts``: each source's frames as read (after
+    ``fps``)."""
+    from occlu.motion.ops import speed_frame_count, windows
 
     jobs, used = [], set()
     for src in sources:
-        base = unique_name(source_stem(src), used)
-        wins = windows(frame_counts[src], config.window, config.stride)
-        seqs = []
-        for w, (a, b) in enumerate(wins):
-            sid = base if len(wins) == 1 else f"{base}#{w}"
-            if config.layout_mode == "all":
-                seqs += [(f"{sid}@{lay}", a, b, lay) for lay in layout_names]
-            else:
-                rng = np.random.default_rng(sequence_seed(config.seed, "layout:" + sid))
-                seqs.append((sid, a, b, layout_names[int(rng.integers(len(layout_names)))]))
-        jobs.append(Job(src, seqs))
+        stem = unique_name(source_stem(src), used)
+        for speed in config.speeds:
+            base = stem if abs(speed - 1.0) < 1e-12 else f"{stem}%x{speed:g}"
+            wins = windows(speed_frame_count(frame_counts[src], speed), config.window, config.stride)
+            seqs = []
+            for w, (a, b) in enumerate(wins):
+                sid = base if len(wins) == 1 else f"{base}#{w}"
+                if config.layout_mode == "all":
+                    seqs += [(f"{sid}@{lay}", a, b, lay) for lay in layout_names]
+                else:
+                    rng = np.random.default_rng(sequence_seed(config.seed, "layout:" + sid))
+                    seqs.append((sid, a, b, layout_names[int(rng.integers(len(layout_names)))]))
+            jobs.append(Job(src, seqs, float(speed)))
     return jobs
