@@ -87,8 +87,8 @@ def _parse_kv(values: tuple[str, ...]) -> dict:
 @quiet_option
 @user_errors
 def generate(layouts, motions, out, marker_layout, bodies, body_categories, placement_jitter, fps, speeds, window,
-             stride, seed, backend, occlusion, occluder, layout_mode, random_heading, centre, min_cameras, merge_px, sim_params,
-             corruption, retarget_map, smpl_model, smpl_betas_sigma, smpl_gender, on_error, workers, dask,
+             stride, seed, backend, occlusion, occluder, layout_mode, random_heading, centre, min_cameras, merge_px,
+             sim_params, corruption, retarget_map, smpl_model, smpl_betas_sigma, smpl_gender, on_error, workers, dask,
              dask_shared_dir, resume, force, json_out, quiet):
     """Generate a ray-traced occlusion dataset (HDF5) from motion files."""
     from occlu.pipeline.generate import GenerateConfig, generate as run
