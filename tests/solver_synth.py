@@ -68,31 +68,38 @@ def write_h5(path, n_seq: int = 4, frames: int = 80, seed: int = 0, occlusion: f
     shifted = vis & (rng.random((f_, m)) < shift)
     obs = markers + shifted[..., None] * rng.uniform(-0.05, 0.05, (f_, m, 3)).astype(np.float32)
     obs[~vis] = np.nan
+    write_arrays(path, {"markers": markers, "observed": obs, "visible": vis, "shifted": shifted, "joints": joints,
+                        "joint_rotations": rots}, names, JOINTS, PARENTS, frames,
+                 sources=[f"take{i // 2}" for i in range(n_seq)])
+    return {"markers": markers, "observed": obs, "visible": vis, "joints": joints, "joint_rotations": rots}
+
+
+def write_arrays(path, arrays: dict, marker_names, joint_names, parents, frames: int, sources) -> None:
+    """Write per-frame ``arrays`` (``markers``, ``observed``, ``visible``, ``shifted``, ``joints``,
+    ``joint_rotations``) of ``len(sources)`` sequences of ``frames`` frames each in the HDF5 schema."""
+    n_seq = len(sources)
     with h5py.File(path, "w") as f:
         kw = dict(chunks=True, compression="lzf")
-        f.create_dataset("markers", data=markers, **kw)
-        f.create_dataset("observed", data=obs, **kw)
-        f.create_dataset("visible", data=vis, **kw)
-        f.create_dataset("camera_count", data=(vis * 3).astype(np.uint8), **kw)
-        f.create_dataset("shifted", data=shifted, **kw)
-        f.create_dataset("joints", data=joints, **kw)
-        f.create_dataset("joint_rotations", data=rots, **kw)
+        for key in ("markers", "observed", "visible"):
+            f.create_dataset(key, data=arrays[key], **kw)
+        f.create_dataset("camera_count", data=(arrays["visible"] * 3).astype(np.uint8), **kw)
+        for key in ("shifted", "joints", "joint_rotations"):
+            f.create_dataset(key, data=arrays[key], **kw)
         g = f.create_group("sequences")
         st = h5py.string_dtype("utf-8")
         g["start"] = np.arange(n_seq, dtype=np.int64) * frames
         g["length"] = np.full(n_seq, frames, dtype=np.int64)
         g.create_dataset("name", data=[f"seq{i}" for i in range(n_seq)], dtype=st)
-        g.create_dataset("source", data=[f"take{i // 2}" for i in range(n_seq)], dtype=st)
+        g.create_dataset("source", data=list(sources), dtype=st)
         g.create_dataset("layout", data=["synthetic"] * n_seq, dtype=st)
         g.create_dataset("body", data=["{}"] * n_seq, dtype=st)
         g["fps"] = np.full(n_seq, 60.0)
         g["seed"] = np.arange(n_seq, dtype=np.uint64)
-        f.attrs["marker_names"] = names
-        f.attrs["joint_names"] = JOINTS
-        f.attrs["joint_parents"] = np.array(PARENTS, dtype=np.int64)
+        f.attrs["marker_names"] = list(marker_names)
+        f.attrs["joint_names"] = list(joint_names)
+        f.attrs["joint_parents"] = np.array(parents, dtype=np.int64)
         f.attrs["units"] = "m"
         f.attrs["up_axis"] = "Z"
         f.attrs["rig_yaml"] = ""
         f.attrs["generator_version"] = "synthetic-test"
         f.attrs["config"] = "{}"
-    return {"markers": markers, "observed": obs, "visible": vis, "joints": joints, "joint_rotations": rots}

@@ -1,11 +1,12 @@
 """Left-right mirroring of training frames (solver.augment.Mirror, `mocap-solve train --mirror`)."""
 from __future__ import annotations
 
-import h5py
 import numpy as np
 import pytest
 from click.testing import CliRunner
 from scipy.spatial.transform import Rotation
+
+import solver_synth
 
 from occlu.core.errors import InputError
 from solver.augment import Mirror, other_side, side_permutation
@@ -152,28 +153,8 @@ def test_asymmetric_rest_pose_is_refused():
 def _write(path, n_seq=3, frames=120):
     parts = [_frames(n=frames, seed=10 + k, heading=0.3 * k)[0] for k in range(n_seq)]
     cat = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
-    with h5py.File(path, "w") as f:
-        for k in ("markers", "observed", "visible", "shifted", "joints", "joint_rotations"):
-            f.create_dataset(k, data=cat[k], chunks=True)
-        f.create_dataset("camera_count", data=(cat["visible"] * 3).astype(np.uint8), chunks=True)
-        g = f.create_group("sequences")
-        st = h5py.string_dtype("utf-8")
-        g["start"] = np.arange(n_seq, dtype=np.int64) * frames
-        g["length"] = np.full(n_seq, frames, dtype=np.int64)
-        g.create_dataset("name", data=[f"seq{i}" for i in range(n_seq)], dtype=st)
-        g.create_dataset("source", data=[f"take{i}" for i in range(n_seq)], dtype=st)
-        g.create_dataset("layout", data=["synthetic"] * n_seq, dtype=st)
-        g.create_dataset("body", data=["{}"] * n_seq, dtype=st)
-        g["fps"] = np.full(n_seq, 60.0)
-        g["seed"] = np.arange(n_seq, dtype=np.uint64)
-        f.attrs["marker_names"] = sorted(MARKERS)
-        f.attrs["joint_names"] = JOINTS
-        f.attrs["joint_parents"] = np.array(PARENTS, dtype=np.int64)
-        f.attrs["units"] = "m"
-        f.attrs["up_axis"] = "Z"
-        f.attrs["rig_yaml"] = ""
-        f.attrs["generator_version"] = "synthetic-test"
-        f.attrs["config"] = "{}"
+    solver_synth.write_arrays(path, cat, sorted(MARKERS), JOINTS, PARENTS, frames,
+                              sources=[f"take{i}" for i in range(n_seq)])
 
 
 def test_train_cli_mirror(tmp_path):
