@@ -82,6 +82,10 @@ def main():
 @click.option("--mirror", type=click.FloatRange(0, 1), default=0.0, show_default=True,
               help="Left-right mirroring: this share of the training frames mirrored (markers and joints swap "
                    "sides; the rest pose's mirror plane is measured from the data; docs/solver.md).")
+@click.option("--context", "context", default=None, metavar="SECONDS[,SECONDS...]",
+              help="Temporal context: the position solver also reads the frames this many seconds before and after "
+                   "each frame, e.g. 0.05,0.2 (default: per frame; with --init from a per-frame model the context "
+                   "layer starts at zero; docs/solver.md, \"Temporal context\").")
 @click.option("--log-every", type=int, default=0, show_default=True,
               help="Also a metrics row every N steps (OUT.metrics.csv; per epoch always).")
 @click.option("--micro-batches", type=click.IntRange(min=1), default=None,
@@ -95,7 +99,7 @@ def main():
 @user_errors
 def train_cmd(data, out, val, val_fraction, epochs, batch_size, lr, weight_decay, seed, workers, device, resume,
               d_model, heads, pos_layers, rot_layers, no_chain, no_decouple, no_augment, no_shuffle, max_steps, init,
-              subject_aug, subject_params, mirror, log_every, micro_batches, precision, force, quiet):
+              subject_aug, subject_params, mirror, context, log_every, micro_batches, precision, force, quiet):
     """Train the solver on DATA (an HDF5 dataset from `cmu-occlu generate`) and write a checkpoint.
 
     Metrics go beside it (OUT.metrics.csv, OUT.metrics.png at the end, OUT.tb/ when tensorboard is installed);
@@ -104,6 +108,7 @@ def train_cmd(data, out, val, val_fraction, epochs, batch_size, lr, weight_decay
     Data-parallel on N processes: `torchrun --standalone --nproc_per_node N --no-python mocap-solve train DATA
     --out model.pt` (gloo on CPU, nccl on CUDA; each rank reads its share of the sequences, rank 0 writes)."""
     from solver.augment import SubjectAugment
+    from solver.context import parse_seconds
     from solver.model import SolverConfig
     from solver.train import TrainConfig, train
 
@@ -114,8 +119,12 @@ def train_cmd(data, out, val, val_fraction, epochs, batch_size, lr, weight_decay
         _exists(init)
     if not resume:
         refuse_overwrite(force, out, option="--out")
+    try:
+        offsets = parse_seconds(context) if context is not None else ()
+    except ValueError as err:
+        raise click.BadParameter(str(err), param_hint="--context") from None
     mcfg = SolverConfig(d_model=d_model, heads=heads, pos_layers=pos_layers, rot_layers=rot_layers,
-                        chain=not no_chain, decouple=not no_decouple)
+                        chain=not no_chain, decouple=not no_decouple, context=offsets)
     cfg = TrainConfig(data=data, out=out, val=val, val_fraction=val_fraction, epochs=epochs, batch_size=batch_size,
                       lr=lr, weight_decay=weight_decay, seed=seed, workers=workers, device=device, resume=resume,
                       augment=not no_augment, shuffle=not no_shuffle, max_steps=max_steps, model=mcfg, init=init,

@@ -302,7 +302,8 @@ class Mirror:
         """The mirror of a dataset from its names and sample ``frames`` (``markers``, ``joints``,
         ``joint_rotations``): the rest-pose mirror plane is fitted to the paired bones' rest vectors
         ``R_parent^T (p_child - p_parent)``; :class:`InputError` when the rest pose is not mirror-symmetric or a
-        marker / joint without a counterpart lies off the plane (by more than :data:`MIDLINE_TOLERANCE`)."""
+        marker / joint without a counterpart lies off the plane (by more than :data:`MIDLINE_TOLERANCE`, in the rest
+        pose: each marker at its median offset from the joint it rides on, :func:`assign_markers`)."""
         if not 0.0 <= p <= 1.0:
             raise InputError(None, "--mirror", f"is a probability (0-1), got {p}")
         mperm, jperm = side_permutation(marker_names), side_permutation(joint_names)
@@ -324,27 +325,41 @@ class Mirror:
         if err > SYMMETRY_TOLERANCE:
             raise InputError(None, "--mirror", f"the rest pose is not left/right symmetric (a bone differs from "
                                                f"its counterpart's mirror by {err * 100:.1f} cm)")
-        # unpaired joints and markers: on the mirror plane, measured in the root's rest frame
-        root = int(np.nonzero(parents < 0)[0][0])
+        # unpaired joints and markers must lie on the mirror plane of the *rest pose*: joints chained from their
+        # rest bones, each marker at its median offset in the frame of the joint it rides on. Measured in a
+        # moving frame (the root's), a head marker would leave the plane whenever a take turns the head
+        rest_pos = np.zeros((len(parents), 3))
+        for j in range(len(parents)):
+            if parents[j] >= 0:
+                rest_pos[j] = rest_pos[parents[j]] + rest[pos[j]]
+        paired = [(a, int(jperm[a])) for a in range(len(jperm)) if jperm[a] != a]
+        plane = float(np.mean([(rest_pos[a] + rest_pos[b]) @ n / 2 for a, b in paired])) if paired else 0.0
+        rides = assign_markers(mk, jt, rot)
+        local = np.nanmedian(np.einsum("tmba,tmb->tma", rot[:, rides], mk - jt[:, rides]), axis=0)
+        marker_rest = rest_pos[rides] + local
         off = []
-        for idx, pts, names in ((np.nonzero(jperm == np.arange(len(jperm)))[0], jt, joint_names),
-                                (np.nonzero(mperm == np.arange(len(mperm)))[0], mk, marker_names)):
-            if len(idx):
-                local = np.einsum("tba,tkb->tka", rot[:, root], pts[:, idx] - jt[:, root:root + 1])
-                d = np.abs(np.nanmedian(local @ n, axis=0))
-                off += [f"{names[i]} ({d[k] * 100:.0f} cm)" for k, i in enumerate(idx) if d[k] > MIDLINE_TOLERANCE]
+        for idx, pts, names in ((np.nonzero(jperm == np.arange(len(jperm)))[0], rest_pos, joint_names),
+                                (np.nonzero(mperm == np.arange(len(mperm)))[0], marker_rest, marker_names)):
+            d = np.abs(pts[idx] @ n - plane)
+            off += [f"{names[i]} ({d[k] * 100:.0f} cm)" for k, i in enumerate(idx) if d[k] > MIDLINE_TOLERANCE]
         if off:
             raise InputError(None, "--mirror", f"no other-side counterpart for {', '.join(off)} off the body's "
                                                f"midline: a mirrored frame would put it on the wrong side")
         return cls(float(p), mperm, jperm, s_rest)
 
-    def __call__(self, batch: dict[str, np.ndarray], rng: np.random.Generator) -> dict[str, np.ndarray]:
+    def __call__(self, batch: dict[str, np.ndarray], rng: np.random.Generator,
+                 groups: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """Mirror a random ``p`` share of the frames of ``batch`` (numpy); returns a new dict. No draw when
-        ``p`` is 0, so the rest of the augmentation's random stream is as without mirroring."""
+        ``p`` is 0, so the rest of the augmentation's random stream is as without mirroring. ``groups`` (B,)
+        int: frames of one group (a frame and its temporal context) are mirrored together, one draw per group."""
         if self.p <= 0:
             return batch
         b = len(batch["visible"])
-        flip = rng.random(b) < self.p
+        if groups is None:
+            flip = rng.random(b) < self.p
+        else:
+            groups = np.asarray(groups, dtype=np.int64)
+            flip = (rng.random(int(groups.max()) + 1) < self.p)[groups]
         if not flip.any():
             return batch
         out = dict(batch)

@@ -26,11 +26,15 @@ from occlu.core.errors import InputError
 from occlu.formats import hdf5 as schema
 
 from .augment import SEQUENCE_KEY, Mirror, SubjectAugment
+from .context import CONTEXT_OBSERVED, CONTEXT_VISIBLE
 from .rotations import rotation_about_z
 
 #: the per-frame fields the solver reads (``camera_count`` is the generator's own diagnostic)
 SOLVER_FIELDS = (schema.MARKERS, schema.OBSERVED, schema.VISIBLE, schema.SHIFTED, schema.JOINTS,
                  schema.JOINT_ROTATIONS)
+#: FrameStream's buffer keys of the context frames (prefix) and of whether a step stays inside the sequence
+_CTX = "ctx:"
+_CTX_INSIDE = "ctx_inside"
 #: the ones a file must have (``shifted`` is all False when absent)
 REQUIRED_FIELDS = tuple(k for k in SOLVER_FIELDS if k != schema.SHIFTED)
 
@@ -128,6 +132,8 @@ class Augment:
     * extra random occlusion, Holden-style: per frame p = min(|N(0, occlusion_sigma)|, 2·occlusion_sigma);
     * extra shifted markers: per frame p = min(|N(0, shift_sigma)|, 2·shift_sigma), offset U(-shift_beta, shift_beta)^3.
     At least ``min_visible`` markers per frame stay visible (extra occlusion is skipped on frames that would drop below).
+    ``groups`` (B,) int: frames of one group (a frame and its temporal context) share one rotation, drawn per group;
+    occlusion and shifts stay per frame.
     """
     rotate_z: bool = True
     occlusion_sigma: float = 0.1
@@ -135,11 +141,17 @@ class Augment:
     shift_beta: float = 0.1
     min_visible: int = 4
 
-    def __call__(self, batch: dict[str, np.ndarray], rng: np.random.Generator) -> dict[str, np.ndarray]:
+    def __call__(self, batch: dict[str, np.ndarray], rng: np.random.Generator,
+                 groups: np.ndarray | None = None) -> dict[str, np.ndarray]:
         b, m = batch["visible"].shape
         out = dict(batch)
         if self.rotate_z:
-            rz = rotation_about_z(rng.uniform(-math.pi, math.pi, size=b)).astype(np.float32)
+            if groups is None:
+                rz = rotation_about_z(rng.uniform(-math.pi, math.pi, size=b)).astype(np.float32)
+            else:
+                groups = np.asarray(groups, dtype=np.int64)
+                n_groups = int(groups.max()) + 1
+                rz = rotation_about_z(rng.uniform(-math.pi, math.pi, size=n_groups)).astype(np.float32)[groups]
             for key in ("markers", "observed", "joints"):
                 out[key] = np.einsum("bij,bnj->bni", rz, batch[key])
             out["joint_rotations"] = np.einsum("bij,bnjk->bnik", rz, batch["joint_rotations"])
@@ -163,14 +175,14 @@ class Augment:
         return out
 
 
-def _blocks(ranges: list[tuple[int, int]], block: int, with_start: bool = False) -> list[tuple[int, ...]]:
-    """Chunk-aligned (start, end) blocks of the ranges; ``with_start``: (start, end, the range's first frame)."""
+def _blocks(ranges: list[tuple[int, int]], block: int) -> list[tuple[int, int]]:
+    """Chunk-aligned (start, end) blocks of the ranges."""
     out = []
     for a, b in ranges:
         s = a
         while s < b:
             e = min(b, (s // block + 1) * block)  # chunk-aligned ends
-            out.append((s, e, a) if with_start else (s, e))
+            out.append((s, e))
             s = e
     return out
 
@@ -198,13 +210,22 @@ class FrameStream(IterableDataset):
     sequence (each range is one sequence, keyed by its first frame), drawn from (seed, epoch, sequence) and applied
     before ``augment``. ``mirror`` (:class:`solver.augment.Mirror`): a share of the frames mirrored left-right,
     after the subject and before ``augment``.
+
+    ``context`` (frame steps, :func:`solver.context.frame_offsets`): every frame also carries the frames at those
+    steps from it in its own sequence (:data:`~solver.context.CONTEXT_OBSERVED` (B, K, M, 3), NaN where missing,
+    and :data:`~solver.context.CONTEXT_VISIBLE` (B, K, M)). A frame and its context go through the augmentation
+    together: the same subject, the same mirroring and rotation; extra occlusion and shifts are drawn per frame.
+    A step outside the sequence is missing.
     """
 
     def __init__(self, path, ranges: list[tuple[int, int]], batch_size: int = 256, shuffle: bool = True,
                  seed: int = 0, augment: Augment | None = None, block: int = 1024, buffer_blocks: int = 8,
                  drop_last: bool = False, rank: int | None = None, subject: SubjectAugment | None = None,
-                 marker_joint=None, parents=None, mirror: Mirror | None = None):
+                 marker_joint=None, parents=None, mirror: Mirror | None = None, context=None):
         self.path = str(path)
+        self.context = tuple(int(k) for k in context) if context else ()
+        if 0 in self.context:
+            raise ValueError("a context step of 0 is the frame itself")
         self.ranges = list(ranges)
         self.batch_size = int(batch_size)
         self.shuffle = shuffle
@@ -229,21 +250,54 @@ class FrameStream(IterableDataset):
     def __len__(self) -> int:  # batches per epoch (approximate with several workers: each may end with a short one)
         return (self.n_frames // self.batch_size) if self.drop_last else math.ceil(self.n_frames / self.batch_size)
 
-    def _read(self, f, a: int, b: int, start: int) -> dict[str, np.ndarray]:
-        out = read_frames(f, a, b)
+    def _read(self, f, a: int, b: int, start: int, end: int) -> dict[str, np.ndarray]:
+        if self.context:
+            out = self._read_with_context(f, a, b, start, end)
+        else:
+            out = read_frames(f, a, b)
         if self.subject is not None:
             out[SEQUENCE_KEY] = np.full(b - a, start, np.int64)
         return out
 
+    def _read_with_context(self, f, a: int, b: int, start: int, end: int) -> dict[str, np.ndarray]:
+        """Frames [a, b) of the sequence [start, end) and, under ``_CTX + key``, their context frames (n, K, ...);
+        ``_CTX_INSIDE`` (n, K): whether the step stays inside the sequence."""
+        steps = np.asarray(self.context, dtype=np.int64)
+        lo, hi = max(start, a + min(int(steps.min()), 0)), min(end, b + max(int(steps.max()), 0))
+        span = read_frames(f, lo, hi)
+        rows = np.arange(a, b) - lo
+        idx = rows[:, None] + steps[None]
+        inside = (idx >= 0) & (idx < hi - lo)  # [lo, hi) holds every frame of the sequence a step can reach
+        safe = np.where(inside, idx, rows[:, None])
+        out = {k: v[rows] for k, v in span.items()}
+        out.update({_CTX + k: v[safe] for k, v in span.items()})
+        out[_CTX_INSIDE] = inside
+        return out
+
     def _emit(self, buf: dict[str, np.ndarray], n: int, rng):
         batch = {k: v[:n] for k, v in buf.items()}
+        groups = None
+        if self.context:  # the frames and their context frames, flattened, augmented together
+            k = len(self.context)
+            inside = batch.pop(_CTX_INSIDE)
+            ctx = {key[len(_CTX):]: batch.pop(key) for key in list(batch) if key.startswith(_CTX)}
+            batch = {key: np.concatenate([v, ctx[key].reshape(n * k, *ctx[key].shape[2:])]) if key in ctx
+                     else np.concatenate([v, np.repeat(v, k, axis=0)]) for key, v in batch.items()}
+            groups = np.concatenate([np.arange(n), np.repeat(np.arange(n), k)])
         if self.subject is not None:
             batch = self.subject(batch, (self.seed, self.epoch), self.marker_joint, self.parents)
             batch.pop(SEQUENCE_KEY)
         if self.mirror is not None:
-            batch = self.mirror(batch, rng)
+            batch = self.mirror(batch, rng, groups)
         if self.augment is not None:
-            batch = self.augment(batch, rng)
+            batch = self.augment(batch, rng, groups)
+        if self.context:
+            m = batch["visible"].shape[1]
+            cvis = batch["visible"][n:].reshape(n, k, m) & inside[..., None]
+            cobs = batch["observed"][n:].reshape(n, k, m, 3)
+            batch = {key: v[:n] for key, v in batch.items()}
+            batch[CONTEXT_VISIBLE] = cvis
+            batch[CONTEXT_OBSERVED] = np.where(cvis[..., None], cobs, np.float32(np.nan)).astype(np.float32)
         return {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in batch.items()}
 
     def __iter__(self):
@@ -251,7 +305,7 @@ class FrameStream(IterableDataset):
         wid, nw = (0, 1) if wi is None else (wi.id, wi.num_workers)
         key = [self.seed, self.epoch, wid] if self.rank is None else [self.seed, self.epoch, self.rank, wid]
         rng = np.random.default_rng(key)
-        blocks = _blocks(self.ranges, self.block, with_start=True)
+        blocks = [(s, e, a, b) for a, b in self.ranges for s, e in _blocks([(a, b)], self.block)]
         if self.shuffle:
             order = np.random.default_rng([self.seed, self.epoch]).permutation(len(blocks))
             blocks = [blocks[i] for i in order]
@@ -260,7 +314,7 @@ class FrameStream(IterableDataset):
         with schema.open_file(self.path) as f:  # opened here, inside the worker
             pending: dict[str, np.ndarray] | None = None
             for i in range(0, len(blocks), self.buffer_blocks):
-                parts = [self._read(f, a, b, start) for a, b, start in blocks[i:i + self.buffer_blocks]]
+                parts = [self._read(f, a, b, start, end) for a, b, start, end in blocks[i:i + self.buffer_blocks]]
                 buf = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
                 if self.shuffle:
                     perm = rng.permutation(len(buf["visible"]))

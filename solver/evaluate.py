@@ -151,14 +151,14 @@ def evaluate(model: OpenMoCapSolver, path, batch_size: int = 2048, device=None, 
             if b <= a:
                 continue
             fr = read_frames(f, a, b)
+            fps = float(info.sequences["fps"][i]) if "fps" in info.sequences else DEFAULT_FPS
             if mode == "capture":
-                fps = float(info.sequences["fps"][i]) if "fps" in info.sequences else DEFAULT_FPS
                 run = _capture_solver(model, checkpoint, fps, device, batch_size, info.marker_names, precision,
                                       shape_prior)
                 pj, pr, pm = run(fr["observed"], fr["visible"])
             else:
                 pj, pr, pm = solve(model, fr["observed"], fr["visible"], batch_size=batch_size, device=device,
-                                   precision=precision)
+                                   precision=precision, fps=fps)
             del fr["observed"]
             m = _frame_metrics(pj, pr, pm, fr)
             del pj, pr, pm, fr

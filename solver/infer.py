@@ -10,6 +10,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from .context import frame_offsets, gather
 from .model import OpenMoCapSolver
 from .threads import torch_threads
 
@@ -106,7 +107,8 @@ def pick_device(device: str | None = None) -> torch.device:
 
 def solve(model: OpenMoCapSolver, observed: np.ndarray, visible: np.ndarray | None = None, batch_size: int = 2048,
           device: str | torch.device | None = None, progress: bool = False, chunk: int | None = None,
-          workers: int | None = None, precision: str | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+          workers: int | None = None, precision: str | None = None,
+          fps: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """observed (T, M, 3) metres, Z-up, NaN where missing; visible (T, M) bool (default: finite points).
 
     Returns ``joints`` (T, J, 3), ``joint_rotations`` (T, J, 3, 3) global, ``markers`` (T, M, 3) completed and
@@ -118,12 +120,19 @@ def solve(model: OpenMoCapSolver, observed: np.ndarray, visible: np.ndarray | No
     (docs/model_card.md, "Speed of solve"). Every chunk's numbers are the one-thread pass's, bit for bit, whatever
     ``workers`` is. On a GPU chunks run one after another. ``precision``: one of :data:`PRECISIONS`, or None
     (default) to leave the model as it is (fp32 unless the caller wraps the call in :func:`block_precision`).
+    ``fps``: the frames' rate; needed by a model with temporal context (:mod:`solver.context`), which reads the
+    neighbouring frames of ``observed`` (one sequence, in order); ignored by a per-frame model.
     """
     observed = np.asarray(observed, dtype=np.float32)
     if observed.ndim != 3 or observed.shape[1:] != (model.n_markers, 3):
         raise ValueError(f"observed must be (T, {model.n_markers}, 3), got {observed.shape}")
     finite = np.isfinite(observed).all(-1)
     visible = finite if visible is None else (np.asarray(visible, dtype=bool) & finite)
+    steps = None
+    if model.config.context:
+        if fps is None:
+            raise ValueError("this model reads temporal context: solve() needs the frame rate (fps)")
+        steps = frame_offsets(model.config.context, float(fps))
     dev = next(model.parameters()).device if device is None else pick_device(device)
     model = model.to(dev)
     was_training = model.training
@@ -142,7 +151,11 @@ def solve(model: OpenMoCapSolver, observed: np.ndarray, visible: np.ndarray | No
         with torch.inference_mode():  # per thread: inference mode is thread-local
             o = torch.from_numpy(observed[s:s + step]).to(dev)
             v = torch.from_numpy(visible[s:s + step]).to(dev)
-            out = model(o, v)
+            if steps is None:
+                out = model(o, v)
+            else:
+                co, cv = gather(observed, visible, np.arange(s, min(s + step, t)), steps)
+                out = model(o, v, torch.from_numpy(co).to(dev), torch.from_numpy(cv).to(dev))
             joints[s:s + step] = out["joints"].float().cpu().numpy()
             rots[s:s + step] = out["rotations"].float().cpu().numpy()
             markers[s:s + step] = out["markers"].float().cpu().numpy()

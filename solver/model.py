@@ -1,6 +1,6 @@
 """The OpenMoCap solver, CPU-sized (docs/solver.md).
 
-Per frame, no temporal window:
+Per frame; optionally with the observed markers of a few neighbouring frames (``context``, below):
 
 1. **Position solver.** Visible markers are centred by a robust centroid (per-axis median of the visible markers),
    divided by the data scale and embedded per marker (linear + a learned marker-identity embedding). An occluded
@@ -14,6 +14,12 @@ Per frame, no temporal window:
    uses the predicted markers it works when every reference marker was occluded in the input.
 3. **Rotation solver.** A second attention stack over the aligned predicted markers and joints; each joint token
    gives a 6D rotation (Zhou et al.) in the aligned frame, turned back to the world frame by the alignment.
+
+Temporal context (not in the paper; ``SolverConfig.context``, offsets in seconds, :mod:`solver.context`): each
+marker token also gets, for every offset, where that marker was seen in the neighbouring frame (relative to this
+frame's centroid, in units of the data scale) and whether it was seen: 4 numbers per offset through one linear
+layer, added to the marker's embedding (visible or occluded). That layer starts at zero, so a model fine-tuned with
+context from one trained without starts as that model.
 
 Ablations (paper Table 2): ``chain=False`` — an attention mask lets joints see only visible markers (and joints),
 and occluded markers are read out afterwards (they see visible markers and joints, nobody sees them);
@@ -42,14 +48,23 @@ class SolverConfig:
     dropout: float = 0.0
     chain: bool = True
     decouple: bool = True
+    #: temporal context: offsets in seconds of the neighbouring frames the position solver reads (empty: per frame)
+    context: tuple = ()
+
+    def __post_init__(self):
+        from .context import check_offsets
+
+        self.context = check_offsets(self.context) if self.context else ()
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        d = asdict(self)
+        d["context"] = list(self.context)
+        return d
 
     @classmethod
     def from_dict(cls, d: dict) -> "SolverConfig":
         known = set(cls.__dataclass_fields__)
-        return cls(**{k: v for k, v in d.items() if k in known})
+        return cls(**{k: (tuple(v) if k == "context" else v) for k, v in d.items() if k in known})
 
 
 def _bare(name: str) -> str:
@@ -140,6 +155,11 @@ class OpenMoCapSolver(nn.Module):
         self.pos_net = Stack(layers, d, config.heads, ff, config.dropout)
         self.marker_out = nn.Linear(d, 3)
         self.joint_out = nn.Linear(d, 3)
+        if config.context:  # 4 numbers per offset: the neighbour's position and its "seen" flag; starts at zero
+            self.context_in = nn.Linear(4 * len(config.context), d)
+            with torch.no_grad():
+                self.context_in.weight.zero_()
+                self.context_in.bias.zero_()
         # rotation solver
         if config.decouple:
             self.rot_marker_in = nn.Linear(3, d)
@@ -171,7 +191,31 @@ class OpenMoCapSolver(nn.Module):
         mask = mask | torch.eye(m + j, dtype=torch.bool, device=dev)[None]
         return mask[:, None]
 
-    def forward(self, observed: torch.Tensor, visible: torch.Tensor) -> dict[str, torch.Tensor]:
+    def context_features(self, context_observed: torch.Tensor | None, context_visible: torch.Tensor | None,
+                         centroid: torch.Tensor, b: int, align: tuple | None = None) -> torch.Tensor:
+        """(B, M, 4K) per marker and offset: the neighbour's position relative to ``centroid``, over the scale (and
+        moved by ``align`` = (R, t) as the frame's own markers are, for ``decouple=False``), and its seen flag; zeros
+        where not seen (and everywhere when no context is given)."""
+        k, m = len(self.config.context), self.n_markers
+        if context_observed is None:
+            return torch.zeros(b, m, 4 * k, dtype=centroid.dtype, device=centroid.device)
+        co = context_observed.to(centroid.dtype)
+        if co.shape != (b, k, m, 3):
+            raise ValueError(f"context_observed must be ({b}, {k}, {m}, 3), got {tuple(co.shape)}")
+        cv = torch.isfinite(co).all(-1)
+        if context_visible is not None:
+            cv = cv & context_visible.bool()
+        rel = (co - centroid[:, None, None]) / self.scale
+        if align is not None:
+            rel = rel @ align[0].transpose(1, 2)[:, None] + align[1][:, None, None]
+        rel = torch.where(cv[..., None], rel, torch.zeros_like(co))
+        f = torch.cat((rel, cv[..., None].to(co.dtype)), -1)  # (B, K, M, 4)
+        return f.permute(0, 2, 1, 3).reshape(b, m, 4 * k)
+
+    def forward(self, observed: torch.Tensor, visible: torch.Tensor, context_observed: torch.Tensor | None = None,
+                context_visible: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        """``context_observed`` (B, K, M, 3) / ``context_visible`` (B, K, M): the neighbouring frames' markers for
+        a model with ``config.context`` (None: all missing, as at a take's edges); ignored by a model without."""
         cfg = self.config
         observed = observed.to(self.scale.dtype)
         visible = visible.bool() & torch.isfinite(observed).all(-1)
@@ -185,6 +229,9 @@ class OpenMoCapSolver(nn.Module):
             r0, t0 = procrustes(x[:, ref], self.ref_shape.expand(b, -1, -1), visible[:, ref].to(x.dtype))
             x = torch.where(visible[..., None], x @ r0.transpose(1, 2) + t0[:, None], x)
         emb = torch.where(visible[..., None], self.marker_in(x), self.occluded_token) + self.marker_id
+        if cfg.context:
+            emb = emb + self.context_in(self.context_features(context_observed, context_visible, c, b,
+                                                              None if cfg.decouple else (r0, t0)))
         tokens = torch.cat((emb, self.joint_query.expand(b, -1, -1)), 1)
         mask = None if cfg.chain else self._no_chain_mask(visible)
         h = self.pos_net(tokens, mask)
@@ -212,6 +259,16 @@ class OpenMoCapSolver(nn.Module):
         return {"markers": markers_n * self.scale + c[:, None], "joints": joints_n * self.scale + c[:, None],
                 "rotations": rotations, "centroid": c, "align": align,
                 "markers_n": markers_n, "joints_n": joints_n}
+
+
+def model_inputs(batch: dict) -> tuple:
+    """The positional inputs of :meth:`OpenMoCapSolver.forward` from a batch dict: observed, visible and, when the
+    batch has them, the context's observed and visible."""
+    from .context import CONTEXT_OBSERVED, CONTEXT_VISIBLE
+
+    if CONTEXT_OBSERVED in batch:
+        return batch["observed"], batch["visible"], batch[CONTEXT_OBSERVED], batch[CONTEXT_VISIBLE]
+    return batch["observed"], batch["visible"]
 
 
 def loss_counts(batch: dict[str, torch.Tensor]) -> list[float]:

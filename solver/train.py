@@ -38,7 +38,7 @@ from .data import Augment, FrameStream, read_info, sample_frames, split_sequence
 from .distributed import Dist, from_env, shard_sequences
 from .infer import pick_device
 from .metrics import LOSS_TERMS, MetricsLog, plot_metrics
-from .model import OpenMoCapSolver, SolverConfig, loss_counts, reference_indices, solver_loss
+from .model import OpenMoCapSolver, SolverConfig, loss_counts, model_inputs, reference_indices, solver_loss
 from .rotations import geodesic_angle, procrustes
 from .threads import torch_threads
 
@@ -127,7 +127,7 @@ def validate(model: OpenMoCapSolver, loader, device, max_frames: int | None = No
     n = 0
     for batch in (loader if loader is not None else ()):
         batch = _to(batch, device)
-        out = model(batch["observed"], batch["visible"])
+        out = model(*model_inputs(batch))
         b = len(batch["visible"])
         jpe += float((out["joints"] - batch["joints"]).norm(dim=-1).mean(-1).sum())
         ang = geodesic_angle(out["rotations"], batch["joint_rotations"])
@@ -195,7 +195,7 @@ def side_by_side_backward(model: nn.Module, batch: dict, pool: ThreadPoolExecuto
 
     def run(piece):
         with torch.enable_grad():  # grad mode is per thread
-            out = model(piece["observed"], piece["visible"])
+            out = model(*model_inputs(piece))
             losses = solver_loss(out, piece, scale, w_visible=cfg.w_visible, w_rot=cfg.w_rot, denominators=counts)
             losses["total"].backward()
         return {k: v.detach() for k, v in losses.items()}
@@ -203,6 +203,42 @@ def side_by_side_backward(model: nn.Module, batch: dict, pool: ThreadPoolExecuto
     with torch_threads(1):
         parts_losses = list(pool.map(run, pieces))
     return {k: sum((p[k] for p in parts_losses[1:]), parts_losses[0][k]) for k in parts_losses[0]}
+
+
+def _with_context(model: OpenMoCapSolver, context, src) -> OpenMoCapSolver:
+    """``model`` with temporal context ``context`` (seconds): a per-frame model gets the context layer at zero
+    (so it starts as the model it was); a model with other offsets is refused."""
+    from dataclasses import replace
+
+    want = SolverConfig(context=tuple(context)).context
+    if model.config.context == want:
+        return model
+    if model.config.context:
+        raise InputError(src, "config.context", f"the checkpoint reads context at {list(model.config.context)} s, "
+                                                f"not {list(want)} s")
+    new = OpenMoCapSolver(replace(model.config, context=want), model.n_markers, model.n_joints,
+                          model.ref_idx.tolist(), model.ref_shape * model.scale, float(model.scale))
+    missing, unexpected = new.load_state_dict(model.state_dict(), strict=False)
+    if unexpected or any(not k.startswith("context_in.") for k in missing):
+        raise RuntimeError(f"context model does not take the checkpoint's weights: {missing} {unexpected}")
+    return new
+
+
+def _context_steps(mcfg: SolverConfig, info, vinfo) -> tuple[int, ...] | None:
+    """Frame steps of the model's context offsets at the data's frame rate (one rate for training and
+    validation data); None for a per-frame model."""
+    if not mcfg.context:
+        return None
+    from .context import frame_offsets
+
+    rates = {float(r) for d in (info, vinfo) for r in np.asarray(d.sequences.get("fps", []), dtype=float)}
+    if len(rates) != 1:
+        raise InputError(info.path, "fps", f"temporal context needs one frame rate in the data, found "
+                                           f"{sorted(rates) or 'none'}")
+    try:
+        return frame_offsets(mcfg.context, rates.pop())
+    except ValueError as err:
+        raise InputError(info.path, "fps", str(err)) from None
 
 
 def train(cfg: TrainConfig, progress: bool = True, dist: Dist | None = None) -> dict:
@@ -252,6 +288,8 @@ def _train(cfg: TrainConfig, progress: bool, dist: Dist, device: torch.device) -
         if resume_ck.get("marker_names") != info.marker_names or resume_ck.get("joint_names") != info.joint_names:
             raise InputError(src, "marker_names", "checkpoint was trained on other markers or joints")
         model = model_from_checkpoint(resume_ck)
+        if cfg.model.context and not (cfg.resume and os.path.exists(cfg.out)):
+            model = _with_context(model, cfg.model.context, src)
         mcfg = model.config
         ref_names = resume_ck["reference_markers"]
         rest_offsets = resume_ck["rest_offsets"]
@@ -267,6 +305,7 @@ def _train(cfg: TrainConfig, progress: bool, dist: Dist, device: torch.device) -
         rest_offsets = st["rest_offsets"]
         stats = {"scale_m": st["scale"], "frames_sampled": st["frames"]}
     model.to(device).train()
+    steps = _context_steps(mcfg, info, vinfo)
     from .infer import resolve_precision, set_block_precision
 
     precision = resolve_precision(cfg.precision, device)
@@ -294,8 +333,8 @@ def _train(cfg: TrainConfig, progress: bool, dist: Dist, device: torch.device) -
         mirror = Mirror.from_frames(cfg.mirror, info.marker_names, info.joint_names, info.joint_parents, smp)
     stream = FrameStream(cfg.data, my_ranges, cfg.batch_size, shuffle=cfg.shuffle, seed=cfg.seed, augment=aug,
                          drop_last=min(share_frames) >= cfg.batch_size, rank=rank_key, subject=subject,
-                         marker_joint=marker_joint, parents=info.joint_parents, mirror=mirror)
-    vstream = (FrameStream(vinfo.path, my_val_ranges, max(cfg.batch_size, 512), shuffle=False)
+                         marker_joint=marker_joint, parents=info.joint_parents, mirror=mirror, context=steps)
+    vstream = (FrameStream(vinfo.path, my_val_ranges, max(cfg.batch_size, 512), shuffle=False, context=steps)
                if my_val_ranges else None)
     # every rank takes the same number of steps: as many as the smallest share gives
     steps_per_epoch = max(1, min(len(FrameStream(cfg.data, info.ranges(ids), cfg.batch_size,
@@ -374,7 +413,7 @@ def _train(cfg: TrainConfig, progress: bool, dist: Dist, device: torch.device) -
             if pool is not None:
                 losses = side_by_side_backward(model, batch, pool, parts, model.scale, cfg)
             else:
-                out = net(batch["observed"], batch["visible"])
+                out = net(*model_inputs(batch))
                 losses = solver_loss(out, batch, model.scale, w_visible=cfg.w_visible, w_rot=cfg.w_rot,
                                      denominators=denominators)
                 losses["total"].backward()

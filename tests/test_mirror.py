@@ -140,6 +140,26 @@ def test_lateral_marker_without_counterpart_is_refused():
         _mirror(markers=markers)
 
 
+def test_midline_marker_of_a_turned_head_is_accepted():
+    # every frame of the take has the chest turned 40 degrees against the hips: a forehead marker is then 6 cm off
+    # the hips' midline, and still on the body's own (measured in the rest pose, through the joint it rides on)
+    markers = dict(MARKERS, FHD=(2, [0, -0.1, 0.1]))
+    frames, local, root = _frames(markers=markers)
+    rng = np.random.default_rng(7)
+    local = Rotation.from_rotvec(rng.normal(0, 0.1, (len(local) * len(JOINTS), 3))).as_matrix().reshape(local.shape)
+    local[:, 1] = Rotation.from_euler("z", 0.7).as_matrix() @ local[:, 1]
+    mk, p, g = _pose(local, root, OFFSETS, markers)
+    turned = dict(frames, markers=mk.astype(np.float32), joints=p.astype(np.float32),
+                  joint_rotations=g.astype(np.float32))
+    hips_frame = np.einsum("tba,tb->ta", g[:, 0], mk[:, sorted(markers).index("FHD")] - p[:, 0])
+    assert np.median(np.abs(hips_frame[:, 0])) > 0.05
+    mirror = _mirror(frames=turned, markers=markers)
+    assert sorted(markers)[mirror.marker_perm[sorted(markers).index("FHD")]] == "FHD"
+    moved = dict(markers, FHD=(2, [0.05, -0.1, 0.1]))  # 5 cm to the side in its own bone's frame: refused
+    with pytest.raises(InputError, match="FHD"):
+        _mirror(markers=moved)
+
+
 def test_asymmetric_rest_pose_is_refused():
     offsets = OFFSETS.copy()
     offsets[4] = [0, 0, -0.52]  # the left shin 7 cm longer than the right

@@ -66,12 +66,16 @@ def solve_capture(model, checkpoint: dict, capture: Capture, match: MarkerMatch,
     joints = np.empty((t, j, 3), np.float32)
     rots = np.empty((t, j, 3, 3), np.float32)
     markers = np.empty(obs.shape, np.float32)
-    with tqdm(total=t, disable=not progress, desc="solve", unit="frame") as bar:
-        for s in range(0, t, batch_size):
-            e = min(t, s + batch_size)
-            joints[s:e], rots[s:e], markers[s:e] = solve(model, obs[s:e], vis[s:e], batch_size=batch_size,
-                                                         device=device, precision=precision)
-            bar.update(e - s)
+    if model.config.context:  # the whole take in one call: each frame reads its neighbours
+        joints[:], rots[:], markers[:] = solve(model, obs, vis, batch_size=batch_size, device=device,
+                                               precision=precision, fps=float(capture.fps), progress=progress)
+    else:
+        with tqdm(total=t, disable=not progress, desc="solve", unit="frame") as bar:
+            for s in range(0, t, batch_size):
+                e = min(t, s + batch_size)
+                joints[s:e], rots[s:e], markers[s:e] = solve(model, obs[s:e], vis[s:e], batch_size=batch_size,
+                                                             device=device, precision=precision)
+                bar.update(e - s)
     joints_d, rots_d = joints.astype(np.float64), rots.astype(np.float64)
     if smooth:
         sigma = smooth_sigma_s * float(capture.fps)
