@@ -125,7 +125,7 @@ def main(argv=None) -> int:
                 else None
             sums["capture solve"].append(decompose(sol.joints, sol.rotations, tj, tr, axes))
             if a.network_too:
-                nj, nr, _ = solve(model, fr["observed"], fr["visible"], batch_size=512)
+                nj, nr, _ = solve(model, fr["observed"], fr["visible"], batch_size=512, fps=fps)
                 sums["network alone"].append(decompose(nj.astype(np.float64), nr.astype(np.float64), tj, tr))
             d = sums["capture solve"][-1]
             print(f"[{time.perf_counter() - t0:5.0f} s] {info.sequences['name'][i]}: JPE {d['jpe'].mean():.2f} -> "

@@ -102,12 +102,12 @@ _NET: dict = {}
 
 
 def network():
-    """(model, checkpoint) of the packaged default model on the CPU, loaded once."""
-    if not _NET:
+    """(model, checkpoint) of the packaged default model (or ``--model``'s) on the CPU, loaded once."""
+    if "model" not in _NET:
         from solver.capture.solve import default_model_path
         from solver.checkpoint import load_checkpoint
 
-        _NET["model"], _NET["checkpoint"] = load_checkpoint(default_model_path(), "cpu")
+        _NET["model"], _NET["checkpoint"] = load_checkpoint(_NET.get("path") or default_model_path(), "cpu")
     return _NET["model"], _NET["checkpoint"]
 
 
@@ -257,6 +257,7 @@ def main(argv=None) -> int:
     ap.add_argument("--methods", nargs="*", default=None, help=f"subset of: {', '.join(METHODS)}")
     ap.add_argument("--protocols", nargs="*", default=None, help=f"subset of: {', '.join(PROTOCOLS)}")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--model", type=Path, default=None, help="the network's checkpoint (default: the shipped model)")
     ap.add_argument("--fraction", type=float, default=0.1, help="fraction of visible samples hidden")
     ap.add_argument("--min-markers", type=int, default=20)
     ap.add_argument("--time-auto", nargs="*", type=Path, default=None, metavar="F",
@@ -268,6 +269,8 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     global SEED, SHAPE_PRIOR
     SEED, SHAPE_PRIOR = a.seed, a.shape_prior
+    if a.model is not None:
+        _NET["path"] = a.model
     if a.time_auto:
         return _print_time_auto(a.time_auto, a.seed, max(1, a.repeat))
     names = a.methods or list(METHODS)
@@ -478,7 +481,10 @@ def provenance() -> str:
         f = REPO / m
         sums.append(f"{Path(m).name} {hashlib.sha256(f.read_bytes()).hexdigest()[:12]}" if f.exists()
                     else f"{Path(m).name} missing")
-    return f"git HEAD {head}; " + ", ".join(sums)
+    net = Path(_NET.get("path") or REPO / "solver" / "default_model.pt")
+    model = (f"model {net.name} {hashlib.sha256(net.read_bytes()).hexdigest()[:12]}" if net.exists()
+             else f"model {net} missing")
+    return f"git HEAD {head}; " + ", ".join(sums + [model])
 
 
 def _provenance_note(at_start: str) -> str:

@@ -91,7 +91,8 @@ def main(argv=None) -> int:
     for _ in range(a.repeat):  # interleaved rounds
         for name, precision, chunk, nw in variants:
             t0, c0 = time.perf_counter(), time.process_time()
-            outs[name] = solve(model, obs, vis, batch_size=a.batch, chunk=chunk, workers=nw, precision=precision)
+            outs[name] = solve(model, obs, vis, batch_size=a.batch, chunk=chunk, workers=nw, precision=precision,
+                                fps=60.0)
             w, c = time.perf_counter() - t0, time.process_time() - c0
             best[name] = (min(best[name][0], w), min(best[name][1], c))
     results = {name: (best[name][0], best[name][1], outs[name]) for name, *_ in variants}

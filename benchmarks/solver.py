@@ -140,11 +140,11 @@ def main(argv=None):
             shipped, _ = load_checkpoint(DEFAULT_MODEL, "cpu")
             obs, vis = _inputs(a.batch, shipped.n_markers, rng, dev)
             obs, vis = obs.numpy(), vis.numpy()
-            solve(shipped, obs, vis)
+            solve(shipped, obs, vis, fps=60.0)
             best = float("inf")
             for _ in range(reps):
                 t = time.perf_counter()
-                solve(shipped, obs, vis)
+                solve(shipped, obs, vis, fps=60.0)
                 best = min(best, time.perf_counter() - t)
             rows.append({"model": "shipped model through solve", "params": sum(p.numel() for p in
                                                                              shipped.parameters()),

@@ -61,17 +61,22 @@ def frame_offsets(context, fps: float) -> tuple[int, ...]:
     return steps
 
 
+def neighbours(rows: np.ndarray, steps, lo: int, hi: int) -> tuple[np.ndarray, np.ndarray]:
+    """Indices (R, K) of the frames ``steps`` away from each of ``rows`` and whether each lies inside the sequence
+    ``[lo, hi)``; an index outside is replaced by the row itself (a valid index whose data is to be ignored)."""
+    rows = np.asarray(rows, dtype=np.int64)
+    idx = rows[:, None] + np.asarray(steps, dtype=np.int64)[None]
+    inside = (idx >= lo) & (idx < hi)
+    return np.where(inside, idx, rows[:, None]), inside
+
+
 def gather(observed: np.ndarray, visible: np.ndarray, rows: np.ndarray, steps, lo: int = 0,
            hi: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The context of frames ``rows`` of one sequence held in ``observed`` (T, M, 3) / ``visible`` (T, M).
 
     Frames outside ``[lo, hi)`` (default: the whole array) are missing. Returns observed (R, K, M, 3) float32 with
     NaN where missing and visible (R, K, M) bool."""
-    hi = len(observed) if hi is None else hi
-    rows = np.asarray(rows, dtype=np.int64)
-    idx = rows[:, None] + np.asarray(steps, dtype=np.int64)[None]
-    inside = (idx >= lo) & (idx < hi)
-    safe = np.where(inside, idx, rows[:, None])
+    safe, inside = neighbours(rows, steps, lo, len(observed) if hi is None else hi)
     vis = np.asarray(visible, dtype=bool)[safe] & inside[..., None]
     obs = np.asarray(observed, dtype=np.float32)[safe]
     vis &= np.isfinite(obs).all(-1)

@@ -26,7 +26,7 @@ from occlu.core.errors import InputError
 from occlu.formats import hdf5 as schema
 
 from .augment import SEQUENCE_KEY, Mirror, SubjectAugment
-from .context import CONTEXT_OBSERVED, CONTEXT_VISIBLE
+from .context import CONTEXT_OBSERVED, CONTEXT_VISIBLE, neighbours
 from .rotations import rotation_about_z
 
 #: the per-frame fields the solver reads (``camera_count`` is the generator's own diagnostic)
@@ -266,9 +266,7 @@ class FrameStream(IterableDataset):
         lo, hi = max(start, a + min(int(steps.min()), 0)), min(end, b + max(int(steps.max()), 0))
         span = read_frames(f, lo, hi)
         rows = np.arange(a, b) - lo
-        idx = rows[:, None] + steps[None]
-        inside = (idx >= 0) & (idx < hi - lo)  # [lo, hi) holds every frame of the sequence a step can reach
-        safe = np.where(inside, idx, rows[:, None])
+        safe, inside = neighbours(rows, steps, 0, hi - lo)  # [lo, hi) holds every frame a step can reach
         out = {k: v[rows] for k, v in span.items()}
         out.update({_CTX + k: v[safe] for k, v in span.items()})
         out[_CTX_INSIDE] = inside
