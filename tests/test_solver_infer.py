@@ -76,7 +76,7 @@ def test_a_failing_chunk_restores_threads_and_mode(monkeypatch):
     obs, vis = _inputs(model, 300)
     model.train()
 
-    def boom(self, o, v):
+    def boom(self, o, v, *context):
         raise RuntimeError("boom")
 
     monkeypatch.setattr(type(model), "forward", boom)
