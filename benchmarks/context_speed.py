@@ -23,7 +23,7 @@ from solver.capture.solve import default_model_path  # noqa: E402
 from solver.checkpoint import load_checkpoint  # noqa: E402
 from solver.context import parse_seconds  # noqa: E402
 from solver.infer import solve  # noqa: E402
-from solver.train import _with_context  # noqa: E402
+from solver.train import with_context  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -38,7 +38,7 @@ def main(argv=None) -> int:
     if a.model:
         ctx, _ = load_checkpoint(a.model, "cpu")
     else:
-        ctx = _with_context(base, parse_seconds(a.context), "shipped")
+        ctx = with_context(base, parse_seconds(a.context), "shipped")
         with torch.no_grad():
             ctx.context_in.weight.normal_(0, 0.1)
     rng = np.random.default_rng(0)

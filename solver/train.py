@@ -205,7 +205,7 @@ def side_by_side_backward(model: nn.Module, batch: dict, pool: ThreadPoolExecuto
     return {k: sum((p[k] for p in parts_losses[1:]), parts_losses[0][k]) for k in parts_losses[0]}
 
 
-def _with_context(model: OpenMoCapSolver, context, src) -> OpenMoCapSolver:
+def with_context(model: OpenMoCapSolver, context, src) -> OpenMoCapSolver:
     """``model`` with temporal context ``context`` (seconds): a per-frame model gets the context layer at zero
     (so it starts as the model it was); a model with other offsets is refused."""
     from dataclasses import replace
@@ -289,7 +289,7 @@ def _train(cfg: TrainConfig, progress: bool, dist: Dist, device: torch.device) -
             raise InputError(src, "marker_names", "checkpoint was trained on other markers or joints")
         model = model_from_checkpoint(resume_ck)
         if cfg.model.context and not (cfg.resume and os.path.exists(cfg.out)):
-            model = _with_context(model, cfg.model.context, src)
+            model = with_context(model, cfg.model.context, src)
         mcfg = model.config
         ref_names = resume_ck["reference_markers"]
         rest_offsets = resume_ck["rest_offsets"]

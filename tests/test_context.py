@@ -16,7 +16,7 @@ from solver.context import CONTEXT_OBSERVED, CONTEXT_VISIBLE, frame_offsets, gat
 from solver.data import Augment, FrameStream, read_frames, read_info
 from solver.infer import solve
 from solver.model import OpenMoCapSolver, SolverConfig
-from solver.train import TrainConfig, _with_context, train
+from solver.train import TrainConfig, with_context, train
 from occlu.formats import hdf5 as schema
 
 CTX = (-0.2, -0.05, 0.05, 0.2)
@@ -68,7 +68,7 @@ def _model(context=CTX, seed=0):
 def test_context_layer_starts_as_the_per_frame_model():
     torch.manual_seed(1)
     base = _model(context=())
-    with_ctx = _with_context(base, CTX, "base.pt")
+    with_ctx = with_context(base, CTX, "base.pt")
     assert with_ctx.config.context == CTX
     obs = torch.randn(6, base.n_markers, 3) * 0.3
     vis = torch.rand(6, base.n_markers) > 0.3
@@ -92,7 +92,7 @@ def test_context_layer_starts_as_the_per_frame_model():
     torch.testing.assert_close(with_ctx(obs, vis, junk, cv)["joints"], c["joints"], rtol=0, atol=0)
     other = _model(context=(-0.1, 0.1))
     with pytest.raises(InputError, match="context"):
-        _with_context(other, CTX, "other.pt")
+        with_context(other, CTX, "other.pt")
 
 
 def test_stream_context_is_the_neighbouring_frames(tmp_path):
