@@ -3,13 +3,15 @@ weights plus a temporal-context layer (docs/solver.md, "Temporal context"), inte
 
     python benchmarks/context_speed.py [--frames 4096] [--repeat 4] [--context 0.05,0.2] [--model PATH]
 
-``--model``: a checkpoint trained with context, timed beside the shipped model (default: the shipped model's
-weights with the context layer at random values: the speed does not depend on the values).
+The per-frame row is the shipped model's weights without its context layer (or, for a per-frame shipped model,
+the model itself); the context row is the shipped model, ``--model`` or, when neither reads context, the shipped
+weights with a context layer of ``--context`` at random values: the speed does not depend on the values.
 """
 from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import replace
 import time
 from pathlib import Path
 
@@ -23,7 +25,18 @@ from solver.capture.solve import default_model_path  # noqa: E402
 from solver.checkpoint import load_checkpoint  # noqa: E402
 from solver.context import parse_seconds  # noqa: E402
 from solver.infer import solve  # noqa: E402
+from solver.model import OpenMoCapSolver  # noqa: E402
 from solver.train import with_context  # noqa: E402
+
+
+def per_frame(model: OpenMoCapSolver) -> OpenMoCapSolver:
+    """``model`` without its temporal-context layer (itself when it has none)."""
+    if not model.config.context:
+        return model
+    out = OpenMoCapSolver(replace(model.config, context=()), model.n_markers, model.n_joints,
+                          model.ref_idx.tolist(), model.ref_shape * model.scale, float(model.scale))
+    out.load_state_dict({k: v for k, v in model.state_dict().items() if not k.startswith("context_in.")})
+    return out.eval()
 
 
 def main(argv=None) -> int:
@@ -34,9 +47,12 @@ def main(argv=None) -> int:
     ap.add_argument("--model", default=None, help="a checkpoint with context (default: shipped + a random layer)")
     ap.add_argument("--fps", type=float, default=60.0)
     a = ap.parse_args(argv)
-    base, _ = load_checkpoint(default_model_path(), "cpu")
+    shipped, _ = load_checkpoint(default_model_path(), "cpu")
+    base = per_frame(shipped)
     if a.model:
         ctx, _ = load_checkpoint(a.model, "cpu")
+    elif shipped.config.context:
+        ctx = shipped
     else:
         ctx = with_context(base, parse_seconds(a.context), "shipped")
         with torch.no_grad():
@@ -46,7 +62,7 @@ def main(argv=None) -> int:
     obs = rng.normal(0, 0.3, (a.frames, m, 3)) + [0, 0, 1.0]
     vis = rng.random((a.frames, m)) > 0.1
     obs[~vis] = np.nan
-    rows = [("per frame (shipped)", base), (f"context {list(ctx.config.context)} s", ctx)]
+    rows = [("per frame", base), (f"context {list(ctx.config.context)} s", ctx)]
     best = {name: np.inf for name, _ in rows}
     for _ in range(a.repeat):  # interleaved rounds
         for name, model in rows:
