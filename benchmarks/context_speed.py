@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-from dataclasses import replace
 import time
 from pathlib import Path
 
@@ -25,18 +24,8 @@ from solver.capture.solve import default_model_path  # noqa: E402
 from solver.checkpoint import load_checkpoint  # noqa: E402
 from solver.context import parse_seconds  # noqa: E402
 from solver.infer import solve  # noqa: E402
-from solver.model import OpenMoCapSolver  # noqa: E402
+from solver.model import with_offsets  # noqa: E402
 from solver.train import with_context  # noqa: E402
-
-
-def per_frame(model: OpenMoCapSolver) -> OpenMoCapSolver:
-    """``model`` without its temporal-context layer (itself when it has none)."""
-    if not model.config.context:
-        return model
-    out = OpenMoCapSolver(replace(model.config, context=()), model.n_markers, model.n_joints,
-                          model.ref_idx.tolist(), model.ref_shape * model.scale, float(model.scale))
-    out.load_state_dict({k: v for k, v in model.state_dict().items() if not k.startswith("context_in.")})
-    return out.eval()
 
 
 def main(argv=None) -> int:
@@ -48,7 +37,7 @@ def main(argv=None) -> int:
     ap.add_argument("--fps", type=float, default=60.0)
     a = ap.parse_args(argv)
     shipped, _ = load_checkpoint(default_model_path(), "cpu")
-    base = per_frame(shipped)
+    base = with_offsets(shipped, ()).eval()
     if a.model:
         ctx, _ = load_checkpoint(a.model, "cpu")
     elif shipped.config.context:

@@ -31,12 +31,9 @@ def parse_seconds(text: str) -> tuple[float, ...]:
         raise ValueError(f"{text!r} is not a comma-separated list of seconds") from None
     if not vals:
         raise ValueError("no offsets given")
-    if any(not (math.isfinite(v) and v > 0) for v in vals):
+    if any(not v > 0 for v in vals):
         raise ValueError(f"offsets must be positive seconds, got {text!r}")
-    if len(set(vals)) != len(vals):
-        raise ValueError(f"repeated offset in {text!r}")
-    pos = sorted(vals)
-    return tuple([-v for v in reversed(pos)] + pos)
+    return check_offsets([-v for v in vals] + vals)
 
 
 def check_offsets(context) -> tuple[float, ...]:

@@ -261,6 +261,23 @@ class OpenMoCapSolver(nn.Module):
                 "markers_n": markers_n, "joints_n": joints_n}
 
 
+def with_offsets(model: "OpenMoCapSolver", context) -> "OpenMoCapSolver":
+    """A copy of ``model`` reading temporal context at ``context`` (seconds; empty: per frame) with every other
+    weight the same: a new context layer starts at zero (so the copy computes what ``model`` does), a dropped one is
+    discarded."""
+    from dataclasses import replace
+
+    new = OpenMoCapSolver(replace(model.config, context=tuple(context)), model.n_markers, model.n_joints,
+                          model.ref_idx.tolist(), model.ref_shape * model.scale, float(model.scale))
+    state = {k: v for k, v in model.state_dict().items() if not k.startswith("context_in.")}
+    missing, unexpected = new.load_state_dict(state, strict=False)
+    if unexpected or any(not k.startswith("context_in.") for k in missing):
+        raise RuntimeError(f"the model's weights do not fit: missing {missing}, unexpected {unexpected}")
+    if new.config.context and model.config.context == new.config.context:
+        new.context_in.load_state_dict(model.context_in.state_dict())
+    return new.train(model.training)
+
+
 def model_inputs(batch: dict) -> tuple:
     """The positional inputs of :meth:`OpenMoCapSolver.forward` from a batch dict: observed, visible and, when the
     batch has them, the context's observed and visible."""

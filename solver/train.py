@@ -38,7 +38,8 @@ from .data import Augment, FrameStream, read_info, sample_frames, split_sequence
 from .distributed import Dist, from_env, shard_sequences
 from .infer import pick_device
 from .metrics import LOSS_TERMS, MetricsLog, plot_metrics
-from .model import OpenMoCapSolver, SolverConfig, loss_counts, model_inputs, reference_indices, solver_loss
+from .model import (OpenMoCapSolver, SolverConfig, loss_counts, model_inputs, reference_indices, solver_loss,
+                    with_offsets)
 from .rotations import geodesic_angle, procrustes
 from .threads import torch_threads
 
@@ -208,20 +209,13 @@ def side_by_side_backward(model: nn.Module, batch: dict, pool: ThreadPoolExecuto
 def with_context(model: OpenMoCapSolver, context, src) -> OpenMoCapSolver:
     """``model`` with temporal context ``context`` (seconds): a per-frame model gets the context layer at zero
     (so it starts as the model it was); a model with other offsets is refused."""
-    from dataclasses import replace
-
     want = SolverConfig(context=tuple(context)).context
     if model.config.context == want:
         return model
     if model.config.context:
         raise InputError(src, "config.context", f"the checkpoint reads context at {list(model.config.context)} s, "
                                                 f"not {list(want)} s")
-    new = OpenMoCapSolver(replace(model.config, context=want), model.n_markers, model.n_joints,
-                          model.ref_idx.tolist(), model.ref_shape * model.scale, float(model.scale))
-    missing, unexpected = new.load_state_dict(model.state_dict(), strict=False)
-    if unexpected or any(not k.startswith("context_in.") for k in missing):
-        raise RuntimeError(f"context model does not take the checkpoint's weights: {missing} {unexpected}")
-    return new
+    return with_offsets(model, want)
 
 
 def _context_steps(mcfg: SolverConfig, info, vinfo) -> tuple[int, ...] | None:

@@ -82,6 +82,12 @@ def test_context_layer_starts_as_the_per_frame_model():
         with_ctx.context_in.weight.normal_()
     c = with_ctx(obs, vis, co, cv)
     assert (c["joints"] - a["joints"]).abs().max() > 1e-3
+    # dropping the layer again gives the per-frame model back
+    from solver.model import with_offsets
+
+    back = with_offsets(with_ctx, ())
+    assert back.config.context == () and not hasattr(back, "context_in")
+    torch.testing.assert_close(back(obs, vis)["joints"], a["joints"], rtol=0, atol=0)
     # no context given = every context sample missing
     none = with_ctx(obs, vis)
     missing = with_ctx(obs, vis, torch.full_like(co, float("nan")), torch.zeros_like(cv))
